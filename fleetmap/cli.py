@@ -1,0 +1,62 @@
+"""``fleetmap``: the user's umbrella command.
+
+Each subcommand lives in the package that owns it and exposes
+``add_arguments(parser)`` and ``run(args) -> int``; this table only names them, and a
+subcommand's module is imported only when it runs (``fleetmap keys`` stays instant on a Pi
+and never loads OpenCV or zenoh).
+
+Exit codes: 0 success, 1 failure, 2 bad input or usage, 3 "done, but not everything could
+be placed/merged" (``merge``), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from fleetmap import __version__
+
+__all__ = ["COMMANDS", "main"]
+
+# name -> (module, one-line help). Modules define add_arguments(parser) and run(args) -> int.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "keys": ("fleetmap.keys_cmd", "print the key expressions, encodings and QoS of every stream"),
+}
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="fleetmap",
+        description="fleetmap: multi-robot 2D mapping over zenoh, no ROS.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="commands:\n" + "\n".join(f"  {n:<10} {h}" for n, (_, h) in COMMANDS.items()),
+    )
+    p.add_argument("--version", action="version", version=f"fleetmap {__version__}")
+    p.add_argument(
+        "command",
+        choices=sorted(COMMANDS),
+        metavar="COMMAND",
+        help="one of: " + ", ".join(COMMANDS),
+    )
+    p.add_argument("args", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    top = _parser().parse_args(argv)
+    module_name, help_text = COMMANDS[top.command]
+    module = importlib.import_module(module_name)
+    sub = argparse.ArgumentParser(prog=f"fleetmap {top.command}", description=help_text)
+    module.add_arguments(sub)
+    args = sub.parse_args(top.args)
+    try:
+        return int(module.run(args))
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

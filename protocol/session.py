@@ -1,0 +1,149 @@
+"""The only zenoh import in :mod:`protocol`: build a config, open and close a session, and
+declare publishers with the QoS of the stream table.
+
+A zenoh config is a json5 file in zenoh's own format plus a few overrides from our TOML
+(mode, listen/connect endpoints, multicast scouting). Errors are :class:`ConfigError`
+naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import threading
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import zenoh
+
+from protocol.errors import ConfigError
+from protocol.keys import STREAMS, Keys, Stream
+
+__all__ = [
+    "SessionError",
+    "ZenohSettings",
+    "build_config",
+    "close_quietly",
+    "declare_publisher",
+    "open_session",
+    "qos",
+]
+
+log = logging.getLogger(__name__)
+
+_PRIORITY = {
+    "real_time": zenoh.Priority.REAL_TIME,
+    "interactive_high": zenoh.Priority.INTERACTIVE_HIGH,
+    "data": zenoh.Priority.DATA,
+    "data_low": zenoh.Priority.DATA_LOW,
+    "background": zenoh.Priority.BACKGROUND,
+}
+_CONGESTION = {"drop": zenoh.CongestionControl.DROP, "block": zenoh.CongestionControl.BLOCK}
+
+
+class SessionError(ConnectionError):
+    """The zenoh session could not be opened (router unreachable, port in use, ...)."""
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    """The ``[zenoh]`` table of robot.toml / server.toml.
+
+    ``config_file`` is a zenoh json5 file (deploy/zenoh/*.json5); the other fields, when set,
+    override it. ``overrides`` are extra ``path = json value`` pairs for ``insert_json5``.
+    """
+
+    config_file: str | None = None
+    mode: Literal["peer", "client", "router"] | None = None
+    connect: tuple[str, ...] | None = None
+    listen: tuple[str, ...] | None = None
+    multicast_scouting: bool | None = False
+    shared_memory: bool | None = None
+    overrides: Mapping[str, Any] = field(default_factory=dict)
+
+
+def build_config(settings: ZenohSettings, *, source: str = "[zenoh]") -> zenoh.Config:
+    """A :class:`zenoh.Config` from a json5 file plus overrides; ConfigError names the key."""
+    if settings.config_file:
+        path = Path(settings.config_file)
+        if not path.is_file():
+            raise ConfigError("zenoh config file not found", path=str(path))
+        try:
+            conf = zenoh.Config.from_file(str(path))
+        except zenoh.ZError as e:
+            raise ConfigError(f"invalid zenoh json5: {e}", path=str(path)) from e
+        source = str(path)
+    else:
+        conf = zenoh.Config()
+    pairs: list[tuple[str, Any]] = []
+    if settings.mode is not None:
+        pairs.append(("mode", settings.mode))
+    if settings.connect is not None:
+        pairs.append(("connect/endpoints", list(settings.connect)))
+    if settings.listen is not None:
+        pairs.append(("listen/endpoints", list(settings.listen)))
+    if settings.multicast_scouting is not None:
+        pairs.append(("scouting/multicast/enabled", settings.multicast_scouting))
+    if settings.shared_memory is not None:
+        pairs.append(("transport/shared_memory/enabled", settings.shared_memory))
+    pairs.extend(settings.overrides.items())
+    for key, value in pairs:
+        try:
+            conf.insert_json5(key, json.dumps(value))
+        except zenoh.ZError as e:
+            raise ConfigError(f"zenoh rejects {value!r}: {e}", path=source, key=key) from e
+    return conf
+
+
+def open_session(settings: ZenohSettings | zenoh.Config) -> zenoh.Session:
+    """Open a session. It is also registered to close before interpreter exit joins
+    threads: a session left open with callback subscribers would hang the exit."""
+    conf = settings if isinstance(settings, zenoh.Config) else build_config(settings)
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as e:
+        raise SessionError(f"cannot open zenoh session: {e}") from e
+    register = getattr(threading, "_register_atexit", None)
+    if register is not None:
+        with contextlib.suppress(RuntimeError):
+            register(close_quietly, session)
+    return session
+
+
+def close_quietly(session: zenoh.Session) -> None:
+    """Close a session, ignoring "already closed"."""
+    with contextlib.suppress(zenoh.ZError):
+        if not session.is_closed():
+            session.close()  # type: ignore[no-untyped-call]
+
+
+def qos(stream: Stream | str) -> dict[str, Any]:
+    """Keyword arguments for ``put``/``declare_publisher`` from the stream table."""
+    spec = STREAMS[stream] if isinstance(stream, str) else stream
+    return {
+        "encoding": zenoh.Encoding(spec.encoding),
+        "priority": _PRIORITY[spec.priority],
+        "congestion_control": _CONGESTION[spec.congestion],
+        "express": spec.express,
+    }
+
+
+def declare_publisher(
+    session: zenoh.Session,
+    keys: Keys,
+    stream: str,
+    robot_id: str | None = None,
+    encoding: str | None = None,
+) -> zenoh.Publisher:
+    """A publisher on ``stream``'s key with the table's QoS (``encoding`` overrides)."""
+    kwargs = qos(stream)
+    if encoding is not None:
+        kwargs["encoding"] = zenoh.Encoding(encoding)
+    return session.declare_publisher(keys.key(stream, robot_id), **kwargs)
+
+
+def endpoints(values: Sequence[str] | None) -> tuple[str, ...] | None:
+    return tuple(values) if values is not None else None

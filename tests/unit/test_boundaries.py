@@ -1,0 +1,137 @@
+"""The import boundaries of STYLE.md, checked on every module's AST.
+
+Fails when, e.g., a module under robot_agent/slam/ imports zenoh or serial, when protocol/
+imports OpenCV outside mapfile.py, or when robot_agent and merge_server import each other.
+"""
+
+from __future__ import annotations
+
+import ast
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+PACKAGES = ("protocol", "robot_agent", "merge_server", "fleetmap")
+STDLIB = set(sys.stdlib_module_names)
+# stdlib modules that do I/O, threads or sleeping: not for pure algorithm code
+IMPURE_STDLIB = {
+    "socket",
+    "threading",
+    "subprocess",
+    "multiprocessing",
+    "asyncio",
+    "signal",
+    "selectors",
+    "termios",
+    "tty",
+    "pty",
+    "fcntl",
+    "logging",
+    "shutil",
+    "tempfile",
+}
+ALGORITHMS = ("robot_agent/slam", "robot_agent/drive/kinematics.py", "merge_server/merging")
+
+
+def modules() -> list[Path]:
+    return sorted(p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py"))
+
+
+def imports_of(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(), str(path))
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return names
+
+
+def sleeps(path: Path) -> bool:
+    tree = ast.parse(path.read_text(), str(path))
+    return any(isinstance(n, ast.Attribute) and n.attr == "sleep" for n in ast.walk(tree))
+
+
+def rel(path: Path) -> str:
+    return path.relative_to(ROOT).as_posix()
+
+
+def top(name: str) -> str:
+    return name.split(".")[0]
+
+
+def violations(path: Path) -> list[str]:
+    r = rel(path)
+    tops = {top(n) for n in imports_of(path)}
+    names = imports_of(path)
+    out = []
+    if r.startswith("protocol/"):
+        allowed = STDLIB | {"numpy", "msgpack", "protocol"}
+        if r == "protocol/session.py":
+            allowed |= {"zenoh"}
+        if r == "protocol/mapfile.py":
+            allowed |= {"cv2"}
+        out += [f"{r} imports {t}" for t in sorted(tops - allowed)]
+    if any(r == a or r.startswith(a + "/") for a in ALGORITHMS):
+        pkg = (
+            "robot_agent.slam"
+            if "slam" in r
+            else ("merge_server.merging" if "merging" in r else "robot_agent.drive")
+        )
+        own = [n for n in names if n.startswith(pkg)]
+        allowed = (STDLIB - IMPURE_STDLIB) | {"numpy", "cv2"}
+        bad = sorted(t for t in tops - allowed if not (t == top(pkg) and own))
+        bad += sorted(n for n in names if top(n) in PACKAGES and not n.startswith(pkg))
+        out += [f"{r} (pure algorithm) imports {b}" for b in bad]
+        if sleeps(path):
+            out.append(f"{r} (pure algorithm) sleeps")
+    zenoh_ok = (
+        r == "protocol/session.py"
+        or r.startswith("fleetmap/")
+        or r.endswith("/transport.py")
+        or "/transport/" in r
+    )
+    if "zenoh" in tops and not zenoh_ok:
+        out.append(f"{r} imports zenoh outside session/transport code")
+    if {"serial", "lgpio", "gpiozero", "RPi", "pigpio"} & tops and not r.startswith(
+        "robot_agent/hw/"
+    ):
+        out.append(f"{r} imports a serial/GPIO library outside robot_agent/hw/")
+    if r.startswith("robot_agent/") and "merge_server" in tops:
+        out.append(f"{r} imports merge_server")
+    if r.startswith("merge_server/") and "robot_agent" in tops:
+        out.append(f"{r} imports robot_agent")
+    if r.startswith("protocol/") and tops & {"robot_agent", "merge_server", "fleetmap"}:
+        out.append(f"{r} imports an application package")
+    return out
+
+
+@pytest.mark.parametrize("path", modules(), ids=rel)
+def test_module_respects_import_boundaries(path: Path) -> None:
+    assert violations(path) == []
+
+
+def test_the_checker_catches_violations(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    fake_root = tmp_path
+    cases = {
+        "robot_agent/slam/bad.py": "import zenoh\nimport serial\n",
+        "merge_server/merging/bad.py": (
+            "from robot_agent.slam import grid\nimport time\ntime.sleep(1)\n"
+        ),
+        "protocol/bad.py": "import cv2\n",
+        "robot_agent/agent2.py": "import merge_server.server\n",
+        "merge_server/server2.py": "import serial\n",
+    }
+    for name, text in cases.items():
+        p = fake_root / name
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text)
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", fake_root)
+    found = {name: violations(fake_root / name) for name in cases}
+    assert all(found.values()), found
+    assert any("zenoh" in v for v in found["robot_agent/slam/bad.py"])
+    assert any("serial" in v for v in found["robot_agent/slam/bad.py"])
+    assert any("sleeps" in v for v in found["merge_server/merging/bad.py"])
