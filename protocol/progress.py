@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sized
 from typing import TextIO, TypeVar
 
 __all__ = ["Progress", "progress"]
@@ -84,7 +84,7 @@ def progress(
     items: Iterable[T], total: int | None = None, label: str = "", enabled: bool = True
 ) -> Iterator[T]:
     """Wrap an iterable with a :class:`Progress` bar."""
-    if total is None and hasattr(items, "__len__"):
+    if total is None and isinstance(items, Sized):
         total = len(items)
     with Progress(total, label, enabled=enabled) as bar:
         for item in items:
