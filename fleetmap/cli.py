@@ -20,9 +20,14 @@ from fleetmap import __version__
 
 __all__ = ["COMMANDS", "main"]
 
-# name -> (module, one-line help). Modules define add_arguments(parser) and run(args) -> int.
+# name -> ("module" or "module:object", one-line help). The module (or object) defines
+# add_arguments(parser) and run(args) -> int.
 COMMANDS: dict[str, tuple[str, str]] = {
     "keys": ("fleetmap.keys_cmd", "print the key expressions, encodings and QoS of every stream"),
+    "inspect": ("fleetmap.tools:InspectCommand", "robots of a running fleet, status, placement"),
+    "watch": ("fleetmap.tools:WatchCommand", "print the decoded samples of a key expression"),
+    "get-map": ("fleetmap.tools:GetMapCommand", "fetch a robot's or the global map to YAML+PGM"),
+    "drive": ("fleetmap.tools:DriveCommand", "teleop a robot (repeats while held, stops on exit)"),
 }
 
 
@@ -46,8 +51,11 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     top = _parser().parse_args(argv)
-    module_name, help_text = COMMANDS[top.command]
+    target, help_text = COMMANDS[top.command]
+    module_name, _, attr = target.partition(":")
     module = importlib.import_module(module_name)
+    if attr:
+        module = getattr(module, attr)
     sub = argparse.ArgumentParser(prog=f"fleetmap {top.command}", description=help_text)
     module.add_arguments(sub)
     args = sub.parse_args(top.args)

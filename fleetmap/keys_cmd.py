@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
                     "stream": s.name,
                     "key": key,
                     "kind": s.kind,
-                    "encoding": s.encoding,
+                    "encoding": s.encoding or "-",
                     "rate": rate,
                     "priority": s.priority,
                     "congestion": s.congestion,

@@ -1,0 +1,28 @@
+"""A decoder plugin for the ``zenoh-cli`` package (PyPI ``zenoh-cli``): with fleetmap
+installed, ``zenoh subscribe -k 'fleet/**' --decoder fleetmap`` prints every fleet stream as
+JSON (maps summarised: size, sequence, tiles). Registered under the entry point group
+``zenoh_cli.codecs.decoders`` in pyproject.toml."""
+
+from __future__ import annotations
+
+import re
+
+from fleetmap.client import decode_sample, dumps
+from protocol.errors import ProtocolError
+from protocol.keys import Keys
+
+__all__ = ["decode"]
+
+_SPLIT = re.compile(r"^(?P<prefix>.+?)/(?:robot|global)/")
+
+
+def decode(key: str, value: bytes) -> str:
+    """``zenoh-cli`` decoder signature: (key, payload bytes) -> printable text."""
+    m = _SPLIT.match(key)
+    if m is None:
+        return dumps({"key": key, "error": "not a fleet key", "bytes": len(value)})
+    try:
+        keys = Keys(m.group("prefix"))
+    except ProtocolError:
+        return dumps({"key": key, "error": "not a fleet key", "bytes": len(value)})
+    return dumps(decode_sample(keys, key, bytes(value)))

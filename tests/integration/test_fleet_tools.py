@@ -1,0 +1,232 @@
+"""The person-facing tools (inspect, watch, get-map, drive) against real zenoh sessions on
+loopback: a stand-in robot and server publish through the real keys, the tools run their
+real main()."""
+
+from __future__ import annotations
+
+import json
+import threading
+from importlib.metadata import entry_points
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from fleetmap.cli import main
+from protocol.gridcodec import MapStreamEncoder
+from protocol.keys import Keys
+from protocol.mapfile import read_map
+from protocol.messages import (
+    Pose,
+    RobotEntry,
+    RobotStatus,
+    ServerStatus,
+    Transform,
+    VelocityCommand,
+)
+from protocol.session import declare_publisher
+from tests.conftest import SessionFactory
+from tests.support import wait_until
+
+DATA = Path(__file__).resolve().parents[1] / "data" / "maps"
+KEYS = Keys()
+
+
+class Publisher(threading.Thread):
+    """Publishes status/transform/server status at 10 Hz until stopped."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        super().__init__(daemon=True)
+        self.session = session
+        self.halt = threading.Event()
+
+    def run(self) -> None:
+        st = declare_publisher(self.session, KEYS, "robot.status", "r1")
+        tf = declare_publisher(self.session, KEYS, "global.transform", "r1")
+        gs = declare_publisher(self.session, KEYS, "global.status")
+        while not self.halt.wait(0.1):
+            st.put(
+                RobotStatus(
+                    "r1",
+                    1.0,
+                    "mapping",
+                    3.0,
+                    "0.1.0",
+                    scan_rate_hz=5.5,
+                    slam_ms=2.0,
+                    motor_state="driving",
+                ).to_json()
+            )
+            tf.put(Transform("r1", "r1", True, 1.0, 0.5, -0.25, 0.1, 1.0, "reference").to_json())
+            gs.put(
+                ServerStatus(
+                    1.0, 3.0, "0.1.0", "r1", (RobotEntry("r1", True, True, 4),), 7
+                ).to_json()
+            )
+
+
+def test_inspect_shows_robots_status_and_placement(
+    open_session: SessionFactory,
+    router: zenoh.Session,
+    router_endpoint: str,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    robot = open_session(mode="client", connect=[router_endpoint])
+    token = robot.liveliness().declare_token(KEYS.key("robot.alive", "r1"))
+    server_token = router.liveliness().declare_token(KEYS.key("global.alive"))
+    pub = Publisher(robot)
+    pub.start()
+    try:
+        assert main(["inspect", "--connect", router_endpoint, "--wait", "1.0", "--json"]) == 0
+    finally:
+        pub.halt.set()
+        pub.join()
+    report = json.loads(capsys.readouterr().out)
+    assert report["server"]["alive"] and report["server"]["reference"] == "r1"
+    (r1,) = report["robots"]
+    assert r1["robot"] == "r1" and r1["alive"] and r1["mode"] == "mapping"
+    assert r1["placed"] and r1["transform"] == [0.5, -0.25, 0.1]
+    del token, server_token
+
+
+def test_inspect_and_others_fail_cleanly_without_a_fleet(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert main(["inspect", "--connect", "tcp/127.0.0.1:9", "--wait", "0"]) == 1
+    assert "cannot reach the fleet at tcp/127.0.0.1:9" in capsys.readouterr().err
+    assert main(["get-map", "BAD/ID", "-o", "x.yaml"]) == 2
+    assert "invalid robot id" in capsys.readouterr().err
+    assert main(["drive", "r1", "--vx", "100"]) == 2
+    assert "cmd_vel.vx" in capsys.readouterr().err
+
+
+def test_get_map_writes_the_answered_map(
+    open_session: SessionFactory,
+    router: zenoh.Session,
+    router_endpoint: str,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    grid = read_map(DATA / "aws_bookstore" / "map.yaml")
+    enc = MapStreamEncoder("global", "00000000000000aa")
+    enc.update(grid, 0.0)
+
+    def on_query(q: zenoh.Query) -> None:
+        with q:
+            q.reply(KEYS.key("global.map"), enc.snapshot(1.0).encode())
+
+    robot = open_session(mode="client", connect=[router_endpoint])
+    robot.declare_queryable(KEYS.key("global.map"), on_query, complete=True)
+    out = tmp_path / "global.yaml"
+    assert main(["get-map", "global", "-o", str(out), "--connect", router_endpoint]) == 0
+    assert read_map(out).equals(grid)
+    assert json.loads(capsys.readouterr().out)["seq"] == 1
+    # nobody answers for r9
+    assert (
+        main(
+            [
+                "get-map",
+                "r9",
+                "-o",
+                str(tmp_path / "r9.yaml"),
+                "--connect",
+                router_endpoint,
+                "--timeout",
+                "1",
+            ]
+        )
+        == 1
+    )
+    assert "no map answered" in capsys.readouterr().err
+
+
+def test_drive_repeats_then_stops(
+    open_session: SessionFactory,
+    router: zenoh.Session,
+    router_endpoint: str,
+) -> None:
+    robot = open_session(mode="client", connect=[router_endpoint])
+    got: list[VelocityCommand] = []
+    robot.declare_subscriber(
+        KEYS.key("robot.cmd_vel", "r1"),
+        lambda s: got.append(VelocityCommand.decode(s.payload.to_bytes())),
+    )
+    probe = open_session(mode="client", connect=[router_endpoint])
+    pub = probe.declare_publisher(KEYS.key("robot.cmd_vel", "r1"))
+    assert wait_until(lambda: pub.matching_status.matching)
+    assert (
+        main(
+            [
+                "drive",
+                "r1",
+                "--vx",
+                "0.2",
+                "--wz",
+                "-0.5",
+                "--duration",
+                "0.6",
+                "--rate",
+                "20",
+                "--connect",
+                router_endpoint,
+            ]
+        )
+        == 0
+    )
+    assert wait_until(lambda: len(got) >= 8 and got[-1].vx == 0.0)
+    moving = [c for c in got if c.vx != 0.0]
+    assert len(moving) >= 5 and all((c.vx, c.wz) == (0.2, -0.5) for c in moving)
+    assert (got[-1].vx, got[-1].vy, got[-1].wz) == (0.0, 0.0, 0.0)
+
+
+def test_watch_prints_decoded_samples(
+    open_session: SessionFactory,
+    router: zenoh.Session,
+    router_endpoint: str,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    robot = open_session(mode="client", connect=[router_endpoint])
+    pub = declare_publisher(robot, KEYS, "robot.pose", "r1")
+    halt = threading.Event()
+
+    def spam() -> None:
+        while not halt.wait(0.05):
+            pub.put(Pose("r1", 1.0, 1.0, 2.0, 0.5).to_json())
+            pub.put(b"garbage")
+
+    t = threading.Thread(target=spam, daemon=True)
+    t.start()
+    try:
+        assert (
+            main(
+                [
+                    "watch",
+                    "fleet/robot/*/pose",
+                    "--count",
+                    "4",
+                    "--duration",
+                    "10",
+                    "--connect",
+                    router_endpoint,
+                ]
+            )
+            == 0
+        )
+    finally:
+        halt.set()
+        t.join()
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert len(lines) == 4
+    good = [x for x in lines if "error" not in x]
+    bad = [x for x in lines if "error" in x]
+    assert good and bad
+    assert good[0]["x"] == 1.0 and good[0]["robot"] == "r1"
+    assert "pose" in bad[0]["error"]
+
+
+def test_zenoh_cli_decoder_plugin_is_registered_and_decodes() -> None:
+    (ep,) = [e for e in entry_points(group="zenoh_cli.codecs.decoders") if e.name == "fleetmap"]
+    decode = ep.load()
+    out = json.loads(decode("lab/robot/r2/pose", Pose("r2", 1.0, 3.0, 4.0, 0.0).encode()))
+    assert out["x"] == 3.0 and out["robot"] == "r2"
+    assert "not a fleet key" in decode("other/thing", b"x")
