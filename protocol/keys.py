@@ -275,6 +275,14 @@ class Keys:
         rel = _stream(stream).pattern.replace("{id}", "*").replace("{verb}", "*")
         return f"{self.prefix}/{rel}"
 
+    def pattern(self, stream: str, robot_id: str | None = None) -> str:
+        """Like :meth:`wildcard`, but for one robot when ``robot_id`` is given
+        (``fleet/robot/r1/cmd/*``: every command verb of r1)."""
+        spec = _stream(stream)
+        rid = validate_robot_id(robot_id) if robot_id is not None else "*"
+        rel = spec.pattern.replace("{id}", rid).replace("{verb}", "*")
+        return f"{self.prefix}/{rel}"
+
     def robot_all(self, robot_id: str) -> str:
         """Everything of one robot: ``fleet/robot/<id>/**`` (for ACLs and tools)."""
         return f"{self.prefix}/robot/{validate_robot_id(robot_id)}/**"

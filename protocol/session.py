@@ -28,6 +28,7 @@ __all__ = [
     "build_config",
     "close_quietly",
     "declare_publisher",
+    "finish_query",
     "open_session",
     "qos",
 ]
@@ -118,6 +119,11 @@ def close_quietly(session: zenoh.Session) -> None:
     with contextlib.suppress(zenoh.ZError):
         if not session.is_closed():
             session.close()  # type: ignore[no-untyped-call]
+
+
+def finish_query(query: zenoh.Query) -> None:
+    """Finalise a query (the querier's ``get`` ends now instead of at its timeout)."""
+    query.drop()  # type: ignore[no-untyped-call]
 
 
 def qos(stream: Stream | str) -> dict[str, Any]:

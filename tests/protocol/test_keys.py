@@ -94,3 +94,11 @@ def test_key_arguments_are_checked() -> None:
     with pytest.raises(KeyExprError, match="unknown stream"):
         keys.key("robot.nothing", "r1")
     assert keys.robot_all("r1") == "fleet/robot/r1/**"
+
+
+def test_pattern_for_one_robot() -> None:
+    keys = Keys()
+    assert keys.pattern("robot.cmd", "r1") == "fleet/robot/r1/cmd/*"
+    assert keys.pattern("robot.pose") == "fleet/robot/*/pose"
+    with pytest.raises(RobotIdError):
+        keys.pattern("robot.pose", "R!")

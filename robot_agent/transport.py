@@ -1,0 +1,205 @@
+"""The robot agent's zenoh side: the only module of robot_agent that imports zenoh.
+
+No callbacks: subscribers and queryables use channels that the agent polls (commands and
+transforms from its main loop; map queries from the map publisher thread), so a slow or
+hostile peer can never block zenoh's threads or the SLAM loop, and nothing can hang the
+process at exit. Malformed samples are counted, logged (rate-limited) and dropped here.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from collections import Counter
+from dataclasses import dataclass
+
+import zenoh
+
+from protocol.daemon import RateLimitedLog
+from protocol.errors import DecodeError, KeyExprError
+from protocol.keys import COMMAND_VERBS, Keys
+from protocol.messages import (
+    MapDelta,
+    MapSnapshot,
+    Pose,
+    RobotStatus,
+    Transform,
+    VelocityCommand,
+)
+from protocol.session import (
+    ZenohSettings,
+    close_quietly,
+    declare_publisher,
+    finish_query,
+    open_session,
+)
+
+__all__ = ["AgentTransport", "CommandRequest"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class CommandRequest:
+    """A ``cmd/<verb>`` query waiting for the main loop's answer."""
+
+    verb: str
+    query: zenoh.Query
+
+    def reply(self, ok: bool, message: str = "") -> None:
+        body = json.dumps({"ok": ok, "verb": self.verb, "message": message})
+        try:
+            self.query.reply(str(self.query.key_expr), body, encoding="application/json")
+        except zenoh.ZError as e:
+            log.warning("could not answer %s command: %s", self.verb, e)
+        finally:
+            finish_query(self.query)
+
+
+class AgentTransport:
+    """Publishers, subscribers, queryables and the liveliness token of one robot."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, robot_id: str) -> None:
+        self.session = session
+        self.keys = keys
+        self.robot_id = robot_id
+        self.counters: Counter[str] = Counter()
+        self._lock = threading.Lock()
+        self._ratelog = RateLimitedLog(log, interval=10.0)
+        k = keys
+        self._pose = declare_publisher(session, k, "robot.pose", robot_id)
+        self._status = declare_publisher(session, k, "robot.status", robot_id)
+        self._map = declare_publisher(session, k, "robot.map_delta", robot_id)
+        self._cmd_vel = session.declare_subscriber(
+            k.key("robot.cmd_vel", robot_id), zenoh.handlers.RingChannel(4)
+        )
+        self._transforms = session.declare_subscriber(
+            k.key("global.transform", robot_id), zenoh.handlers.RingChannel(4)
+        )
+        self._map_queries = session.declare_queryable(
+            k.key("robot.map", robot_id), zenoh.handlers.FifoChannel(16), complete=True
+        )
+        self._cmd_queries = session.declare_queryable(
+            k.pattern("robot.cmd", robot_id), zenoh.handlers.FifoChannel(16)
+        )
+        self._token = session.liveliness().declare_token(k.key("robot.alive", robot_id))
+
+    @classmethod
+    def open(cls, settings: ZenohSettings, keys: Keys, robot_id: str) -> AgentTransport:
+        session = open_session(settings)
+        try:
+            return cls(session, keys, robot_id)
+        except BaseException:
+            close_quietly(session)
+            raise
+
+    def close(self) -> None:
+        """Undeclare the token and close the session (zenoh last, after the motors)."""
+        close_quietly(self.session)
+
+    # --- outgoing -------------------------------------------------------------------------
+
+    def _count_bytes(self, what: str, payload: bytes) -> None:
+        with self._lock:
+            self.counters[f"{what}_msgs"] += 1
+            self.counters[f"{what}_bytes"] += len(payload)
+
+    def publish_pose(self, pose: Pose) -> None:
+        payload = pose.to_json()
+        self._put(self._pose, payload, "pose")
+
+    def publish_status(self, status: RobotStatus) -> None:
+        payload = status.to_json()
+        self._put(self._status, payload, "status")
+
+    def publish_map(self, msg: MapDelta | MapSnapshot) -> None:
+        """Blocking (congestion control BLOCK): call from the map publisher thread only."""
+        self._put(self._map, msg.encode(), "map")
+
+    def _put(self, pub: zenoh.Publisher, payload: bytes, what: str) -> None:
+        try:
+            pub.put(payload)
+        except zenoh.ZError as e:
+            with self._lock:
+                self.counters["publish_errors"] += 1
+            self._ratelog(logging.WARNING, f"put-{what}", "publishing %s failed: %s", what, e)
+            return
+        self._count_bytes(what, payload)
+
+    # --- incoming -------------------------------------------------------------------------
+
+    def _bad(self, what: str, err: Exception) -> None:
+        with self._lock:
+            self.counters[f"bad_{what}"] += 1
+        self._ratelog(logging.WARNING, f"bad-{what}", "dropped malformed %s: %s", what, err)
+
+    def latest_command(self) -> VelocityCommand | None:
+        """The newest valid velocity command received since the last call (or None)."""
+        newest: VelocityCommand | None = None
+        while (sample := self._cmd_vel.try_recv()) is not None:
+            try:
+                newest = VelocityCommand.decode(sample.payload.to_bytes())
+            except DecodeError as e:
+                self._bad("cmd_vel", e)
+                continue
+            with self._lock:
+                self.counters["cmd_vel_received"] += 1
+        return newest
+
+    def latest_transform(self) -> Transform | None:
+        newest: Transform | None = None
+        while (sample := self._transforms.try_recv()) is not None:
+            try:
+                tf = Transform.decode(sample.payload.to_bytes())
+            except DecodeError as e:
+                self._bad("transform", e)
+                continue
+            if tf.robot_id != self.robot_id:
+                self._bad("transform", DecodeError(f"transform for {tf.robot_id} on our key"))
+                continue
+            newest = tf
+        return newest
+
+    def pending_map_queries(self) -> list[zenoh.Query]:
+        out = []
+        while (q := self._map_queries.try_recv()) is not None:
+            out.append(q)
+        return out
+
+    def answer_map_query(self, query: zenoh.Query, snapshot: MapSnapshot | None) -> None:
+        try:
+            if snapshot is None:
+                query.reply_err("no map yet")
+            else:
+                payload = snapshot.encode()
+                query.reply(
+                    self.keys.key("robot.map", self.robot_id),
+                    payload,
+                    encoding="application/msgpack",
+                )
+                self._count_bytes("map_query", payload)
+        except zenoh.ZError as e:
+            self._ratelog(logging.WARNING, "map-query", "could not answer a map query: %s", e)
+        finally:
+            finish_query(query)
+
+    def pending_commands(self) -> list[CommandRequest]:
+        out = []
+        while (q := self._cmd_queries.try_recv()) is not None:
+            try:
+                stream, _ = self.keys.parse(str(q.key_expr))
+                verb = str(q.key_expr).rsplit("/", 1)[-1]
+                if stream != "robot.cmd" or verb not in COMMAND_VERBS:
+                    raise KeyExprError(f"unknown command {q.key_expr}")
+            except KeyExprError as e:
+                self._bad("command", e)
+                q.reply_err(f"unknown command; use one of {', '.join(COMMAND_VERBS)}")
+                finish_query(q)
+                continue
+            out.append(CommandRequest(verb, q))
+        return out
+
+    def snapshot_counters(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.counters)
