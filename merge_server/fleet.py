@@ -1,0 +1,140 @@
+"""What the merge server knows about each robot, as plain state (no zenoh, no threads).
+
+A robot appears with its liveliness token and is marked stale (never forgotten) when the
+token goes; its map follows the robot's delta stream, and any gap (missed delta, restarted
+robot, nothing yet) turns into a snapshot request that is retried until it is answered.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from protocol.errors import DecodeError, SequenceGap
+from protocol.grid import OccupancyGrid
+from protocol.gridcodec import MapReceiver
+from protocol.messages import MapDelta, MapSnapshot, Pose
+
+__all__ = ["FleetState", "RobotRecord"]
+
+
+@dataclass
+class RobotRecord:
+    robot_id: str
+    alive: bool = False
+    last_seen: float = 0.0  # monotonic time of the last sign of life
+    receiver: MapReceiver = field(default_factory=MapReceiver)
+    needs_snapshot: bool = True
+    snapshot_asked_at: float | None = None
+    merged_seq: int = -1  # map seq the last merge used
+    merged_map_id: str | None = None
+    known_at_merge: int = 0  # known cells at the last merge
+    pose: Pose | None = None
+    last_map_stamp: float = 0.0  # robot's stamp of the newest map update applied
+    counters: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def grid(self) -> OccupancyGrid | None:
+        return self.receiver.grid
+
+    def count(self, name: str, n: int = 1) -> None:
+        self.counters[name] = self.counters.get(name, 0) + n
+
+
+class FleetState:
+    """Roster and map state of every robot the server has ever seen."""
+
+    def __init__(self, snapshot_retry_s: float = 2.0) -> None:
+        self.robots: dict[str, RobotRecord] = {}
+        self.snapshot_retry_s = snapshot_retry_s
+
+    def robot(self, robot_id: str) -> RobotRecord:
+        rec = self.robots.get(robot_id)
+        if rec is None:
+            rec = self.robots[robot_id] = RobotRecord(robot_id)
+        return rec
+
+    def on_alive(self, robot_id: str, now: float) -> RobotRecord:
+        rec = self.robot(robot_id)
+        if not rec.alive:
+            rec.alive = True
+            rec.needs_snapshot = True  # it may have mapped while we could not hear it
+            rec.snapshot_asked_at = None
+        rec.last_seen = now
+        return rec
+
+    def on_gone(self, robot_id: str, now: float) -> None:
+        rec = self.robot(robot_id)
+        rec.alive = False
+        rec.snapshot_asked_at = None
+
+    def on_delta(self, robot_id: str, msg: MapDelta, now: float) -> bool:
+        """Apply a delta; returns True when the robot's map changed. A gap or a corrupt
+        delta marks the robot as needing a snapshot (the map it had is kept)."""
+        rec = self.robot(robot_id)
+        rec.last_seen = now
+        try:
+            applied = rec.receiver.on_delta(msg)
+        except SequenceGap:
+            rec.count("gaps")
+            rec.needs_snapshot = True
+            return False
+        except DecodeError:
+            rec.count("bad_deltas")
+            rec.needs_snapshot = True
+            return False
+        if applied:
+            rec.last_map_stamp = max(rec.last_map_stamp, msg.stamp)
+            rec.count("deltas")
+        return applied
+
+    def on_snapshot(self, robot_id: str, msg: MapSnapshot, now: float) -> bool:
+        rec = self.robot(robot_id)
+        rec.last_seen = now
+        rec.snapshot_asked_at = None
+        if msg.width == 0 or msg.height == 0:
+            rec.needs_snapshot = False  # the robot has no map yet; deltas will follow
+            return False
+        try:
+            adopted = rec.receiver.on_snapshot(msg)
+        except DecodeError:
+            rec.count("bad_snapshots")
+            return False
+        rec.needs_snapshot = False
+        if adopted:
+            rec.last_map_stamp = max(rec.last_map_stamp, msg.stamp)
+            rec.count("snapshots")
+        return adopted
+
+    def snapshot_requests(self, now: float) -> list[str]:
+        """Robots whose snapshot should be fetched now (alive, needing one, not asked for
+        recently); marks them as asked."""
+        out = []
+        for rec in self.robots.values():
+            if not (rec.alive and rec.needs_snapshot):
+                continue
+            if (
+                rec.snapshot_asked_at is not None
+                and now - rec.snapshot_asked_at < self.snapshot_retry_s
+            ):
+                continue
+            rec.snapshot_asked_at = now
+            out.append(rec.robot_id)
+        return out
+
+    def changed_enough(self, rec: RobotRecord, min_new_cells: int) -> bool:
+        """Whether the robot's map changed enough since the last merge to re-estimate."""
+        grid = rec.grid
+        if grid is None:
+            return False
+        if rec.merged_map_id != rec.receiver.map_id:
+            return True
+        if rec.merged_seq == rec.receiver.seq:
+            return False
+        known = int((grid.data >= 0).sum())
+        return known - rec.known_at_merge >= min_new_cells
+
+    def mark_merged(self, rec: RobotRecord) -> None:
+        grid = rec.grid
+        rec.merged_seq = rec.receiver.seq
+        rec.merged_map_id = rec.receiver.map_id
+        rec.known_at_merge = int((grid.data >= 0).sum()) if grid is not None else 0
