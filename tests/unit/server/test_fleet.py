@@ -1,0 +1,73 @@
+from __future__ import annotations
+
+import numpy as np
+
+from merge_server.fleet import FleetState
+from protocol.grid import OccupancyGrid
+from protocol.gridcodec import MapStreamEncoder
+from protocol.messages import MapDelta, MapSnapshot
+
+
+def _grid(known_rows: int) -> OccupancyGrid:
+    d = np.full((60, 80), -1, np.int8)
+    d[:known_rows] = 0
+    d[0] = 100
+    return OccupancyGrid(d, 0.05)
+
+
+def test_robot_lifecycle_stale_never_forgotten() -> None:
+    fleet = FleetState(snapshot_retry_s=2.0)
+    fleet.on_alive("r1", 0.0)
+    assert fleet.snapshot_requests(0.0) == ["r1"]
+    assert fleet.snapshot_requests(1.0) == []  # asked recently
+    assert fleet.snapshot_requests(2.5) == ["r1"]  # retried
+    fleet.on_gone("r1", 3.0)
+    assert "r1" in fleet.robots and not fleet.robots["r1"].alive
+    assert fleet.snapshot_requests(10.0) == []  # nobody to ask
+    fleet.on_alive("r1", 11.0)
+    assert fleet.snapshot_requests(11.0) == ["r1"]
+
+
+def test_gap_turns_into_a_snapshot_request_and_keeps_the_map() -> None:
+    fleet = FleetState()
+    enc = MapStreamEncoder("r1", "00000000000000a1")
+    fleet.on_alive("r1", 0.0)
+    first = enc.update(_grid(5), 1.0)
+    assert isinstance(first, MapSnapshot)
+    assert fleet.on_snapshot("r1", first, 0.1)
+    assert fleet.snapshot_requests(0.2) == []
+    d2 = enc.update(_grid(10), 2.0)
+    assert isinstance(d2, MapDelta) and fleet.on_delta("r1", d2, 0.3)
+    enc.update(_grid(20), 3.0)  # lost
+    d4 = enc.update(_grid(30), 4.0)
+    assert isinstance(d4, MapDelta)
+    assert not fleet.on_delta("r1", d4, 0.4)
+    rec = fleet.robots["r1"]
+    assert rec.counters["gaps"] == 1 and rec.grid is not None
+    assert rec.grid.equals(_grid(10))  # the map we had is kept
+    assert fleet.snapshot_requests(0.5) == ["r1"]
+    assert fleet.on_snapshot("r1", enc.snapshot(4.5), 0.6)
+    assert rec.grid.equals(_grid(30)) and rec.last_map_stamp == 4.5
+
+
+def test_changed_enough_tracks_new_known_cells() -> None:
+    fleet = FleetState()
+    enc = MapStreamEncoder("r1", "00000000000000a1")
+    fleet.on_alive("r1", 0.0)
+    fleet.on_snapshot("r1", enc.update(_grid(5), 1.0), 0.0)  # type: ignore[arg-type]
+    rec = fleet.robots["r1"]
+    assert fleet.changed_enough(rec, 100)
+    fleet.mark_merged(rec)
+    assert not fleet.changed_enough(rec, 100)
+    fleet.on_delta("r1", enc.update(_grid(6), 2.0), 0.0)  # type: ignore[arg-type]
+    assert not fleet.changed_enough(rec, 100)  # 80 new cells only
+    fleet.on_delta("r1", enc.update(_grid(8), 3.0), 0.0)  # type: ignore[arg-type]
+    assert fleet.changed_enough(rec, 100)
+
+
+def test_empty_snapshot_means_no_map_yet() -> None:
+    fleet = FleetState()
+    fleet.on_alive("r1", 0.0)
+    empty = MapStreamEncoder("r1", "00000000000000a1").snapshot(0.0)
+    assert not fleet.on_snapshot("r1", empty, 0.0)
+    assert fleet.snapshot_requests(5.0) == []
