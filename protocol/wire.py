@@ -15,7 +15,7 @@ import re
 from collections.abc import Mapping
 from typing import Any
 
-import msgpack
+import msgpack  # type: ignore[import-untyped]  # msgpack ships no type hints
 
 from protocol.errors import DecodeError
 
