@@ -13,7 +13,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["LidarDriver", "MotorDriver", "Revolution"]
+__all__ = ["LidarDriver", "MotorDriver", "Revolution", "WheelBase"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,3 +68,14 @@ class MotorDriver(Protocol):
     def stop(self) -> None: ...
 
     def close(self) -> None: ...
+
+
+@runtime_checkable
+class WheelBase(Protocol):
+    """What the ``sim`` motor backend drives: a simulated omni base (robot_agent.sim).
+
+    ``rates`` are physical wheel rates in rad/s, one per wheel, positive = the wheel pushes
+    the base counter-clockwise-tangentially (the kinematics convention with every sign +1).
+    """
+
+    def set_wheel_rates(self, rates: NDArray[np.float64]) -> None: ...

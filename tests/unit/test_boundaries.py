@@ -32,7 +32,7 @@ IMPURE_STDLIB = {
     "shutil",
     "tempfile",
 }
-ALGORITHMS = ("robot_agent/slam", "robot_agent/drive/kinematics.py", "merge_server/merging")
+ALGORITHMS = ("robot_agent/slam", "robot_agent/drive", "merge_server/merging")
 
 
 def modules() -> list[Path]:
