@@ -23,6 +23,7 @@ __all__ = ["COMMANDS", "main"]
 # name -> (module, one-line help). Modules define add_arguments(parser) and run(args) -> int.
 COMMANDS: dict[str, tuple[str, str]] = {
     "keys": ("fleetmap.keys_cmd", "print the key expressions, encodings and QoS of every stream"),
+    "motors": ("robot_agent.cli.motors", "check motor pins, calibrate wheel polarity, motors off"),
 }
 
 

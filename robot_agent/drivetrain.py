@@ -121,10 +121,11 @@ class DriveTrain:
 
     # -- the agent's API -------------------------------------------------------------------
 
-    def command(self, twist: Twist) -> bool:
-        """A velocity command (body frame); False if rejected (see the counters)."""
+    def command(self, twist: Twist, age: float = 0.0) -> bool:
+        """A velocity command (body frame); False if rejected (see the counters). ``age``:
+        see :meth:`DriveController.command`."""
         with self._lock:
-            return self.controller.command(twist)
+            return self.controller.command(twist, age)
 
     def estop(self, reason: str = "e-stop") -> bool:
         """Latch the e-stop and zero the motors now (not at the next tick)."""

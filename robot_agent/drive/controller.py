@@ -41,6 +41,7 @@ COUNTERS = (
     "cmd_accepted",  # commands that became the target
     "cmd_rejected_nonfinite",  # NaN or inf in a command
     "cmd_rejected_range",  # faster than max_linear_speed / max_angular_speed
+    "cmd_rejected_old",  # already older than command_timeout when it arrived
     "cmd_ignored_latched",  # commands while the e-stop or a fault was latched
     "watchdog_stops",  # the base was moving when its commands went stale
     "estops",  # e-stop engaged
@@ -89,10 +90,18 @@ class DriveController:
 
     # -- inputs ----------------------------------------------------------------------------
 
-    def command(self, twist: Twist) -> bool:
-        """Offer a new body twist; returns True if it was accepted as the target."""
+    def command(self, twist: Twist, age: float = 0.0) -> bool:
+        """Offer a new body twist; returns True if it was accepted as the target.
+
+        ``age``: how old the command already was on arrival, if the caller can tell (the
+        sender's stamp against a synchronised clock); one older than the timeout is
+        rejected, and a younger one leaves less time before the watchdog trips."""
         if self._estop is not None or self._fault is not None:
             self.counters["cmd_ignored_latched"] += 1
+            return False
+        age = age if math.isfinite(age) and age > 0.0 else 0.0
+        if age > self.cfg.command_timeout:
+            self.counters["cmd_rejected_old"] += 1
             return False
         values = (twist.vx, twist.vy, twist.wz)
         if not all(math.isfinite(v) for v in values):
@@ -103,7 +112,7 @@ class DriveController:
             self.counters["cmd_rejected_range"] += 1
             return False
         self._target = twist
-        self._watchdog.feed(self.clock())
+        self._watchdog.feed(self.clock() - age)
         self._stale = False
         self.counters["cmd_accepted"] += 1
         return True

@@ -38,6 +38,7 @@ class Line:
     owner: int | None = None  # handle that claimed it
     writes: int = 0
     toggles: int = 0
+    peak: float = 0.0  # the highest level or PWM duty set since the line was claimed
 
     @property
     def duty(self) -> float:
@@ -121,6 +122,7 @@ class FakeLgpio:
             line.owner = handle
             line.pwm_hz, line.pwm_duty = 0.0, 0.0
             line.level = 1 if level else 0
+            line.peak = float(line.level)
             self._save()
             return 0
 
@@ -133,6 +135,7 @@ class FakeLgpio:
                 line.toggles += 1
             line.level = new
             line.writes += 1
+            line.peak = max(line.peak, line.duty)
             self._save()
             return 0
 
@@ -160,6 +163,7 @@ class FakeLgpio:
                 self._stop_pwm(line)
             else:
                 line.pwm_hz, line.pwm_duty = float(pwm_frequency), float(pwm_duty_cycle)
+                line.peak = max(line.peak, line.duty)
             line.writes += 1
             self._save()
             return 1

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from protocol.messages import MOTOR_STATES
 from robot_agent.drive.config import DriveConfig
 from robot_agent.drive.controller import COUNTERS, DriveController
 from robot_agent.drive.kinematics import Twist
@@ -196,6 +197,39 @@ def test_odometry_integrates_the_commanded_wheel_rates() -> None:
     ctl.step()
     x, y, th = ctl.status().odometry
     assert x == pytest.approx(0.2 * 1.0, abs=1e-6) and abs(y) < 1e-9 and abs(th) < 1e-9
+
+
+def test_old_commands_are_rejected_and_young_ones_expire_sooner() -> None:
+    clock = FakeClock()
+    ctl = make(clock)
+    ctl.step()
+    assert not ctl.command(Twist(0.2, 0.0, 0.0), age=0.6)
+    assert ctl.counters["cmd_rejected_old"] == 1
+    assert ctl.command(Twist(0.2, 0.0, 0.0), age=0.4)  # 0.1 s of life left
+    clock.advance(0.08)
+    assert np.any(ctl.step() != 0)
+    clock.advance(0.04)
+    assert np.all(ctl.step() == 0) and ctl.state == "stale"
+    assert ctl.command(Twist(0.2, 0.0, 0.0), age=-3.0)  # a clock ahead of ours: age 0
+    assert ctl.status().command_age == 0.0
+
+
+def test_every_state_is_a_protocol_motor_state() -> None:
+    clock = FakeClock()
+    ctl = make(clock)
+    seen = {ctl.state}
+    ctl.command(Twist(0.1, 0.0, 0.0))
+    ctl.step()
+    seen.add(ctl.state)
+    run(ctl, clock, 1.0)
+    seen.add(ctl.state)
+    ctl.estop()
+    seen.add(ctl.state)
+    ctl.rearm()
+    ctl.fault("x")
+    seen.add(ctl.state)
+    assert seen == {"idle", "driving", "stale", "estop", "fault"}
+    assert seen <= set(MOTOR_STATES)
 
 
 def test_status_lists_every_counter() -> None:
