@@ -144,8 +144,9 @@ class GpioMotors:
         except self._error as e:
             raise MotorSetupError(
                 f"[motors.gpio] chip = {self.cfg.chip}: cannot open /dev/gpiochip{self.cfg.chip} "
-                f"({e}); check that it exists (`ls /dev/gpiochip*`; a Pi 5 on a kernel before "
-                "6.6.45 uses 4) and that the service user is in the 'gpio' group"
+                f"({e}); check which chip drives the header (`gpiodetect`: pinctrl-bcm2711 or "
+                "pinctrl-rp1; older Pi 5 kernels number it 4) and that the service user is in "
+                "the 'gpio' group"
             ) from e
 
     def _check_lines(self) -> None:

@@ -34,7 +34,7 @@ _OPTIONAL = {"dir_pwm": ("dir_inv_pins",), "in1_in2": ()}
 
 @dataclass(frozen=True)
 class GpioMotorConfig:
-    chip: int = 0  # /dev/gpiochip0 (Pi 5 on kernels before 6.6.45: 4)
+    chip: int = 0  # /dev/gpiochip0: the 40-pin header (older Pi 5 kernels: 4)
     wiring: Literal["dir_pwm", "in1_in2"] = "dir_pwm"
     pwm_frequency: float = 1000.0  # Hz; lgpio's software PWM is steady up to ~1-2 kHz
     pwm_pins: tuple[int, ...] = ()
