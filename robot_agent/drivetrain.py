@@ -10,7 +10,8 @@ single-threaded callers skip :meth:`start` and call :meth:`tick` themselves.
 
 Exit paths, all ending with zero duty: :meth:`close` (``with DriveTrain(...)`` or an
 ExitStack, on return or exception); the ``shutdown`` event (set by the SIGTERM handler) is
-seen by the control thread within one period even if the main loop is stuck; an exception
+seen by the control thread within one period even if the main loop is stuck (after that
+it writes nothing more, so a heartbeat-gated enable drops too); an exception
 in the control thread latches a fault and zeroes the motors; an interpreter exit without
 close runs it from ``atexit``.
 """
@@ -81,10 +82,10 @@ class DriveTrain:
             if self._closed:
                 return self._zeros
             if self._shutdown is not None and self._shutdown.is_set():
-                if not self._off:
+                if not self._off:  # zero once, then leave the motors (and heartbeat) alone
                     log.info("shutting down: motors to zero")
                     self._off = True
-                self._write(self._zeros)
+                    self._stop_motors()
                 return self._zeros
             duties = tuple(self.controller.step().tolist())
             self.ticks += 1
@@ -135,6 +136,16 @@ class DriveTrain:
                 log.warning("e-stop: %s", reason)
             self._stop_motors()
             return engaged
+
+    def hold(self, reason: str) -> None:
+        """Stop now and ignore commands until :meth:`release` (the agent's safe mode)."""
+        with self._lock:
+            self.controller.hold(reason)
+            self._stop_motors()
+
+    def release(self) -> bool:
+        with self._lock:
+            return self.controller.release()
 
     def rearm(self) -> bool:
         """Clear an e-stop or fault; the base moves again on the next fresh command."""

@@ -15,7 +15,9 @@ Each :meth:`DriveController.step` (at ``control_rate_hz``) does, in order:
 Odometry integrates the wheel rates that were actually commanded. Commands with NaN/inf or
 beyond ``max_linear_speed`` / ``max_angular_speed`` are rejected and counted; they do not
 feed the watchdog. The e-stop latches until :meth:`rearm`, and after a re-arm the robot
-waits for a fresh command. Clock injected; the caller paces the steps (never sleeps here).
+waits for a fresh command. A :meth:`hold` (the agent's safe mode) stops the base too, but
+is not latched: :meth:`release` ends it. Clock injected; the caller paces the steps (never
+sleeps here).
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ COUNTERS = (
     "cmd_rejected_range",  # faster than max_linear_speed / max_angular_speed
     "cmd_rejected_old",  # already older than command_timeout when it arrived
     "cmd_ignored_latched",  # commands while the e-stop or a fault was latched
+    "cmd_ignored_held",  # commands while the agent held the base (e.g. lidar lost)
     "watchdog_stops",  # the base was moving when its commands went stale
     "estops",  # e-stop engaged
     "faults",  # fault latched (motor driver errors)
@@ -86,6 +89,7 @@ class DriveController:
         self._last_step: float | None = None
         self._estop: str | None = None
         self._fault: str | None = None
+        self._hold: str | None = None
         self._stale = False
 
     # -- inputs ----------------------------------------------------------------------------
@@ -98,6 +102,9 @@ class DriveController:
         rejected, and a younger one leaves less time before the watchdog trips."""
         if self._estop is not None or self._fault is not None:
             self.counters["cmd_ignored_latched"] += 1
+            return False
+        if self._hold is not None:
+            self.counters["cmd_ignored_held"] += 1
             return False
         age = age if math.isfinite(age) and age > 0.0 else 0.0
         if age > self.cfg.command_timeout:
@@ -136,6 +143,22 @@ class DriveController:
         self._halt()
         return True
 
+    def hold(self, reason: str) -> None:
+        """Stop and ignore commands while the agent cannot drive safely (the lidar is gone,
+        SLAM is lost). Not latched: :meth:`release` ends it, and the base moves again on
+        the next fresh command. Calling it again only updates the reason."""
+        if self._hold is None:
+            self._halt()
+        self._hold = reason or "held"
+
+    def release(self) -> bool:
+        """End a :meth:`hold`; returns True if the base was held."""
+        if self._hold is None:
+            return False
+        self._hold = None
+        self._halt()
+        return True
+
     def rearm(self) -> bool:
         """Clear the e-stop and fault latches. The last command is forgotten: the base only
         moves again on a command received after the re-arm. Returns True if a latch was set."""
@@ -158,7 +181,7 @@ class DriveController:
         dt = 0.0 if self._last_step is None else min(max(now - self._last_step, 0.0), self._max_dt)
         self._last_step = now
         self.odometry.update(self._rates, dt)  # the rates held during the last interval
-        if self._estop is not None or self._fault is not None:
+        if self._estop is not None or self._fault is not None or self._hold is not None:
             self._rates = self._zero.copy()
         elif not self._watchdog.fresh(now):
             if self._moving() and self._watchdog.age(now) is not None:
@@ -195,6 +218,8 @@ class DriveController:
             return f"e-stop: {self._estop}"
         if self._fault is not None:
             return f"fault: {self._fault}"
+        if self._hold is not None:
+            return f"held: {self._hold}"
         if self._stale:
             return f"no velocity command for more than {self.cfg.command_timeout:g} s"
         return ""

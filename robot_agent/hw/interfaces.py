@@ -74,8 +74,9 @@ class MotorDriver(Protocol):
 class WheelBase(Protocol):
     """What the ``sim`` motor backend drives: a simulated omni base (robot_agent.sim).
 
-    ``rates`` are physical wheel rates in rad/s, one per wheel, positive = the wheel pushes
-    the base counter-clockwise-tangentially (the kinematics convention with every sign +1).
+    ``rates`` are wheel rates in rad/s, one per wheel, in the convention of the drive's
+    :class:`~robot_agent.drive.kinematics.KiwiGeometry` (signed by ``[drive] wheel_signs``):
+    build the simulated base with the same geometry as the drive.
     """
 
     def set_wheel_rates(self, rates: NDArray[np.float64]) -> None: ...

@@ -48,8 +48,11 @@ class GpioMotorConfig:
     def validate(self) -> None:
         if self.chip < 0:
             raise ValueError(f"chip must be >= 0, got {self.chip}")
-        if not (1.0 <= self.pwm_frequency <= 10_000.0 and math.isfinite(self.pwm_frequency)):
-            raise ValueError(f"pwm_frequency must be in [1, 10000] Hz, got {self.pwm_frequency}")
+        if not (100.0 <= self.pwm_frequency <= 10_000.0 and math.isfinite(self.pwm_frequency)):
+            raise ValueError(
+                f"pwm_frequency must be in [100, 10000] Hz (lgpio's range, and fast enough "
+                f"for duty updates at the control rate), got {self.pwm_frequency}"
+            )
         required, optional = _REQUIRED[self.wiring], _OPTIONAL[self.wiring]
         for key in _PER_WHEEL:
             if key not in required + optional and getattr(self, key):

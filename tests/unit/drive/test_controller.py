@@ -141,6 +141,28 @@ def test_estop_latches_until_rearmed_and_then_needs_a_fresh_command() -> None:
     assert np.any(run(ctl, clock, 0.1) != 0)
 
 
+def test_hold_stops_at_once_and_release_needs_a_fresh_command() -> None:
+    clock = FakeClock()
+    ctl = make(clock)
+    ctl.command(Twist(0.0, 0.3, 0.0))
+    assert np.any(run(ctl, clock, 0.3) != 0)
+    ctl.hold("lidar disconnected")
+    assert np.all(ctl.step() == 0)
+    assert ctl.state == "idle" and ctl.reason == "held: lidar disconnected"
+    assert not ctl.command(Twist(0.0, 0.3, 0.0))
+    assert ctl.counters["cmd_ignored_held"] == 1
+    ctl.hold("still no lidar")
+    assert ctl.reason == "held: still no lidar"
+    assert ctl.release() and not ctl.release()
+    assert ctl.reason == "" and np.all(run(ctl, clock, 0.1) == 0)
+    assert ctl.command(Twist(0.0, 0.3, 0.0))
+    assert np.any(run(ctl, clock, 0.1) != 0)
+    ctl.hold("x")
+    ctl.estop("button")  # an e-stop while held: both must be cleared
+    ctl.release()
+    assert ctl.state == "estop" and not ctl.command(Twist(0.1, 0.0, 0.0))
+
+
 def test_fault_latches_like_an_estop() -> None:
     clock = FakeClock()
     ctl = make(clock)

@@ -88,6 +88,29 @@ def test_the_shutdown_event_zeroes_even_while_commands_arrive() -> None:
         assert drive.status().state == "off"
 
 
+def test_after_shutdown_the_heartbeat_stops_so_a_gated_enable_drops() -> None:
+    import threading
+
+    clock = FakeClock()
+    chip = FakeLgpio()
+    stop = threading.Event()
+    drive = DriveTrain(
+        DriveController(DriveConfig(), clock), GpioMotors(PINS, 3, lib=chip), shutdown=stop
+    )
+    for _ in range(10):
+        drive.command(Twist(0.3, 0.0, 0.0))
+        clock.advance(0.02)
+        drive.tick()
+    assert driving(chip) and chip.lines[27].toggles == 10
+    stop.set()
+    for _ in range(10):
+        drive.command(Twist(0.3, 0.0, 0.0))
+        clock.advance(0.02)
+        assert drive.tick() == (0.0, 0.0, 0.0)
+    assert pins_zero(chip) and chip.lines[27].toggles == 10
+    drive.close()
+
+
 def test_the_estop_zeroes_at_once_without_waiting_for_a_tick() -> None:
     clock = FakeClock()
     chip = FakeLgpio()
@@ -101,6 +124,14 @@ def test_the_estop_zeroes_at_once_without_waiting_for_a_tick() -> None:
     assert drive.estop("operator")
     assert pins_zero(chip)  # no tick in between
     assert drive.status().state == "estop" and drive.status().counters["estops"] == 1
+    assert drive.rearm()
+    for _ in range(10):
+        drive.command(Twist(0.3, 0.0, 0.0))
+        clock.advance(0.02)
+        drive.tick()
+    assert driving(chip)
+    drive.hold("lidar disconnected")  # the agent's safe mode: also at once
+    assert pins_zero(chip) and drive.status().reason == "held: lidar disconnected"
     drive.close()
 
 
@@ -203,7 +234,7 @@ def finish(proc: subprocess.Popen[bytes]) -> tuple[int, str]:
     return proc.returncode, err.decode(errors="replace")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_a_signal_stops_the_process_with_every_pin_low(tmp_path: Path, sig: int) -> None:
     proc, state = spawn(tmp_path, "loop")
     assert wait_until(lambda: was_driving(state) or proc.poll() is not None, timeout=20)

@@ -163,7 +163,7 @@ def test_a_full_robot_toml_loads(tmp_path: Path) -> None:
         ("[motors.gpio]\npwm_pins = [12, 'x']\n", r"\[motors.gpio\] pwm_pins\[1\]: expected"),
         (
             "[motors.gpio]\npwm_pins = [12,13,18]\ndir_pins = [5,6,26]\npwm_frequency = 20000\n",
-            r"pwm_frequency must be in \[1, 10000\] Hz",
+            r"pwm_frequency must be in \[100, 10000\] Hz",
         ),
         (
             "[motors.gpio]\npwm_pins = [12,13,-1]\ndir_pins = [5,6,26]\n",
