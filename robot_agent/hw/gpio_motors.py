@@ -17,7 +17,8 @@ from __future__ import annotations
 import importlib
 import logging
 import math
-from collections.abc import Sequence
+import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,14 +32,21 @@ log = logging.getLogger(__name__)
 INSTALL_HINT = "install it with `pip install 'fleetmap[pi]'` (or `sudo apt install python3-lgpio`)"
 
 
-def import_lgpio() -> Any:
-    """The real ``lgpio`` module, or a :class:`MotorSetupError` saying how to install it."""
+def import_lgpio(importer: Callable[[str], Any] = importlib.import_module) -> Any:
+    """The real ``lgpio`` module, or a :class:`MotorSetupError` saying what to do."""
     try:
-        return importlib.import_module("lgpio")
+        return importer("lgpio")
     except ImportError as e:
         raise MotorSetupError(
             f"[motors] backend = 'gpio' needs the lgpio module, which is missing ({e}); "
             f"{INSTALL_HINT}"
+        ) from e
+    except OSError as e:
+        # lgpio opens a notification pipe (.lgd-nfy*) in the current directory on import
+        raise MotorSetupError(
+            f"importing lgpio failed: {e}; lgpio creates its notification pipe in the "
+            f"current directory ({os.getcwd()}), which must be writable: start the agent "
+            "from a writable WorkingDirectory (e.g. systemd StateDirectory)"
         ) from e
 
 

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robot_agent.hw.fake_gpio import FakeLgpio
-from robot_agent.hw.gpio_motors import GpioMotors
+from robot_agent.hw.gpio_motors import GpioMotors, import_lgpio
 from robot_agent.hw.motor_config import GpioMotorConfig
 from robot_agent.hw.motor_errors import MotorError, MotorSetupError
 
@@ -139,6 +139,14 @@ def test_missing_lgpio_is_a_clear_start_up_error(monkeypatch: pytest.MonkeyPatch
     monkeypatch.setitem(sys.modules, "lgpio", None)  # import lgpio -> ImportError
     with pytest.raises(MotorSetupError, match=r"needs the lgpio module.*fleetmap\[pi\]"):
         GpioMotors(DIR_PWM, 3)
+
+
+def test_lgpio_failing_on_import_is_a_clear_start_up_error() -> None:
+    def no_writable_cwd(name: str) -> object:  # what lgpio does in a read-only directory
+        raise FileNotFoundError(2, "No such file or directory", ".lgd-nfy-3")
+
+    with pytest.raises(MotorSetupError, match=r"importing lgpio failed: .*\.lgd-nfy-3.*writable"):
+        import_lgpio(no_writable_cwd)
 
 
 @pytest.mark.parametrize(
