@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import threading
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -68,7 +69,7 @@ class FakeLgpio:
         self.busy = dict(busy or {})
         self.state_path = Path(state_path) if state_path is not None else None
         self.lines: dict[int, Line] = {}
-        self.calls: list[tuple[str, tuple[Any, ...]]] = []
+        self.calls: deque[tuple[str, tuple[Any, ...]]] = deque(maxlen=100_000)  # newest last
         self._handles: set[int] = set()
         self._next_handle = 3
         self._lock = threading.Lock()
