@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "watch": ("fleetmap.tools:WatchCommand", "print the decoded samples of a key expression"),
     "get-map": ("fleetmap.tools:GetMapCommand", "fetch a robot's or the global map to YAML+PGM"),
     "drive": ("fleetmap.tools:DriveCommand", "teleop a robot (repeats while held, stops on exit)"),
+    "motors": ("robot_agent.cli.motors", "check motor pins, calibrate wheel polarity, motors off"),
 }
 
 
