@@ -1,0 +1,147 @@
+"""``fleetmap merge``: merge map_server maps (YAML + PGM/PNG) into the first map's frame.
+
+    fleetmap merge A.yaml B.yaml [C.yaml ...] [-o merged.yaml] [--json] [--init-poses FILE]
+
+Writes ``merged.yaml`` + ``merged.pgm`` + ``merged.png`` and ``merged_overlay.png`` (each
+robot's map in its own colour, cells the maps disagree on in magenta). ``--json`` prints
+``{"reference": "A.yaml", "maps": [{"map": "B.yaml", "placed": true, "transform": {"x": m,
+"y": m, "theta": rad}, "score": s, "method": "orb"}, ...], "outputs": [...]}``; a transform
+maps points of that map's frame (metres, as its YAML origin defines) into A's map frame.
+
+``--init-poses FILE``: JSON ``{"B.yaml": {"x": 1.5, "y": -2.0, "theta": 0.3}, ...}``, the
+known pose of each map's frame in A's map frame (metres, radians), keyed by the path as given
+on the command line or by its file name; those maps are placed there (refined where their
+overlap verifies a nearby fit).
+
+Exit status: 0 all placed; 2 unreadable input (names the file and what is wrong); 3 some map
+could not be placed (the outputs hold the placed ones).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from merge_server.cli.overlay import overlay_image
+from merge_server.convert import from_occupancy, to_occupancy
+from merge_server.merging.engine import MergeEngine
+from merge_server.merging.se2 import Rigid2
+from protocol.errors import DecodeError
+from protocol.mapfile import read_map, write_map, write_png
+
+__all__ = ["add_arguments", "run"]
+
+
+class InputError(Exception):
+    """Bad input: exit 2 with this message."""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("maps", nargs="+", metavar="MAP.yaml", help="maps; the first is the frame")
+    p.add_argument("-o", "--output", default="merged.yaml", help="merged map YAML to write")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.add_argument("--init-poses", metavar="FILE", help="JSON of known map poses (see --help)")
+
+
+def _read_init_poses(path: str, maps: list[str]) -> dict[int, Rigid2]:
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as e:
+        raise InputError(f"{path}: cannot read initial poses: {e.strerror or e}") from e
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise InputError(f"{path}: not valid JSON: {e}") from e
+    if not isinstance(doc, dict):
+        raise InputError(f"{path}: expected a JSON object keyed by map path")
+    out: dict[int, Rigid2] = {}
+    for key, value in doc.items():
+        idx = [i for i, m in enumerate(maps) if key in (m, Path(m).name)]
+        if not idx:
+            raise InputError(f"{path}: key {key!r} is not one of the maps given")
+        if idx[0] == 0:
+            raise InputError(f"{path}: key {key!r} is the reference map (its pose is the frame)")
+        if not isinstance(value, dict):
+            raise InputError(f"{path}: {key!r}: expected {{\"x\": m, \"y\": m, \"theta\": rad}}")
+        nums = []
+        for f in ("x", "y", "theta"):
+            v = value.get(f)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise InputError(f"{path}: {key!r}: '{f}' must be a finite number, got {v!r}")
+            nums.append(float(v))
+        out[idx[0]] = Rigid2(*nums)
+    return out
+
+
+def _merge(args: argparse.Namespace) -> tuple[dict[str, Any], bool]:
+    maps: list[str] = list(args.maps)
+    if len(maps) < 2:
+        raise InputError("need at least two maps")
+    grids = []
+    for m in maps:
+        try:
+            grids.append(read_map(m))
+        except (DecodeError, OSError) as e:
+            raise InputError(str(e) if m in str(e) else f"{m}: {e}") from e
+    init = _read_init_poses(args.init_poses, maps) if args.init_poses else {}
+    ids = [f"{i}:{m}" for i, m in enumerate(maps)]
+    engine = MergeEngine(reference=ids[0])
+    for rid, g in zip(ids, grids, strict=True):
+        engine.update(rid, from_occupancy(g))
+    for i, pose in init.items():
+        engine.set_initial_pose(ids[i], pose)
+    placements = engine.solve()
+    fused = engine.fuse()
+    out = Path(args.output)
+    written: list[str] = []
+    if fused is not None:
+        written = [str(p) for p in write_map(out, to_occupancy(fused.grid))]
+        ov = out.with_name(out.stem + "_overlay.png")
+        write_png(ov, overlay_image(fused))
+        written.append(str(ov))
+    rows = []
+    for rid, m in zip(ids[1:], maps[1:], strict=True):
+        p = placements[rid]
+        row: dict[str, Any] = {"map": m, "placed": p.placed}
+        if p.transform is not None:
+            t = p.transform
+            row["transform"] = {"x": t.x, "y": t.y, "theta": t.theta}
+            row["score"] = round(p.score, 4)
+            row["method"] = p.method
+            if p.via is not None and p.via != ids[0]:
+                row["via"] = maps[ids.index(p.via)]
+        else:
+            row["reason"] = p.reason
+        rows.append(row)
+    result = {"reference": maps[0], "maps": rows, "outputs": written}
+    return result, all(r["placed"] for r in rows)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        result, all_placed = _merge(args)
+    except InputError as e:
+        print(f"fleetmap merge: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"fleetmap merge: cannot write {args.output}: {e}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"reference: {result['reference']}")
+        for r in result["maps"]:
+            if r["placed"]:
+                t = r["transform"]
+                print(
+                    f"{r['map']}: x={t['x']:.3f} m y={t['y']:.3f} m "
+                    f"theta={math.degrees(t['theta']):.2f} deg score={r['score']:.3f} "
+                    f"({r['method']})"
+                )
+            else:
+                print(f"{r['map']}: NOT PLACED: {r['reason']}")
+        for f in result["outputs"]:
+            print(f"wrote {f}")
+    return 0 if all_placed else 3
