@@ -1,0 +1,7 @@
+# written by us: resolution from willow-pr2-5cm.world; source has no yaml
+image: willow-full-0.05.png
+resolution: 0.05
+origin: [0.0, 0.0, 0.0]
+negate: 0
+occupied_thresh: 0.65
+free_thresh: 0.196
