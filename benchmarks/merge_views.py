@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from merge_server.merging.se2 import Rigid2
 from protocol.grid import OccupancyGrid
 
-__all__ = ["CutPair", "cut_pair", "make_view_mask", "ray_mask"]
+__all__ = ["CutPair", "cut_pair", "cut_views", "make_view_mask", "ray_mask", "render_view"]
 
 RANGE_M = 8.0
 
@@ -69,9 +69,7 @@ def make_view_mask(
     return mask & win
 
 
-def _perturb(
-    d: NDArray[np.int8], rng: np.random.Generator, *, blur: bool
-) -> NDArray[np.int8]:
+def _perturb(d: NDArray[np.int8], rng: np.random.Generator, *, blur: bool) -> NDArray[np.int8]:
     out = d.copy()
     h, w = out.shape
     if blur:  # thicker, softer walls, as a different sensor/SLAM renders them
@@ -84,7 +82,10 @@ def _perturb(
     k = rng.random(len(occ_idx[0])) < 0.05  # dropped wall cells
     out[occ_idx[0][k], occ_idx[1][k]] = 0
     for _ in range(int(rng.integers(1, 4))):  # unexplored patches
-        ph, pw = int(rng.integers(h // 12 + 1, h // 5 + 2)), int(rng.integers(w // 12 + 1, w // 5 + 2))
+        ph, pw = (
+            int(rng.integers(h // 12 + 1, h // 5 + 2)),
+            int(rng.integers(w // 12 + 1, w // 5 + 2)),
+        )
         r, c = int(rng.integers(0, max(1, h - ph))), int(rng.integers(0, max(1, w - pw)))
         out[r : r + ph, c : c + pw] = -1
     return out
@@ -96,6 +97,63 @@ def _crop(d: NDArray[np.int8]) -> tuple[NDArray[np.int8], int, int]:
         return d, 0, 0
     r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
     return d[r0:r1, c0:c1], int(r0), int(c0)
+
+
+def render_view(
+    src: OccupancyGrid,
+    mask: NDArray[np.bool_],
+    rng: np.random.Generator,
+    *,
+    ratio: float = 1.0,
+    blur: bool = False,
+) -> tuple[OccupancyGrid, Rigid2]:
+    """The source cells under ``mask`` as a robot map in its own frame: random rotation and
+    origin, resolution ``ratio`` times the source's, perturbed. Returns the grid and the
+    transform from its map frame to the source map frame."""
+    res = src.resolution
+    rb_res = res * ratio
+    vb, br, bcol = _crop(np.where(mask, src.data, -1).astype(np.int8))
+    th = float(rng.uniform(0, 2 * math.pi))
+    t_sb = Rigid2(float(rng.uniform(-20, 20)), float(rng.uniform(-20, 20)), th)
+    ox, oy = src.origin_x + bcol * res, src.origin_y + br * res
+    hh, ww = vb.shape[0] * res, vb.shape[1] * res
+    corners = np.array([[ox, oy], [ox + ww, oy], [ox, oy + hh], [ox + ww, oy + hh]])
+    cb = t_sb.inverse().apply(corners)
+    o_b = cb.min(0) - rb_res
+    size = np.ceil((cb.max(0) - o_b) / rb_res).astype(int) + 2
+    # B pixel (centre at integers) -> source-view pixel
+    k_b = Rigid2(float(o_b[0]), float(o_b[1]), 0.0).matrix() @ np.diag([rb_res, rb_res, 1.0])
+    k_b = k_b @ np.array([[1, 0, 0.5], [0, 1, 0.5], [0, 0, 1.0]])
+    k_v = np.array([[res, 0, ox + 0.5 * res], [0, res, oy + 0.5 * res], [0, 0, 1.0]])
+    m = np.linalg.inv(k_v) @ t_sb.matrix() @ k_b
+    img = cv2.warpAffine(
+        vb.view(np.uint8),
+        m[:2],
+        (int(size[0]), int(size[1])),
+        flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+        borderValue=255,
+    ).view(np.int8)
+    grid = OccupancyGrid(_perturb(img, rng, blur=blur), rb_res, float(o_b[0]), float(o_b[1]))
+    return grid, t_sb
+
+
+def cut_views(
+    src: OccupancyGrid, n: int, rng: np.random.Generator
+) -> list[tuple[OccupancyGrid, Rigid2]]:
+    """``n`` robot maps of one building (windows of about half its size in a chain across
+    it, so neighbours overlap), each in its own frame: (grid, its frame -> source frame)."""
+    rows, cols = np.nonzero(src.data >= 0)
+    r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+    wh, ww = int((r1 - r0) * 0.5), int((c1 - c0) * 0.5)
+    out = []
+    for i in range(n):
+        t = i / max(1, n - 1)
+        ang = 2 * math.pi * t
+        rr = int(r0 + (r1 - r0 - wh) * (0.5 + 0.5 * math.sin(ang)))
+        cc = int(c0 + (c1 - c0 - ww) * (0.5 + 0.5 * math.cos(ang)))
+        mask = make_view_mask(src.data, (rr, rr + wh, cc, cc + ww), src.resolution, rng)
+        out.append(render_view(src, mask, rng, blur=bool(i % 2)))
+    return out
 
 
 def cut_pair(src: OccupancyGrid, overlap: float, rng: np.random.Generator) -> CutPair | None:
@@ -143,33 +201,6 @@ def cut_pair(src: OccupancyGrid, overlap: float, rng: np.random.Generator) -> Cu
         src.origin_x + ac0 * res,
         src.origin_y + ar0 * res,
     )
-    # B: its own frame, rotated; T_SB maps B-frame metres to the source frame (= A's frame)
     ratio = 1.0 if rng.random() < 0.5 else float(rng.uniform(0.9, 1.1))
-    rb_res = res * ratio
-    vb, br, bcol = _crop(np.where(mask_b, lab, -1).astype(np.int8))
-    th = float(rng.uniform(0, 2 * math.pi))
-    t_sb = Rigid2(float(rng.uniform(-20, 20)), float(rng.uniform(-20, 20)), th)
-    ox, oy = src.origin_x + bcol * res, src.origin_y + br * res
-    corners = np.array(
-        [[ox, oy], [ox + vb.shape[1] * res, oy], [ox, oy + vb.shape[0] * res],
-         [ox + vb.shape[1] * res, oy + vb.shape[0] * res]]
-    )
-    cb = t_sb.inverse().apply(corners)
-    o_b = cb.min(0) - rb_res
-    size = np.ceil((cb.max(0) - o_b) / rb_res).astype(int) + 2
-    # B pixel (centre at integers) -> source-view pixel
-    k_b = Rigid2(float(o_b[0]), float(o_b[1]), 0.0).matrix() @ np.diag([rb_res, rb_res, 1.0])
-    k_b = k_b @ np.array([[1, 0, 0.5], [0, 1, 0.5], [0, 0, 1.0]])
-    k_v = np.array([[res, 0, ox + 0.5 * res], [0, res, oy + 0.5 * res], [0, 0, 1.0]])
-    m = np.linalg.inv(k_v) @ t_sb.matrix() @ k_b
-    img = cv2.warpAffine(
-        vb.view(np.uint8),
-        m[:2],
-        (int(size[0]), int(size[1])),
-        flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-        borderValue=255,
-    ).view(np.int8)
-    b = OccupancyGrid(
-        _perturb(img, rng, blur=bool(rng.random() < 0.5)), rb_res, float(o_b[0]), float(o_b[1])
-    )
+    b, t_sb = render_view(src, mask_b, rng, ratio=ratio, blur=bool(rng.random() < 0.5))
     return CutPair(a, b, t_sb, ov, ratio)

@@ -24,7 +24,7 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 from merge_server.cli.overlay import overlay_image
 from merge_server.convert import from_occupancy, to_occupancy
@@ -64,7 +64,7 @@ def _read_init_poses(path: str, maps: list[str]) -> dict[int, Rigid2]:
         if idx[0] == 0:
             raise InputError(f"{path}: key {key!r} is the reference map (its pose is the frame)")
         if not isinstance(value, dict):
-            raise InputError(f"{path}: {key!r}: expected {{\"x\": m, \"y\": m, \"theta\": rad}}")
+            raise InputError(f'{path}: {key!r}: expected {{"x": m, "y": m, "theta": rad}}')
         nums = []
         for f in ("x", "y", "theta"):
             v = value.get(f)
@@ -119,29 +119,34 @@ def _merge(args: argparse.Namespace) -> tuple[dict[str, Any], bool]:
     return result, all(r["placed"] for r in rows)
 
 
+def _say(text: str, stream: TextIO | None = None) -> None:
+    """The command's output (a CLI prints; library code does not)."""
+    (stream or sys.stdout).write(text + "\n")
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         result, all_placed = _merge(args)
     except InputError as e:
-        print(f"fleetmap merge: {e}", file=sys.stderr)
+        _say(f"fleetmap merge: {e}", sys.stderr)
         return 2
     except OSError as e:
-        print(f"fleetmap merge: cannot write {args.output}: {e}", file=sys.stderr)
+        _say(f"fleetmap merge: cannot write {args.output}: {e}", sys.stderr)
         return 1
     if args.json:
-        print(json.dumps(result))
+        _say(json.dumps(result))
     else:
-        print(f"reference: {result['reference']}")
+        _say(f"reference: {result['reference']}")
         for r in result["maps"]:
             if r["placed"]:
                 t = r["transform"]
-                print(
+                _say(
                     f"{r['map']}: x={t['x']:.3f} m y={t['y']:.3f} m "
                     f"theta={math.degrees(t['theta']):.2f} deg score={r['score']:.3f} "
                     f"({r['method']})"
                 )
             else:
-                print(f"{r['map']}: NOT PLACED: {r['reason']}")
+                _say(f"{r['map']}: NOT PLACED: {r['reason']}")
         for f in result["outputs"]:
-            print(f"wrote {f}")
+            _say(f"wrote {f}")
     return 0 if all_placed else 3

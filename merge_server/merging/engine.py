@@ -223,9 +223,16 @@ class MergeEngine:
             "version": STATE_VERSION,
             "reference": self._reference,
             "edges": [
-                {"a": e.a, "b": e.b, "x": e.transform.x, "y": e.transform.y,
-                 "theta": e.transform.theta, "score": e.score, "weight": e.weight,
-                 "method": e.method}
+                {
+                    "a": e.a,
+                    "b": e.b,
+                    "x": e.transform.x,
+                    "y": e.transform.y,
+                    "theta": e.transform.theta,
+                    "score": e.score,
+                    "weight": e.weight,
+                    "method": e.method,
+                }
                 for e in self._edges.values()
             ],
             "initial_poses": {
@@ -246,8 +253,14 @@ class MergeEngine:
         for i, e in enumerate(state.get("edges", [])):
             try:
                 t = Rigid2(float(e["x"]), float(e["y"]), float(e["theta"]))
-                edge = Edge(str(e["a"]), str(e["b"]), t, float(e["score"]),
-                            float(e["weight"]), str(e["method"]))
+                edge = Edge(
+                    str(e["a"]),
+                    str(e["b"]),
+                    t,
+                    float(e["score"]),
+                    float(e["weight"]),
+                    str(e["method"]),
+                )
             except (KeyError, TypeError, ValueError) as err:
                 raise ValueError(f"merge state: edges[{i}]: {err!r}") from err
             edges[(edge.a, edge.b)] = edge
@@ -266,4 +279,3 @@ class MergeEngine:
 def _refuted(v: Verification, cfg: MergeConfig) -> bool:
     """The current maps contradict a kept transform: plenty of overlap, walls disagree."""
     return v.overlap_cells >= cfg.min_overlap_cells and v.score < cfg.min_score - 0.15
-

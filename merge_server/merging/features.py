@@ -22,10 +22,12 @@ def wall_image(occ: NDArray[np.uint8]) -> NDArray[np.uint8]:
     return np.asarray(cv2.copyMakeBorder(img, BORDER, BORDER, BORDER, BORDER, cv2.BORDER_CONSTANT))
 
 
-def orb_features(lv: SearchLevel, cfg: MergeConfig) -> tuple[NDArray[np.float64], NDArray[np.uint8]]:
+def orb_features(
+    lv: SearchLevel, cfg: MergeConfig
+) -> tuple[NDArray[np.float64], NDArray[np.uint8]]:
     """Keypoint positions (search-level pixels) and ORB descriptors, cached on the level."""
     if lv.keypoints is None or lv.descriptors is None:
-        orb = cv2.ORB_create(
+        orb = cv2.ORB.create(
             nfeatures=cfg.orb_features,
             scaleFactor=1.3,
             nlevels=3,

@@ -34,7 +34,7 @@ class FusedMap:
 def _corners(g: GridMap, pose: Rigid2) -> NDArray[np.float64]:
     h, w = g.shape
     px = np.array([[-0.5, -0.5, 1], [w - 0.5, -0.5, 1], [-0.5, h - 0.5, 1], [w - 0.5, h - 0.5, 1]])
-    return (pose.matrix() @ g.pixel_to_map() @ px.T).T[:, :2]
+    return np.asarray((pose.matrix() @ g.pixel_to_map() @ px.T).T[:, :2], dtype=np.float64)
 
 
 def fuse(

@@ -23,7 +23,7 @@ def pixel_to_map(resolution: float, origin: Rigid2) -> NDArray[np.float64]:
     """3x3 matrix taking pixel coordinates (cell centres at integers) to map-frame metres."""
     half = np.array([[1.0, 0.0, 0.5], [0.0, 1.0, 0.5], [0.0, 0.0, 1.0]])
     scale = np.diag([resolution, resolution, 1.0])
-    return origin.matrix() @ scale @ half
+    return np.asarray(origin.matrix() @ scale @ half, dtype=np.float64)
 
 
 @dataclass(frozen=True, eq=False)

@@ -41,9 +41,7 @@ def rotation_candidates(
     """Rotations (rad) of B that line its dominant wall directions up with A's: the ``n``
     highest local maxima of the circular cross-correlation, each with its 180-degree twin."""
     corr = np.real(np.fft.ifft(np.fft.fft(spec_a) * np.conj(np.fft.fft(spec_b))))
-    peaks = [
-        k for k in range(BINS) if corr[k] >= corr[k - 1] and corr[k] >= corr[(k + 1) % BINS]
-    ]
+    peaks = [k for k in range(BINS) if corr[k] >= corr[k - 1] and corr[k] >= corr[(k + 1) % BINS]]
     peaks.sort(key=lambda k: -corr[k])
     out = []
     for k in peaks[:n]:

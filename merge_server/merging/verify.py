@@ -69,9 +69,7 @@ class _Side:
     tensor: NDArray[np.float64]
 
 
-def _one_way(
-    x: PreparedMap, y: PreparedMap, h: NDArray[np.float64], tol: float
-) -> _Side:
+def _one_way(x: PreparedMap, y: PreparedMap, h: NDArray[np.float64], tol: float) -> _Side:
     """Samples of ``x`` mapped by ``h`` into ``y``."""
     q = x.samples @ h[:2, :2].T + h[:2, 2]
     hh, ww = y.shape
@@ -102,13 +100,15 @@ def _one_way(
     )
 
 
-def verify(a: PreparedMap, b: PreparedMap, h: NDArray[np.float64], cfg: MergeConfig) -> Verification:
+def verify(
+    a: PreparedMap, b: PreparedMap, h: NDArray[np.float64], cfg: MergeConfig
+) -> Verification:
     """Score ``h`` (B working pixels -> A working pixels)."""
     if not len(a.samples) or not len(b.samples):
         return NONE
     tol = cfg.wall_tolerance
     ba = _one_way(b, a, h, tol)
-    ab = _one_way(a, b, np.linalg.inv(h), tol)
+    ab = _one_way(a, b, np.asarray(np.linalg.inv(h), dtype=np.float64), tol)
     agree_occ = ba.agree_occ + ab.agree_occ
     dis = ba.disagree + ab.disagree
     score = agree_occ / (agree_occ + dis) if agree_occ + dis > 0 else 0.0

@@ -31,7 +31,9 @@ def willow_pair(overlap: float, seed: int) -> CutPair:
 
 def errors(est: Rigid2, truth: Rigid2, b: OccupancyGrid) -> tuple[float, float]:
     """(rotation error in degrees, translation error at B's centre in A cells)."""
-    c = np.array([[b.origin_x + b.width * b.resolution / 2, b.origin_y + b.height * b.resolution / 2]])
+    c = np.array(
+        [[b.origin_x + b.width * b.resolution / 2, b.origin_y + b.height * b.resolution / 2]]
+    )
     d = float(np.hypot(*(est.apply(c) - truth.apply(c))[0]))
     return math.degrees(abs(angle_diff(est.theta, truth.theta))), d / 0.05
 

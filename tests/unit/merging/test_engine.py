@@ -85,8 +85,18 @@ def test_a_better_estimate_replaces_a_poor_kept_one() -> None:
         {
             "version": 1,
             "reference": "a",
-            "edges": [{"a": "a", "b": "b", "x": poor.x, "y": poor.y, "theta": poor.theta,
-                       "score": 0.9, "weight": 0.9, "method": "orb"}],
+            "edges": [
+                {
+                    "a": "a",
+                    "b": "b",
+                    "x": poor.x,
+                    "y": poor.y,
+                    "theta": poor.theta,
+                    "score": 0.9,
+                    "weight": 0.9,
+                    "method": "orb",
+                }
+            ],
         }
     )
     eng.update("a", grid(p.a))

@@ -21,7 +21,9 @@ def test_place_composes_over_the_strongest_edges() -> None:
     t_ab, t_bc = Rigid2(1.0, 0.0, 0.5), Rigid2(0.0, 2.0, -0.2)
     wrong_ac = Rigid2(9.0, 9.0, 2.0)
     placed = place(
-        ["a", "b", "c"], [_e("a", "b", t_ab, 0.9), _e("b", "c", t_bc, 0.8), _e("a", "c", wrong_ac, 0.1)], "a"
+        ["a", "b", "c"],
+        [_e("a", "b", t_ab, 0.9), _e("b", "c", t_bc, 0.8), _e("a", "c", wrong_ac, 0.1)],
+        "a",
     )
     pc = placed["c"][0]
     expect = t_ab @ t_bc
