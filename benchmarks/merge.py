@@ -92,6 +92,7 @@ class Tally:
         self.rot: list[float] = []
         self.trans: list[float] = []
         self.ms: list[float] = []
+        self.fa_errors: list[tuple[float, float]] = []
 
     def add(
         self,
@@ -115,6 +116,7 @@ class Tally:
             self.trans.append(trans)
             return True
         self.fa += 1
+        self.fa_errors.append((round(rot, 2), round(trans, 1)))
         return False
 
     def row(self) -> dict[str, Any]:
@@ -127,6 +129,7 @@ class Tally:
             "median_rot_err_deg": med(self.rot),
             "median_trans_err_cells": med(self.trans),
             "median_ms": med(self.ms),
+            "false_accept_errors_deg_cells": self.fa_errors,
         }
 
 
@@ -355,6 +358,10 @@ def main(argv: list[str] | None = None) -> int:
                 f" of {r['ours']['pairs']} | seed {r['seed']['success_pct']}% ok, "
                 f"{r['seed']['false_accepts']} FA"
             )
+        print(
+            "our false accepts (rot deg, cells):",
+            cp["total"]["ours"]["false_accept_errors_deg_cells"],
+        )
         lm = cp["large_maps_ms"]
         ratio = (lm["ours_median_ms"] / lm["seed_median_ms"]) if lm["seed_median_ms"] else None
         print(
