@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "get-map": ("fleetmap.tools:GetMapCommand", "fetch a robot's or the global map to YAML+PGM"),
     "drive": ("fleetmap.tools:DriveCommand", "teleop a robot (repeats while held, stops on exit)"),
     "motors": ("robot_agent.cli.motors", "check motor pins, calibrate wheel polarity, motors off"),
+    "merge": ("merge_server.cli.merge", "merge map_server maps into the first map's frame"),
 }
 
 
