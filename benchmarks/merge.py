@@ -45,7 +45,7 @@ from merge_server.merging.engine import MergeEngine
 from merge_server.merging.fuse import fuse
 from merge_server.merging.pairwise import estimate_pair, to_pixels
 from merge_server.merging.prepared import prepare
-from merge_server.merging.refine import icp
+from merge_server.merging.refine import refine
 from merge_server.merging.se2 import Rigid2, angle_diff, rigid_from_matrix
 from protocol.grid import OccupancyGrid
 from protocol.mapfile import read_map
@@ -212,8 +212,7 @@ def real_sets_section(seed: int) -> dict[str, Any]:
                 a, b = robots[i], robots[j]
                 pa = prepare(from_occupancy(a), a.resolution, CFG)
                 pb = prepare(from_occupancy(b), a.resolution, CFG)
-                h = icp(pa, pb, to_pixels(pa, pb, Rigid2()), CFG, capture=20.0)
-                h = icp(pa, pb, h, CFG)
+                h = refine(pa, pb, to_pixels(pa, pb, Rigid2()), CFG, from_factor=8)
                 gt = rigid_from_matrix(pa.to_map @ h @ np.linalg.inv(pb.to_map))
                 for _ in range(3):
                     bar.update(1)

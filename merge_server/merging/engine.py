@@ -7,9 +7,9 @@
     saved = engine.state(); MergeEngine(...).load_state(saved)   # across restarts
 
 Temporal stability: each pair's accepted transform is kept and re-verified on the current
-maps at every solve; a new estimate replaces it only when it verifies better by
-``replace_margin`` (a refinement that lands on the same placement never moves it), and it is
-dropped only when the current maps refute it. The reference robot never changes, so the
+maps at every solve; a new estimate replaces it only when its evidence is higher by
+``replace_margin`` (a refinement that lands on the same placement does not move it), and it
+is dropped only when the current maps refute it (their walls no longer meet). The reference robot never changes, so the
 merged map never flips to another robot's frame or jumps between updates.
 """
 
@@ -114,7 +114,7 @@ class MergeEngine:
 
     def _edge(self, a: str, b: str, est: PairEstimate, method: str) -> Edge:
         v = est.verification
-        weight = v.score * min(1.0, v.wall_agreement / 500.0)
+        weight = max(0.0, v.evidence(self.config))
         return Edge(a, b, est.transform, v.score, weight, method)
 
     def _solve_pair(self, a: str, b: str, fallback: bool) -> None:
@@ -128,7 +128,8 @@ class MergeEngine:
         if kept is not None:
             now: Verification = verify(pa, pb, to_pixels(pa, pb, kept.transform), cfg)
             best = res.best
-            if best is not None and best.score > now.score + cfg.replace_margin:
+            better = (1.0 + cfg.replace_margin) * max(0.0, now.evidence(cfg))
+            if best is not None and best.verification.evidence(cfg) > better:
                 self._edges[key] = self._edge(a, b, best, self._method(best, kept, init))
             elif not _refuted(now, cfg):
                 est = PairEstimate(kept.transform, to_pixels(pa, pb, kept.transform), now, "")
@@ -277,5 +278,11 @@ class MergeEngine:
 
 
 def _refuted(v: Verification, cfg: MergeConfig) -> bool:
-    """The current maps contradict a kept transform: plenty of overlap, walls disagree."""
-    return v.overlap_cells >= cfg.min_overlap_cells and v.score < cfg.min_score - 0.15
+    """The current maps contradict a kept transform: they overlap, but their walls no longer
+    meet and mostly land on each other's free space (noise or a worse map lowers the score,
+    it does not take the agreeing walls away)."""
+    return (
+        v.overlap_cells >= cfg.min_overlap_cells
+        and v.wall_agreement < cfg.min_wall_agreement // 2
+        and v.score < 0.5
+    )

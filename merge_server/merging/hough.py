@@ -1,7 +1,10 @@
-"""The fallback estimator, after Carpin (Autonomous Robots 2008): rotation from the circular
-cross-correlation of the two maps' Hough spectra, translation from a 2-D correlation of the
-walls (by FFT) for each rotation candidate. Works where walls are long and straight but
-corners are few, which is where ORB finds too little."""
+"""The second estimator, after Carpin (Autonomous Robots 2008): rotation candidates from the
+circular cross-correlation of the two maps' Hough spectra, and for each candidate the best
+translations from a 2-D correlation of the maps (by FFT) at a coarse search level. The
+correlation rewards walls on walls and penalises walls on the other map's clear free space,
+both ways round, so it already prefers placements the verification will agree with. Works
+where walls are long and straight but corners are few, which is where ORB finds too little.
+"""
 
 from __future__ import annotations
 
@@ -11,94 +14,102 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from merge_server.merging.prepared import SearchLevel
+from merge_server.merging.prepared import Level, PreparedMap
 
-__all__ = ["correlate", "hough_hypotheses", "hough_spectrum", "rotation_candidates"]
+__all__ = ["BINS", "correlate", "hough_spectrum", "rotation_candidates"]
 
-BINS = 180  # 1 degree over [0, pi): the spectrum is pi-periodic
+BINS = 360  # over [0, pi): half a degree; the spectrum is pi-periodic
+CONFLICT = 2.0  # weight of a wall on clear free space against a wall on a wall
 
 
-def hough_spectrum(lv: SearchLevel, max_points: int = 6000) -> NDArray[np.float64]:
-    """``HS(theta) = sum_rho HT(rho, theta)^2``, normalised to sum 1; cached on the level."""
-    if lv.spectrum is None:
-        ys, xs = np.nonzero(lv.occ)
-        if len(xs) > max_points:
-            k = np.linspace(0, len(xs) - 1, max_points).astype(np.int64)
-            xs, ys = xs[k], ys[k]
-        th = np.arange(BINS) * (math.pi / BINS)
-        rho = np.rint(xs[:, None] * np.cos(th)[None] + ys[:, None] * np.sin(th)[None])
-        r0 = int(np.hypot(*lv.occ.shape)) + 1
-        idx = (rho.astype(np.int64) + r0) * BINS + np.arange(BINS)[None]
-        ht = np.bincount(idx.ravel(), minlength=(2 * r0 + 1) * BINS).reshape(-1, BINS)
-        hs = (ht.astype(np.float64) ** 2).sum(0)
-        lv.spectrum = hs / hs.sum() if hs.sum() > 0 else hs
-    return lv.spectrum
+def hough_spectrum(pm: PreparedMap, max_points: int = 1200) -> NDArray[np.float64]:
+    """``HS(theta) = sum_rho HT(rho, theta)^2`` of the walls, normalised; cached."""
+    spec = pm.cache.get("spectrum")
+    if isinstance(spec, np.ndarray):
+        return spec
+    pts = pm.wall_pts
+    if len(pts) > max_points:
+        pts = pts[np.linspace(0, len(pts) - 1, max_points).astype(np.int64)]
+    pts = pts - pts.mean(0) if len(pts) else pts  # keeps |rho| small: fewer bins
+    th = np.arange(BINS) * (math.pi / BINS)
+    cs = np.stack((np.cos(th), np.sin(th))).astype(np.float32)
+    rho = pts.astype(np.float32) @ cs
+    r0 = int(np.abs(rho).max()) + 1 if len(pts) else 1
+    idx = (rho + (r0 + 0.5)).astype(np.int64) * BINS + np.arange(BINS)[None]
+    ht = np.bincount(idx.ravel(), minlength=(2 * r0 + 2) * BINS).astype(np.float64)
+    hs = (ht * ht).reshape(-1, BINS).sum(0)
+    total = float(hs.sum())
+    out = hs / total if total > 0 else hs
+    pm.cache["spectrum"] = out
+    return out
 
 
 def rotation_candidates(
     spec_a: NDArray[np.float64], spec_b: NDArray[np.float64], n: int
 ) -> list[float]:
-    """Rotations (rad) of B that line its dominant wall directions up with A's: the ``n``
-    highest local maxima of the circular cross-correlation, each with its 180-degree twin."""
+    """Rotations (rad) of B that line its wall directions up with A's: the ``n`` highest
+    local maxima of the spectra's circular cross-correlation (interpolated between bins),
+    each with its 180-degree twin."""
     corr = np.real(np.fft.ifft(np.fft.fft(spec_a) * np.conj(np.fft.fft(spec_b))))
-    peaks = [k for k in range(BINS) if corr[k] >= corr[k - 1] and corr[k] >= corr[(k + 1) % BINS]]
-    peaks.sort(key=lambda k: -corr[k])
+    prev, nxt = np.roll(corr, 1), np.roll(corr, -1)
+    peaks = np.flatnonzero((corr >= prev) & (corr > nxt))
+    peaks = peaks[np.argsort(-corr[peaks])][:n]
     out = []
-    for k in peaks[:n]:
-        th = k * math.pi / BINS
+    for k in peaks:
+        den = prev[k] - 2 * corr[k] + nxt[k]
+        frac = 0.5 * (prev[k] - nxt[k]) / den if den < 0 else 0.0
+        th = (float(k) + float(frac)) * math.pi / BINS
         out += [th, th + math.pi]
     return out
 
 
-def _blurred(img: NDArray[np.uint8] | NDArray[np.float32]) -> NDArray[np.float32]:
-    return np.asarray(cv2.GaussianBlur(img.astype(np.float32), (0, 0), 1.5), dtype=np.float32)
+def _wall_field(walls: NDArray[np.uint8]) -> NDArray[np.float32]:
+    """Walls softened so that a wall one cell off still counts (about 1 on the wall)."""
+    soft = cv2.GaussianBlur(walls.astype(np.float32), (0, 0), 0.8) * 2.0
+    return np.asarray(np.minimum(soft, 1.0), dtype=np.float32)
+
+
+def _spectrum(img: NDArray[np.float32], size: tuple[int, int]) -> NDArray[np.float32]:
+    pad = np.zeros(size, dtype=np.float32)
+    pad[: img.shape[0], : img.shape[1]] = img
+    return np.asarray(cv2.dft(pad, flags=cv2.DFT_COMPLEX_OUTPUT), dtype=np.float32)
 
 
 def correlate(
-    la: SearchLevel, lb: SearchLevel, thetas: list[float], peaks: int
+    la: Level, lb: Level, thetas: list[float], peaks: int
 ) -> list[tuple[float, NDArray[np.float64]]]:
-    """For B rotated by each of ``thetas``: the ``peaks`` best translations by 2-D correlation
-    of the walls (FFT), as (correlation, search-level 3x3 transform B -> A)."""
-    ys, xs = np.nonzero(lb.occ)
-    if len(xs) < 10 or not la.occ.any():
+    """For B turned by each of ``thetas``: its ``peaks`` best translations, as (correlation
+    in wall cells, level-pixel 3x3 transform B -> A), over every rotation."""
+    if not la.walls.any() or not lb.walls.any():
         return []
-    # walls of B on walls of A count for, on A's clear free space against (as in verification)
-    a_img = _blurred(la.occ) - 0.4 * la.clear.astype(np.float32)
-    ha, wa = a_img.shape
-    diag = int(np.ceil(np.hypot(*lb.occ.shape))) + 2
-    size = (cv2.getOptimalDFTSize(ha + diag), cv2.getOptimalDFTSize(wa + diag))
-    pad = np.zeros(size, dtype=np.float32)
-    pad[:ha, :wa] = a_img
-    fa = cv2.dft(pad, flags=cv2.DFT_COMPLEX_OUTPUT)
-    pts = np.stack((xs, ys), 1).astype(np.float64)
-    out = []
+    ha, wa = la.walls.shape
+    hb, wb = lb.walls.shape
+    side = math.ceil(math.hypot(hb, wb)) + 2
+    size = (cv2.getOptimalDFTSize(ha + side), cv2.getOptimalDFTSize(wa + side))
+    wall_a = la.walls.astype(np.float32)
+    fp = _spectrum(_wall_field(la.walls) - CONFLICT * la.clear.astype(np.float32), size)
+    fq = _spectrum(CONFLICT * wall_a, size)
+    wall_b = lb.walls.astype(np.float32)
+    clear_b = lb.clear.astype(np.float32)
+    cb = np.array([(wb - 1) / 2, (hb - 1) / 2])
+    out: list[tuple[float, NDArray[np.float64]]] = []
     for theta in thetas:
         c, s = math.cos(theta), math.sin(theta)
-        q = pts @ np.array([[c, s], [-s, c]])
-        lo = np.floor(q.min(0))
-        qi = np.rint(q - lo).astype(np.int64)
-        b_img = np.zeros(size, dtype=np.float32)
-        b_img[qi[:, 1], qi[:, 0]] = 1.0
-        fb = cv2.dft(_blurred(b_img), flags=cv2.DFT_COMPLEX_OUTPUT)
-        spec = cv2.mulSpectrums(fa, fb, 0, conjB=True)
+        m = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        m[:2, 2] = (side - 1) / 2 - m[:2, :2] @ cb
+        rw = cv2.warpAffine(wall_b, m[:2], (side, side), flags=cv2.INTER_LINEAR)
+        rc = cv2.warpAffine(clear_b, m[:2], (side, side), flags=cv2.INTER_LINEAR)
+        spec = cv2.mulSpectrums(fp, _spectrum(rw, size), 0, conjB=True)
+        spec -= cv2.mulSpectrums(fq, _spectrum(rc, size), 0, conjB=True)
         corr = cv2.idft(spec, flags=cv2.DFT_REAL_OUTPUT | cv2.DFT_SCALE)
         for _ in range(peaks):
             _, val, _, (dx, dy) = cv2.minMaxLoc(corr)
-            corr[max(0, dy - 3) : dy + 4, max(0, dx - 3) : dx + 4] = -np.inf
-            dy = dy - size[0] if dy >= ha else dy  # negative shifts wrap around
-            dx = dx - size[1] if dx >= wa else dx
-            h = np.array([[c, -s, dx - lo[0]], [s, c, dy - lo[1]], [0.0, 0.0, 1.0]])
+            if val <= 0:
+                break
+            corr[max(0, dy - 2) : dy + 3, max(0, dx - 2) : dx + 3] = -np.inf
+            sx = dx - size[1] if dx >= wa else dx  # negative shifts wrap around
+            sy = dy - size[0] if dy >= ha else dy
+            h = m.copy()
+            h[:2, 2] += (sx, sy)
             out.append((float(val), h))
     return out
-
-
-def hough_hypotheses(
-    la: SearchLevel, lb: SearchLevel, n_rotations: int, peaks: int = 2
-) -> list[NDArray[np.float64]]:
-    """Search-level 3x3 transforms B -> A, best correlation first."""
-    if not lb.occ.any() or not la.occ.any():
-        return []
-    thetas = rotation_candidates(hough_spectrum(la), hough_spectrum(lb), n_rotations)
-    out = correlate(la, lb, thetas, peaks)
-    out.sort(key=lambda t: -t[0])
-    return [h for _, h in out]

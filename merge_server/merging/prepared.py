@@ -1,13 +1,15 @@
 """A grid made ready for merging, computed once per map update and reused for every pair.
 
 The grid is resampled to the engine's working resolution (so maps of different resolution
-are matched at scale 1); labels, the distance to the nearest wall (with the wall it is
-nearest to), wall normals and verification samples are kept at that full resolution, and
-coarser search levels (walls max-pooled) are built on demand and cached.
+are matched at scale 1) and cropped to its known cells. Walls are its occupied cells minus
+speckle (isolated hits from noise or passing people, which no other map would repeat); the
+distance to the nearest wall, verification samples and, on demand, coarser search levels,
+ORB features and the Hough spectrum are kept with it.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -17,57 +19,103 @@ from numpy.typing import NDArray
 from merge_server.merging.config import MergeConfig
 from merge_server.merging.gridmap import GridMap, pixel_to_map
 
-__all__ = ["FREE", "OCC", "UNKNOWN", "PreparedMap", "SearchLevel", "prepare"]
+__all__ = ["FREE", "OCC", "UNKNOWN", "Level", "PreparedMap", "max_pool", "prepare", "rescale"]
 
 UNKNOWN, FREE, OCC = 0, 1, 2
+FRONT_REACH = 3  # pixels: how far to each side of a wall its free side is looked for
+SPECKLE = 2  # an occupied cell with at most this many occupied cells in its 5x5 window
 
 
 @dataclass(eq=False)
-class SearchLevel:
-    """Walls max-pooled by ``factor``; pixel ``x_s`` covers working pixels around
-    ``factor * x_s + (factor - 1) / 2``."""
+class Level:
+    """The map at ``1/factor`` of the working resolution: level pixel ``x_l`` covers working
+    pixels ``factor * x_l .. factor * x_l + factor - 1`` (centre ``factor * x_l + (f-1)/2``)."""
 
     factor: int
-    occ: NDArray[np.uint8]
-    clear: NDArray[np.uint8]  # free and away from every wall (where a wall would disagree)
-    keypoints: NDArray[np.float64] | None = None
-    descriptors: NDArray[np.uint8] | None = None
-    spectrum: NDArray[np.float64] | None = None
+    walls: NDArray[np.uint8]  # 1 where any covered working pixel is a wall
+    clear: NDArray[np.uint8]  # 1 where every covered working pixel is clear free space
+    dist: NDArray[np.float32]  # distance to the nearest level wall, in level pixels
+
+    @property
+    def dist2(self) -> NDArray[np.float32]:
+        """The squared distance (smooth across walls, for the refinement); cached."""
+        if self._dist2 is None:
+            self._dist2 = np.asarray(self.dist * self.dist, dtype=np.float32)
+        return self._dist2
+
+    _dist2: NDArray[np.float32] | None = None
+
+    @property
+    def pts(self) -> NDArray[np.float64]:
+        """(N, 2) wall pixels (x, y); cached."""
+        if self._pts is None:
+            ys, xs = np.nonzero(self.walls)
+            self._pts = np.stack((xs, ys), 1).astype(np.float64)
+        return self._pts
+
+    _pts: NDArray[np.float64] | None = None
 
 
 @dataclass(eq=False)
 class PreparedMap:
     labels: NDArray[np.uint8]  # UNKNOWN / FREE / OCC at working resolution
+    walls: NDArray[np.bool_]  # occupied and not speckle
     to_map: NDArray[np.float64]  # working pixel -> map metres (3x3)
     resolution: float
-    dist: NDArray[np.float32]  # distance to the nearest occupied pixel
-    nearest: NDArray[np.int64]  # index into occ_pts of that pixel
-    occ_pts: NDArray[np.float64]  # (N, 2) occupied pixels (x, y)
-    normals: NDArray[np.float64]  # (N, 2) unit wall normals at occ_pts
-    samples: NDArray[np.float64]  # (M, 2) verification samples (x, y)
-    sample_labels: NDArray[np.uint8]
-    sample_normals: NDArray[np.float64]  # wall normals of the occupied samples (zero for free)
-    occ_weight: float  # occupied cells per occupied sample
+    dist: NDArray[np.float32]  # distance to the nearest wall (working pixels)
+    wall_pts: NDArray[np.float64]  # (N, 2) wall pixels (x, y)
+    samples: NDArray[np.float64]  # (M, 2) verification samples (x, y): walls, then free
+    n_wall_samples: int
+    fronts: NDArray[np.float64]  # (n_wall_samples, 2) unit vectors to each wall's free side
+    wall_weight: float  # wall cells per wall sample
     free_weight: float  # free cells per free sample
     known_cells: int
-    levels: dict[int, SearchLevel] = field(default_factory=dict)
+    clear_margin: float  # free cells at least this far from a wall are "clear"
+    cache: dict[object, object] = field(default_factory=dict)  # levels, features, spectrum
 
     @property
     def shape(self) -> tuple[int, int]:
         return int(self.labels.shape[0]), int(self.labels.shape[1])
 
-    def level(self, factor: int) -> SearchLevel:
-        lv = self.levels.get(factor)
-        if lv is None:
-            clear = (self.labels == FREE) & (self.dist > 2.0 * factor)
-            lv = SearchLevel(
-                factor, max_pool(self.labels == OCC, factor), 1 - max_pool(~clear, factor)
-            )
-            self.levels[factor] = lv
+    @property
+    def wall_samples(self) -> NDArray[np.float64]:
+        return self.samples[: self.n_wall_samples]
+
+    @property
+    def free_samples(self) -> NDArray[np.float64]:
+        return self.samples[self.n_wall_samples :]
+
+    def level(self, factor: int) -> Level:
+        lv = self.cache.get(("level", factor))
+        if not isinstance(lv, Level):
+            if factor == 1:
+                walls = self.walls.astype(np.uint8)
+                clear = ((self.labels == FREE) & (self.dist > self.clear_margin)).astype(np.uint8)
+                dist = self.dist
+            else:
+                walls = max_pool(self.walls, factor)
+                notclear = (self.labels != FREE) | (self.dist <= self.clear_margin)
+                clear = 1 - max_pool(notclear, factor)
+                dist = _distance(walls.astype(bool))
+            lv = Level(factor, walls, clear, dist)
+            if factor == 1:
+                lv._pts = self.wall_pts
+            self.cache[("level", factor)] = lv
         return lv
 
 
+def rescale(h: NDArray[np.float64], f_from: int, f_to: int) -> NDArray[np.float64]:
+    """A transform between level-``f_from`` pixels as one between level-``f_to`` pixels."""
+    if f_from == f_to:
+        return h
+    # level-f pixel x covers working pixels around f * x + (f - 1) / 2
+    s_from = np.array([[f_from, 0.0, (f_from - 1) / 2], [0.0, f_from, (f_from - 1) / 2], [0, 0, 1]])
+    s_to = np.array([[f_to, 0.0, (f_to - 1) / 2], [0.0, f_to, (f_to - 1) / 2], [0, 0, 1]])
+    return np.asarray(np.linalg.inv(s_to) @ s_from @ h @ np.linalg.inv(s_from) @ s_to)
+
+
 def max_pool(mask: NDArray[np.bool_], f: int) -> NDArray[np.uint8]:
+    """1 where any pixel of the ``f x f`` block is set (blocks past the edge are padded)."""
     if f == 1:
         return mask.astype(np.uint8)
     h, w = mask.shape
@@ -78,31 +126,54 @@ def max_pool(mask: NDArray[np.bool_], f: int) -> NDArray[np.uint8]:
     return (area > 0.5 / (f * f)).astype(np.uint8)
 
 
-def _labels(grid: GridMap, cfg: MergeConfig) -> NDArray[np.uint8]:
-    d = grid.data
-    lab = np.zeros(d.shape, dtype=np.uint8)
-    lab[(d >= 0) & (d <= cfg.free_max)] = FREE
-    lab[d >= cfg.occupied_min] = OCC
+def _distance(walls: NDArray[np.bool_]) -> NDArray[np.float32]:
+    if not walls.any():
+        return np.full(walls.shape, 1e4, dtype=np.float32)
+    src = np.where(walls, 0, 255).astype(np.uint8)
+    return np.asarray(cv2.distanceTransform(src, cv2.DIST_L2, 5), dtype=np.float32)
+
+
+def _labels(data: NDArray[np.int8], cfg: MergeConfig) -> NDArray[np.uint8]:
+    lab = np.zeros(data.shape, dtype=np.uint8)
+    lab[(data >= 0) & (data <= cfg.free_max)] = FREE
+    lab[data >= cfg.occupied_min] = OCC
     return lab
 
 
-def _resample(lab: NDArray[np.uint8], src_res: float, dst_res: float) -> NDArray[np.uint8]:
+def _resample(
+    lab: NDArray[np.uint8], walls: NDArray[np.bool_], src_res: float, dst_res: float
+) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
+    """Labels and walls at ``dst_res`` (nearest cell; onto a coarser grid, walls are
+    max-pooled so thin ones survive)."""
     s = dst_res / src_res  # source pixels per working pixel
     h, w = lab.shape
-    size = (max(1, int(np.ceil(w / s))), max(1, int(np.ceil(h / s))))
+    size = (max(1, math.ceil(w / s)), max(1, math.ceil(h / s)))
     m = np.array([[s, 0.0, 0.5 * s - 0.5], [0.0, s, 0.5 * s - 0.5]])
     flags = cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
     out = cv2.warpAffine(lab, m, size, flags=flags, borderValue=UNKNOWN)
-    if s > 1.0:  # coarser working grid: keep thin walls (max-pool the occupied class)
-        occ = cv2.warpAffine(
-            cv2.dilate((lab == OCC).astype(np.uint8), np.ones((3, 3), np.uint8)),
-            m,
-            size,
-            flags=flags,
-            borderValue=0,
-        )
-        out[occ > 0] = OCC
-    return np.asarray(out, dtype=np.uint8)
+    wu = walls.astype(np.uint8)
+    if s > 1.0:
+        wu = cv2.dilate(wu, np.ones((3, 3), np.uint8))
+    wout = cv2.warpAffine(wu, m, size, flags=flags, borderValue=0) > 0
+    out[wout] = OCC
+    return np.asarray(out, dtype=np.uint8), np.asarray(wout, dtype=np.bool_)
+
+
+def _crop(lab: NDArray[np.uint8]) -> tuple[NDArray[np.uint8], int, int]:
+    """``lab`` cut to its known cells plus a one-cell border: (cropped, row0, col0)."""
+    rows = np.flatnonzero(lab.any(axis=1))
+    cols = np.flatnonzero(lab.any(axis=0))
+    if len(rows) == 0:
+        return lab, 0, 0
+    r0, c0 = max(0, int(rows[0]) - 1), max(0, int(cols[0]) - 1)
+    r1, c1 = int(rows[-1]) + 2, int(cols[-1]) + 2
+    return lab[r0:r1, c0:c1], r0, c0
+
+
+def _despeckle(occ: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    o = occ.astype(np.uint8)
+    n = cv2.boxFilter(o, -1, (5, 5), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    return occ & (n > SPECKLE)
 
 
 def _even(n: int, k: int) -> NDArray[np.int64]:
@@ -112,63 +183,67 @@ def _even(n: int, k: int) -> NDArray[np.int64]:
     return np.linspace(0, n - 1, k).astype(np.int64)
 
 
-def _wall_normals(
-    occ: NDArray[np.bool_], ys: NDArray[np.int64], xs: NDArray[np.int64]
-) -> NDArray[np.float64]:
-    """(N, 2) unit normals of the walls at (xs, ys) from the smoothed structure tensor (well
-    defined on the ridge of a one-cell wall, where the plain gradient vanishes)."""
-    blur = cv2.GaussianBlur(occ.astype(np.float32), (5, 5), 1.0)
-    gx = cv2.Sobel(blur, cv2.CV_32F, 1, 0, ksize=3)
-    gy = cv2.Sobel(blur, cv2.CV_32F, 0, 1, ksize=3)
-    jxx = cv2.boxFilter(gx * gx, -1, (5, 5))[ys, xs]
-    jxy = cv2.boxFilter(gx * gy, -1, (5, 5))[ys, xs]
-    jyy = cv2.boxFilter(gy * gy, -1, (5, 5))[ys, xs]
-    ang = 0.5 * np.arctan2(2 * jxy, jxx - jyy).astype(np.float64)
-    return np.stack((np.cos(ang), np.sin(ang)), -1)
+def _free_lattice(
+    lab: NDArray[np.uint8], free_cells: int, k: int
+) -> tuple[NDArray[np.float64], float]:
+    """About ``k`` free cells on a regular lattice (cheap on big maps) and the free cells
+    each stands for."""
+    step = max(1, int(math.sqrt(max(1, free_cells) / max(1, k))))
+    sub = lab[step // 2 :: step, step // 2 :: step] == FREE
+    fy, fx = np.nonzero(sub)
+    pts = np.stack((fx * step + step // 2, fy * step + step // 2), 1).astype(np.float64)
+    return pts, free_cells / max(1, len(pts))
+
+
+def _fronts(lab: NDArray[np.uint8], pts: NDArray[np.float64]) -> NDArray[np.float64]:
+    """For each wall pixel, the unit vector towards the free space it was seen from (zero
+    where free space is on both sides or neither): the side a lidar looked at it from."""
+    if not len(pts):
+        return np.zeros((0, 2))
+    free = cv2.boxFilter((lab == FREE).astype(np.float32), -1, (5, 5))
+    h, w = free.shape
+    x, y = pts[:, 0].astype(np.int64), pts[:, 1].astype(np.int64)
+    r = FRONT_REACH
+    gx = free[y, np.minimum(x + r, w - 1)] - free[y, np.maximum(x - r, 0)]
+    gy = free[np.minimum(y + r, h - 1), x] - free[np.maximum(y - r, 0), x]
+    g = np.stack((gx, gy), 1).astype(np.float64)
+    n = np.hypot(g[:, 0], g[:, 1])
+    out = np.zeros_like(g)
+    ok = n > 0.3
+    out[ok] = g[ok] / n[ok, None]
+    return out
 
 
 def prepare(grid: GridMap, resolution: float, cfg: MergeConfig) -> PreparedMap:
     """Everything the pairwise estimator needs of one grid, at working ``resolution``."""
-    lab = _labels(grid, cfg)
+    lab = _labels(grid.data, cfg)
+    walls = _despeckle(lab == OCC)
     if abs(grid.resolution - resolution) > 1e-9 * resolution:
-        lab = _resample(lab, grid.resolution, resolution)
-    occ = lab == OCC
-    src = np.where(occ, 0, 255).astype(np.uint8)
-    h, w = lab.shape
-    if occ.any():
-        dist, lbl = cv2.distanceTransformWithLabels(
-            src, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
-        )
-        ys, xs = np.nonzero(occ)
-        lut = np.zeros(int(lbl.max()) + 1, dtype=np.int64)
-        lut[lbl[ys, xs]] = np.arange(len(xs))
-        nearest = lut[lbl]
-    else:
-        dist = np.full((h, w), 1e6, dtype=np.float32)
-        nearest = np.zeros((h, w), dtype=np.int64)
-        ys, xs = np.zeros(0, np.int64), np.zeros(0, np.int64)
-    occ_pts = np.stack((xs, ys), 1).astype(np.float64)
-    normals = _wall_normals(occ, ys, xs)
-    fy, fx = np.nonzero(lab == FREE)
-    n_occ = min(len(xs), cfg.verify_points // 3)
-    io, jf = _even(len(xs), n_occ), _even(len(fx), cfg.verify_points - n_occ)
-    samples = np.concatenate((occ_pts[io], np.stack((fx[jf], fy[jf]), 1).astype(np.float64)))
-    sample_labels = np.concatenate(
-        (np.full(len(io), OCC, np.uint8), np.full(len(jf), FREE, np.uint8))
+        lab, walls = _resample(lab, walls, grid.resolution, resolution)
+    lab, r0, c0 = _crop(lab)
+    walls = walls[r0 : r0 + lab.shape[0], c0 : c0 + lab.shape[1]]
+    dist = _distance(walls)
+    ys, xs = np.nonzero(walls)
+    wall_pts = np.stack((xs, ys), 1).astype(np.float64)
+    free_cells = int(np.count_nonzero(lab == FREE))
+    n_walls = min(len(xs), cfg.verify_points // 3)
+    wi = _even(len(xs), n_walls)
+    free_pts, free_weight = _free_lattice(lab, free_cells, cfg.verify_points - n_walls)
+    to_map = pixel_to_map(resolution, grid.origin) @ np.array(
+        [[1.0, 0.0, c0], [0.0, 1.0, r0], [0.0, 0.0, 1.0]]
     )
-    sample_normals = np.concatenate((normals[io], np.zeros((len(jf), 2))))
     return PreparedMap(
         labels=lab,
-        to_map=pixel_to_map(resolution, grid.origin),
+        walls=walls,
+        to_map=np.asarray(to_map, dtype=np.float64),
         resolution=resolution,
-        dist=np.asarray(dist, dtype=np.float32),
-        nearest=nearest,
-        occ_pts=occ_pts,
-        normals=normals,
-        samples=samples,
-        sample_labels=sample_labels,
-        sample_normals=sample_normals,
-        occ_weight=len(xs) / max(1, len(io)),
-        free_weight=len(fx) / max(1, len(jf)),
-        known_cells=int(len(xs) + len(fx)),
+        dist=dist,
+        wall_pts=wall_pts,
+        samples=np.concatenate((wall_pts[wi], free_pts)),
+        n_wall_samples=len(wi),
+        fronts=_fronts(lab, wall_pts[wi]),
+        wall_weight=len(xs) / max(1, len(wi)),
+        free_weight=free_weight,
+        known_cells=int(np.count_nonzero(lab)),
+        clear_margin=2.0 * cfg.wall_tolerance,
     )

@@ -1,79 +1,144 @@
-"""Sub-cell refinement of a pairwise hypothesis: ICP of B's occupied cells onto A's walls,
-point-to-point first (wide capture), then point-to-line (accurate along walls)."""
+"""Sub-cell refinement of pairwise hypotheses: B's walls pulled onto A's walls by point-to-line
+Gauss-Newton on A's squared wall distance, coarse to fine.
+
+Half the gradient of the squared distance is the vector from the nearest wall point (exactly
+so for a straight wall, even between pixels): its length is the point-to-line residual and
+its direction the wall normal, so no correspondences are searched. Walls farther than a
+shrinking capture distance are left out (they are not in A, or not yet near their match), so
+partial overlap does not bias the fit. Many hypotheses are refined together, in one batch.
+"""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from merge_server.merging.config import MergeConfig
-from merge_server.merging.prepared import PreparedMap
-from merge_server.merging.rigid import fit_rigid
+from merge_server.merging.prepared import PreparedMap, rescale
 
-__all__ = ["icp"]
+__all__ = ["align", "refine"]
 
-
-def _lookup(
-    a: PreparedMap, q: NDArray[np.float64]
-) -> tuple[NDArray[np.bool_], NDArray[np.float32], NDArray[np.int64]]:
-    h, w = a.shape
-    xi = np.rint(q[:, 0]).astype(np.int64)
-    yi = np.rint(q[:, 1]).astype(np.int64)
-    inside = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
-    xi, yi = np.where(inside, xi, 0), np.where(inside, yi, 0)
-    return inside, a.dist[yi, xi], a.nearest[yi, xi]
+SHRINK_STEPS = 3  # iterations over which the capture distance shrinks to its final value
+_DX = np.array([0.0, 1.0, -1.0, 0.0, 0.0], dtype=np.float32)
+_DY = np.array([0.0, 0.0, 0.0, 1.0, -1.0], dtype=np.float32)
 
 
-def _point_to_line(
-    src: NDArray[np.float64], dst: NDArray[np.float64], nrm: NDArray[np.float64]
-) -> NDArray[np.float64] | None:
-    c = src.mean(0)
-    p = src - c
-    jac = np.stack((nrm[:, 0], nrm[:, 1], nrm[:, 1] * p[:, 0] - nrm[:, 0] * p[:, 1]), 1)
-    r = ((dst - src) * nrm).sum(1)
-    jtj = jac.T @ jac + np.diag([1e-6, 1e-6, 1e-6 * len(p)])
-    try:
-        tx, ty, th = np.linalg.solve(jtj, jac.T @ r)
-    except np.linalg.LinAlgError:
-        return None
-    co, si = np.cos(th), np.sin(th)
-    rot = np.array([[co, -si], [si, co]])
-    t = c + np.array([tx, ty]) - rot @ c
-    return np.array([[co, -si, t[0]], [si, co, t[1]], [0.0, 0.0, 1.0]])
+def _sample(d2: NDArray[np.float32], q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Bilinear squared distance at the points ``q`` (..., 2) and at their 4 neighbours one
+    pixel away: (..., 5)."""
+    flat = q.reshape(-1, 2).astype(np.float32)
+    mx = flat[:, :1] + _DX[None, :]
+    my = flat[:, 1:] + _DY[None, :]
+    s = cv2.remap(d2, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return np.asarray(s, dtype=np.float64).reshape(*q.shape[:-1], 5)
 
 
-def icp(
-    a: PreparedMap,
-    b: PreparedMap,
-    h: NDArray[np.float64],
-    cfg: MergeConfig,
-    *,
-    capture: float = 8.0,
+def _steps(
+    q: NDArray[np.float64], v: NDArray[np.float64], w: NDArray[np.float64]
 ) -> NDArray[np.float64]:
-    """Refine ``h`` (B working pixels -> A working pixels, 3x3). Returns ``h`` unchanged when
-    too few walls are close enough to pull on it."""
-    if len(a.occ_pts) < 10 or len(b.occ_pts) < 10:
-        return h
-    idx = np.linspace(0, len(b.occ_pts) - 1, min(cfg.icp_points, len(b.occ_pts))).astype(np.int64)
-    pts = b.occ_pts[idx]
-    cur = h.copy()
-    n = cfg.icp_iterations
-    for it in range(n):
-        q = pts @ cur[:2, :2].T + cur[:2, 2]
-        inside, d, near = _lookup(a, q)
-        thr = max(cfg.wall_tolerance, capture * (0.75**it))
-        sel = inside & (d <= thr)
-        if sel.sum() < 10:
-            break
-        dst = a.occ_pts[near[sel]]
-        if it < n // 2:
-            step = fit_rigid(q[sel], dst)
-        else:
-            maybe = _point_to_line(q[sel], dst, a.normals[near[sel]])
-            if maybe is None:
-                break
-            step = maybe
+    """For each hypothesis k, the rigid step (3x3) that best moves its points ``q[k]`` along
+    their wall normals ``v / |v|`` by ``-|v|`` (weights ``w[k]``; linearised in the turn)."""
+    r = np.hypot(v[..., 0], v[..., 1])
+    w = w * (r > 1e-3)  # on the wall: no normal, nothing to pull
+    n = v / np.maximum(r, 1e-9)[..., None]
+    cnt = np.maximum(w.sum(1), 1.0)
+    c = (q * w[..., None]).sum(1) / cnt[:, None]
+    p = q - c[:, None, :]
+    jac = np.stack((n[..., 0], n[..., 1], n[..., 1] * p[..., 0] - n[..., 0] * p[..., 1]), -1)
+    jw = jac * w[..., None]
+    jtj = np.einsum("kni,knj->kij", jw, jac)
+    scale = (w * (p * p).sum(-1)).sum(1) / cnt + 1.0
+    jtj += np.einsum("k,ij->kij", cnt, np.diag([1e-6, 1e-6, 0.0]))
+    jtj[:, 2, 2] += 1e-6 * cnt * scale
+    jtr = np.einsum("kni,kn->ki", jw, r)
+    delta = -np.linalg.solve(jtj, jtr[..., None])[..., 0]
+    delta[w.sum(1) < 3] = 0.0
+    co, si = np.cos(delta[:, 2]), np.sin(delta[:, 2])
+    out = np.zeros((len(q), 3, 3))
+    out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1] = co, -si, si, co
+    out[:, 0, 2] = c[:, 0] + delta[:, 0] - (co * c[:, 0] - si * c[:, 1])
+    out[:, 1, 2] = c[:, 1] + delta[:, 1] - (si * c[:, 0] + co * c[:, 1])
+    out[:, 2, 2] = 1.0
+    return out
+
+
+def align(
+    pts: NDArray[np.float64],
+    d2: NDArray[np.float32],
+    hs: NDArray[np.float64],
+    *,
+    capture: float,
+    final: float,
+    iterations: int,
+) -> NDArray[np.float64]:
+    """Refine the hypotheses ``hs`` (K, 3, 3: ``pts`` frame -> the field's frame) so ``pts``
+    land on walls; ``d2`` is the squared distance to the nearest wall. The capture distance
+    shrinks geometrically from ``capture`` to ``final`` over the first iterations."""
+    cur = np.array(hs, dtype=np.float64)
+    shrink = (final / capture) ** (1.0 / SHRINK_STEPS) if capture > final else 1.0
+    thr = capture
+    hh, ww = d2.shape
+    for it in range(iterations):
+        q = np.einsum("kij,nj->kni", cur[:, :2, :2], pts) + cur[:, None, :2, 2]
+        s = _sample(d2, q)
+        v = np.stack((0.25 * (s[..., 1] - s[..., 2]), 0.25 * (s[..., 3] - s[..., 4])), -1)
+        inside = (q[..., 0] >= 0) & (q[..., 1] >= 0) & (q[..., 0] <= ww - 1)
+        inside &= q[..., 1] <= hh - 1
+        w = (inside & (s[..., 0] <= thr * thr)).astype(np.float64)
+        step = _steps(q, v, w)
         cur = step @ cur
-        if abs(step[1, 0]) < 1e-5 and abs(step[0, 2]) + abs(step[1, 2]) < 1e-3 and it >= n // 2:
+        thr = max(final, thr * shrink)
+        moved = np.abs(step[:, 1, 0]) * 100.0 + np.abs(step[:, :2, 2]).sum(1)
+        if it >= SHRINK_STEPS and float(moved.max()) < 1e-2:
             break
     return cur
+
+
+def _subsample(pts: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+    if len(pts) <= n:
+        return pts
+    return pts[np.linspace(0, len(pts) - 1, n).astype(np.int64)]
+
+
+def _schedule(from_factor: int, to_factor: int) -> list[int]:
+    """The levels a refinement visits: every second power of two down to ``to_factor`` (a
+    level-``4f`` fit is good to about a level-``f`` pixel or two, within capture)."""
+    out = [max(from_factor, to_factor)]
+    while out[-1] > to_factor:
+        out.append(max(to_factor, out[-1] // 4))
+    return out
+
+
+def refine(
+    a: PreparedMap,
+    b: PreparedMap,
+    hs: NDArray[np.float64],
+    cfg: MergeConfig,
+    *,
+    from_factor: int = 1,
+    to_factor: int = 1,
+) -> NDArray[np.float64]:
+    """Refine hypotheses ``hs`` (K, 3, 3 or one 3x3; B working pixels -> A working pixels),
+    starting at search level ``from_factor`` (where they are only good to a level pixel or
+    two) and ending at level ``to_factor`` (1: the working resolution). Hypotheses come back
+    unchanged when either map has too few walls."""
+    one = hs.ndim == 2
+    cur = hs[None] if one else hs
+    if len(a.wall_pts) >= 10 and len(b.wall_pts) >= 10 and len(cur):
+        prev = from_factor
+        for f in _schedule(from_factor, to_factor):
+            la, lb = a.level(f), b.level(f)
+            last = f == 1
+            final = cfg.wall_tolerance if last else 1.5
+            hl = align(
+                _subsample(lb.pts, cfg.icp_points if last else cfg.coarse_points),
+                la.dist2,
+                rescale(cur, 1, f),
+                capture=max(3.0, 1.5 * prev / f, final),  # a pixel or two off after `prev`
+                final=final,
+                iterations=cfg.icp_iterations if last else cfg.coarse_iterations,
+            )
+            cur = rescale(hl, f, 1)
+            prev = f
+    return cur[0] if one else cur
