@@ -73,21 +73,16 @@ def displacement(b: PreparedMap, h1: NDArray[np.float64], h2: NDArray[np.float64
     return float(np.sqrt((d * d).sum(1).max()))
 
 
-def candidates(
-    a: PreparedMap,
-    b: PreparedMap,
-    cfg: MergeConfig,
-    *,
-    guesses: tuple[NDArray[np.float64], ...] = (),
-    hough: bool = True,
+def evaluate(
+    a: PreparedMap, b: PreparedMap, hyps: list[Hypothesis], cfg: MergeConfig
 ) -> list[PairEstimate]:
-    """Every distinct placement the estimators propose, refined and verified (without the
-    constraint), best evidence first."""
-    hyps = [Hypothesis(g, cfg.guess_factor, math.inf, "guess") for g in guesses]
-    hyps += orb_hypotheses(a, b, cfg)
-    if hough:
-        hyps += hough_hypotheses(a, b, cfg)[: cfg.hough_candidates]
-    # screen: every hypothesis aligned at a coarse level and scored there, cheaply
+    """The distinct placements among ``hyps``, refined and verified, best evidence first.
+
+    Every hypothesis is first aligned at a coarse screening level and scored there,
+    cheaply; only the ``refine_candidates`` best distinct ones are refined to the working
+    resolution and verified there."""
+    if not hyps:
+        return []
     screen = level_factor(a, b, cfg.screen_size)
     scored: list[tuple[float, NDArray[np.float64], str]] = []
     for start in sorted({max(hy.factor, screen) for hy in hyps}):
@@ -107,13 +102,62 @@ def candidates(
             kept.append((h, method))  # (the same placement found twice is refined once)
     if not kept:
         return []
-    final = refine(a, b, np.stack([h for h, _ in kept]), cfg, from_factor=screen)
+    final = refine(a, b, np.stack([h for h, _ in kept]), cfg, from_factor=screen, aligned=True)
+    return _merge(
+        [],
+        [
+            PairEstimate(to_metric(a, b, r), r, verify(a, b, r, cfg), m)
+            for r, (_, m) in zip(final, kept, strict=True)
+        ],
+        b,
+        cfg,
+    )
+
+
+def _merge(
+    old: list[PairEstimate], new: list[PairEstimate], b: PreparedMap, cfg: MergeConfig
+) -> list[PairEstimate]:
+    """The union of two candidate lists, a placement found in both kept once (the better
+    evidenced), best evidence first."""
     out: list[PairEstimate] = []
-    for r, (_, method) in zip(final, kept, strict=True):
-        if all(displacement(b, r, o.pixels) > cfg.distinct_pixels for o in out):
-            out.append(PairEstimate(to_metric(a, b, r), r, verify(a, b, r, cfg), method))
-    out.sort(key=lambda e: -e.verification.evidence(cfg))
+    for e in sorted([*old, *new], key=lambda e: -e.verification.evidence(cfg)):
+        if all(displacement(b, e.pixels, o.pixels) > cfg.distinct_pixels for o in out):
+            out.append(e)
     return out
+
+
+def _turns(e: PairEstimate) -> list[float]:
+    """The rotation of ``e`` (B pixels -> A pixels) and its 90, 180 and 270-degree turns."""
+    th = math.atan2(e.pixels[1, 0], e.pixels[0, 0])
+    return [th + k * math.pi / 2 for k in range(4)]
+
+
+def candidates(
+    a: PreparedMap,
+    b: PreparedMap,
+    cfg: MergeConfig,
+    *,
+    guesses: tuple[NDArray[np.float64], ...] = (),
+    fallback: bool = True,
+) -> list[PairEstimate]:
+    """Every distinct verified placement the search found, best evidence first.
+
+    ORB (and the guesses) first. If their best passes verification, its rivals are
+    searched (by correlation at its rotation and its 90, 180 and 270-degree turns, where a
+    symmetric or repetitive map would put B as well); if not, and with ``fallback``, the
+    Hough-spectrum estimator searches every dominant wall direction, and its best's
+    rivals are searched in turn. Every candidate is judged by the same verification."""
+    hyps = [Hypothesis(g, cfg.guess_factor, math.inf, "guess") for g in guesses]
+    cands = evaluate(a, b, hyps + orb_hypotheses(a, b, cfg), cfg)
+    passed = bool(cands) and cands[0].verification.passes(cfg)
+    if not passed and fallback:
+        found = hough_hypotheses(a, b, cfg)[: cfg.hough_candidates]
+        cands = _merge(cands, evaluate(a, b, found, cfg), b, cfg)
+        passed = bool(cands) and cands[0].verification.passes(cfg)
+    if passed:
+        rivals = hough_hypotheses(a, b, cfg, _turns(cands[0]))[: cfg.hough_candidates]
+        cands = _merge(cands, evaluate(a, b, rivals, cfg), b, cfg)
+    return cands
 
 
 def estimate_pair(
@@ -126,13 +170,10 @@ def estimate_pair(
 ) -> PairResult:
     """Estimate B -> A. ``guesses`` (working-pixel 3x3, e.g. the kept transform or a known
     initial pose) are refined and verified alongside the searched hypotheses; without
-    ``fallback`` the Hough-spectrum estimator runs only when nothing else verifies."""
+    ``fallback`` the Hough-spectrum estimator only searches for rivals of what ORB found."""
     if len(a.wall_pts) < cfg.min_wall_agreement or len(b.wall_pts) < cfg.min_wall_agreement:
         return PairResult(None, (), "too few walls to match")
-    cands = candidates(a, b, cfg, guesses=guesses, hough=fallback)
-    if not fallback and not any(c.verification.passes(cfg) for c in cands):
-        cands = candidates(a, b, cfg, guesses=guesses, hough=True)
-    return decide(a, b, cands, cfg)
+    return decide(a, b, candidates(a, b, cfg, guesses=guesses, fallback=fallback), cfg)
 
 
 def decide(

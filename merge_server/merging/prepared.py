@@ -29,31 +29,37 @@ SPECKLE = 2  # an occupied cell with at most this many occupied cells in its 5x5
 @dataclass(eq=False)
 class Level:
     """The map at ``1/factor`` of the working resolution: level pixel ``x_l`` covers working
-    pixels ``factor * x_l .. factor * x_l + factor - 1`` (centre ``factor * x_l + (f-1)/2``)."""
+    pixels ``factor * x_l .. factor * x_l + factor - 1`` (centre ``factor * x_l + (f-1)/2``).
+    The distance fields and wall points are computed when first used."""
 
     factor: int
     walls: NDArray[np.uint8]  # 1 where any covered working pixel is a wall
     clear: NDArray[np.uint8]  # 1 where every covered working pixel is clear free space
-    dist: NDArray[np.float32]  # distance to the nearest level wall, in level pixels
+    _dist: NDArray[np.float32] | None = None
+    _dist2: NDArray[np.float32] | None = None
+    _pts: NDArray[np.float64] | None = None
+
+    @property
+    def dist(self) -> NDArray[np.float32]:
+        """Distance to the nearest level wall, in level pixels."""
+        if self._dist is None:
+            self._dist = _distance(self.walls.astype(bool))
+        return self._dist
 
     @property
     def dist2(self) -> NDArray[np.float32]:
-        """The squared distance (smooth across walls, for the refinement); cached."""
+        """The squared distance (smooth across walls, for the refinement)."""
         if self._dist2 is None:
             self._dist2 = np.asarray(self.dist * self.dist, dtype=np.float32)
         return self._dist2
 
-    _dist2: NDArray[np.float32] | None = None
-
     @property
     def pts(self) -> NDArray[np.float64]:
-        """(N, 2) wall pixels (x, y); cached."""
+        """(N, 2) wall pixels (x, y)."""
         if self._pts is None:
             ys, xs = np.nonzero(self.walls)
             self._pts = np.stack((xs, ys), 1).astype(np.float64)
         return self._pts
-
-    _pts: NDArray[np.float64] | None = None
 
 
 @dataclass(eq=False)
@@ -89,17 +95,12 @@ class PreparedMap:
         lv = self.cache.get(("level", factor))
         if not isinstance(lv, Level):
             if factor == 1:
-                walls = self.walls.astype(np.uint8)
-                clear = ((self.labels == FREE) & (self.dist > self.clear_margin)).astype(np.uint8)
-                dist = self.dist
+                clear = (self.labels == FREE) & (self.dist > self.clear_margin)
+                lv = Level(1, self.walls.astype(np.uint8), clear.astype(np.uint8))
+                lv._dist, lv._pts = self.dist, self.wall_pts
             else:
-                walls = max_pool(self.walls, factor)
                 notclear = (self.labels != FREE) | (self.dist <= self.clear_margin)
-                clear = 1 - max_pool(notclear, factor)
-                dist = _distance(walls.astype(bool))
-            lv = Level(factor, walls, clear, dist)
-            if factor == 1:
-                lv._pts = self.wall_pts
+                lv = Level(factor, max_pool(self.walls, factor), 1 - max_pool(notclear, factor))
             self.cache[("level", factor)] = lv
         return lv
 

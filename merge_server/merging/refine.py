@@ -35,30 +35,37 @@ def _sample(d2: NDArray[np.float32], q: NDArray[np.float64]) -> NDArray[np.float
 
 
 def _steps(
-    q: NDArray[np.float64], v: NDArray[np.float64], w: NDArray[np.float64]
+    qx: NDArray[np.float64],
+    qy: NDArray[np.float64],
+    vx: NDArray[np.float64],
+    vy: NDArray[np.float64],
+    w: NDArray[np.float64],
 ) -> NDArray[np.float64]:
     """For each hypothesis k, the rigid step (3x3) that best moves its points ``q[k]`` along
     their wall normals ``v / |v|`` by ``-|v|`` (weights ``w[k]``; linearised in the turn)."""
-    r = np.hypot(v[..., 0], v[..., 1])
+    r = np.sqrt(vx * vx + vy * vy)
     w = w * (r > 1e-3)  # on the wall: no normal, nothing to pull
-    n = v / np.maximum(r, 1e-9)[..., None]
+    inv = 1.0 / np.maximum(r, 1e-9)
+    nx, ny = vx * inv, vy * inv
     cnt = np.maximum(w.sum(1), 1.0)
-    c = (q * w[..., None]).sum(1) / cnt[:, None]
-    p = q - c[:, None, :]
-    jac = np.stack((n[..., 0], n[..., 1], n[..., 1] * p[..., 0] - n[..., 0] * p[..., 1]), -1)
+    cx = (qx * w).sum(1) / cnt
+    cy = (qy * w).sum(1) / cnt
+    px, py = qx - cx[:, None], qy - cy[:, None]
+    jac = np.stack((nx, ny, ny * px - nx * py), -1)  # (K, N, 3)
     jw = jac * w[..., None]
-    jtj = np.einsum("kni,knj->kij", jw, jac)
-    scale = (w * (p * p).sum(-1)).sum(1) / cnt + 1.0
-    jtj += np.einsum("k,ij->kij", cnt, np.diag([1e-6, 1e-6, 0.0]))
+    jtj = np.matmul(jw.transpose(0, 2, 1), jac)
+    scale = (w * (px * px + py * py)).sum(1) / cnt + 1.0
+    jtj[:, 0, 0] += 1e-6 * cnt
+    jtj[:, 1, 1] += 1e-6 * cnt
     jtj[:, 2, 2] += 1e-6 * cnt * scale
-    jtr = np.einsum("kni,kn->ki", jw, r)
-    delta = -np.linalg.solve(jtj, jtr[..., None])[..., 0]
+    jtr = np.matmul(jw.transpose(0, 2, 1), r[..., None])
+    delta = -np.linalg.solve(jtj, jtr)[..., 0]
     delta[w.sum(1) < 3] = 0.0
     co, si = np.cos(delta[:, 2]), np.sin(delta[:, 2])
-    out = np.zeros((len(q), 3, 3))
+    out = np.zeros((len(qx), 3, 3))
     out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1] = co, -si, si, co
-    out[:, 0, 2] = c[:, 0] + delta[:, 0] - (co * c[:, 0] - si * c[:, 1])
-    out[:, 1, 2] = c[:, 1] + delta[:, 1] - (si * c[:, 0] + co * c[:, 1])
+    out[:, 0, 2] = cx + delta[:, 0] - (co * cx - si * cy)
+    out[:, 1, 2] = cy + delta[:, 1] - (si * cx + co * cy)
     out[:, 2, 2] = 1.0
     return out
 
@@ -79,14 +86,14 @@ def align(
     shrink = (final / capture) ** (1.0 / SHRINK_STEPS) if capture > final else 1.0
     thr = capture
     hh, ww = d2.shape
+    x, y = pts[:, 0][None, :], pts[:, 1][None, :]
     for it in range(iterations):
-        q = np.einsum("kij,nj->kni", cur[:, :2, :2], pts) + cur[:, None, :2, 2]
-        s = _sample(d2, q)
-        v = np.stack((0.25 * (s[..., 1] - s[..., 2]), 0.25 * (s[..., 3] - s[..., 4])), -1)
-        inside = (q[..., 0] >= 0) & (q[..., 1] >= 0) & (q[..., 0] <= ww - 1)
-        inside &= q[..., 1] <= hh - 1
-        w = (inside & (s[..., 0] <= thr * thr)).astype(np.float64)
-        step = _steps(q, v, w)
+        qx = cur[:, 0, 0, None] * x + cur[:, 0, 1, None] * y + cur[:, 0, 2, None]
+        qy = cur[:, 1, 0, None] * x + cur[:, 1, 1, None] * y + cur[:, 1, 2, None]
+        s = _sample(d2, np.stack((qx, qy), -1))
+        vx, vy = 0.25 * (s[..., 1] - s[..., 2]), 0.25 * (s[..., 3] - s[..., 4])
+        ok = (qx >= 0) & (qy >= 0) & (qx <= ww - 1) & (qy <= hh - 1) & (s[..., 0] <= thr * thr)
+        step = _steps(qx, qy, vx, vy, ok.astype(np.float64))
         cur = step @ cur
         thr = max(final, thr * shrink)
         moved = np.abs(step[:, 1, 0]) * 100.0 + np.abs(step[:, :2, 2]).sum(1)
@@ -118,16 +125,20 @@ def refine(
     *,
     from_factor: int = 1,
     to_factor: int = 1,
+    aligned: bool = False,
 ) -> NDArray[np.float64]:
     """Refine hypotheses ``hs`` (K, 3, 3 or one 3x3; B working pixels -> A working pixels),
     starting at search level ``from_factor`` (where they are only good to a level pixel or
-    two) and ending at level ``to_factor`` (1: the working resolution). Hypotheses come back
-    unchanged when either map has too few walls."""
+    two; ``aligned``: already refined there) and ending at level ``to_factor`` (1: the
+    working resolution). Hypotheses come back unchanged when either map has too few walls."""
     one = hs.ndim == 2
     cur = hs[None] if one else hs
+    levels = _schedule(from_factor, to_factor)
+    if aligned:
+        levels = levels[1:]
     if len(a.wall_pts) >= 10 and len(b.wall_pts) >= 10 and len(cur):
         prev = from_factor
-        for f in _schedule(from_factor, to_factor):
+        for f in levels:
             la, lb = a.level(f), b.level(f)
             last = f == 1
             final = cfg.wall_tolerance if last else 1.5

@@ -65,16 +65,16 @@ def hough_hypotheses(
     a: PreparedMap,
     b: PreparedMap,
     cfg: MergeConfig,
-    extra_rotations: tuple[float, ...] = (),
+    rotations: list[float] | None = None,
 ) -> list[Hypothesis]:
-    """Best first. ``extra_rotations`` (rad, B -> A) are searched as well (e.g. the
-    90-degree turns of another hypothesis, to find its rivals)."""
+    """Best correlation first. The rotations (rad, B -> A) are the Hough-spectrum
+    candidates unless given (e.g. the 90-degree turns of another hypothesis: its rivals)."""
     f = level_factor(a, b, cfg.correlation_size)
-    peaks = rotation_candidates(hough_spectrum(a), hough_spectrum(b), cfg.hough_rotations)
-    peaks += list(extra_rotations)
-    step = math.radians(cfg.hough_step)
-    spread = range(-cfg.hough_spread, cfg.hough_spread + 1)
-    thetas = [t + k * step for t in peaks for k in spread]
-    found = correlate(a.level(f), b.level(f), thetas, cfg.correlation_peaks)
+    if rotations is None:
+        peaks = rotation_candidates(hough_spectrum(a), hough_spectrum(b), cfg.hough_rotations)
+        step = math.radians(cfg.hough_step)
+        spread = range(-cfg.hough_spread, cfg.hough_spread + 1)
+        rotations = [t + k * step for t in peaks for k in spread]
+    found = correlate(a.level(f), b.level(f), rotations, cfg.correlation_peaks)
     found.sort(key=lambda t: -t[0])
     return [Hypothesis(rescale(h, f, 1), f, v, "hough") for v, h in found]
