@@ -9,8 +9,9 @@
 Temporal stability: each pair's accepted transform is kept and re-verified on the current
 maps at every solve; a new estimate replaces it only when its evidence is higher by
 ``replace_margin`` (a refinement that lands on the same placement does not move it), and it
-is dropped only when the current maps refute it (their walls no longer meet). The reference robot never changes, so the
-merged map never flips to another robot's frame or jumps between updates.
+is dropped only when the current maps refute it (their walls no longer meet). The reference
+robot never changes, so the merged map never flips to another robot's frame or jumps between
+updates.
 """
 
 from __future__ import annotations

@@ -37,7 +37,7 @@ def hough_spectrum(pm: PreparedMap, max_points: int = 1200) -> NDArray[np.float6
     r0 = int(np.abs(rho).max()) + 1 if len(pts) else 1
     idx = (rho + (r0 + 0.5)).astype(np.int64) * BINS + np.arange(BINS)[None]
     ht = np.bincount(idx.ravel(), minlength=(2 * r0 + 2) * BINS).astype(np.float64)
-    hs = (ht * ht).reshape(-1, BINS).sum(0)
+    hs = np.asarray((ht * ht).reshape(-1, BINS).sum(0), dtype=np.float64)
     total = float(hs.sum())
     out = hs / total if total > 0 else hs
     pm.cache["spectrum"] = out
@@ -97,10 +97,10 @@ def correlate(
         c, s = math.cos(theta), math.sin(theta)
         m = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         m[:2, 2] = (side - 1) / 2 - m[:2, :2] @ cb
-        rw = cv2.warpAffine(wall_b, m[:2], (side, side), flags=cv2.INTER_LINEAR)
-        rc = cv2.warpAffine(clear_b, m[:2], (side, side), flags=cv2.INTER_LINEAR)
-        spec = cv2.mulSpectrums(fp, _spectrum(rw, size), 0, conjB=True)
-        spec -= cv2.mulSpectrums(fq, _spectrum(rc, size), 0, conjB=True)
+        rw = np.asarray(cv2.warpAffine(wall_b, m[:2], (side, side)), dtype=np.float32)
+        rc = np.asarray(cv2.warpAffine(clear_b, m[:2], (side, side)), dtype=np.float32)
+        spec = np.asarray(cv2.mulSpectrums(fp, _spectrum(rw, size), 0, conjB=True))
+        spec -= np.asarray(cv2.mulSpectrums(fq, _spectrum(rc, size), 0, conjB=True))
         corr = cv2.idft(spec, flags=cv2.DFT_REAL_OUTPUT | cv2.DFT_SCALE)
         for _ in range(peaks):
             _, val, _, (dx, dy) = cv2.minMaxLoc(corr)

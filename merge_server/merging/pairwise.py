@@ -14,9 +14,9 @@ from numpy.typing import NDArray
 from merge_server.merging.config import MergeConfig
 from merge_server.merging.prepared import PreparedMap
 from merge_server.merging.refine import refine
-from merge_server.merging.search import Hypothesis, hough_hypotheses, level_factor, orb_hypotheses
 from merge_server.merging.se2 import Rigid2, rigid_from_matrix
-from merge_server.merging.verify import level_evidence, verify
+from merge_server.merging.search import Hypothesis, hough_hypotheses, level_factor, orb_hypotheses
+from merge_server.merging.verify import Verification, level_evidence, verify
 
 __all__ = [
     "PairEstimate",

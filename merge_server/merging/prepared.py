@@ -73,6 +73,8 @@ class PreparedMap:
     samples: NDArray[np.float64]  # (M, 2) verification samples (x, y): walls, then free
     n_wall_samples: int
     fronts: NDArray[np.float64]  # (n_wall_samples, 2) unit vectors to each wall's free side
+    normals: NDArray[np.float64]  # (n_wall_samples, 2) unit wall normals (the front where
+    # the wall was seen from one side, else the walls' own orientation)
     wall_weight: float  # wall cells per wall sample
     free_weight: float  # free cells per free sample
     known_cells: int
@@ -154,7 +156,7 @@ def _resample(
     out = cv2.warpAffine(lab, m, size, flags=flags, borderValue=UNKNOWN)
     wu = walls.astype(np.uint8)
     if s > 1.0:
-        wu = cv2.dilate(wu, np.ones((3, 3), np.uint8))
+        wu = np.asarray(cv2.dilate(wu, np.ones((3, 3), np.uint8)), dtype=np.uint8)
     wout = cv2.warpAffine(wu, m, size, flags=flags, borderValue=0) > 0
     out[wout] = OCC
     return np.asarray(out, dtype=np.uint8), np.asarray(wout, dtype=np.bool_)
@@ -215,6 +217,37 @@ def _fronts(lab: NDArray[np.uint8], pts: NDArray[np.float64]) -> NDArray[np.floa
     return out
 
 
+def _normals(walls: NDArray[np.bool_], pts: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Unit normals of the walls at ``pts``: across the principal axis of the wall cells in
+    a 7x7 window (a straight wall's cells spread along it)."""
+    if not len(pts):
+        return np.zeros((0, 2))
+    h, w = walls.shape
+    x, y = pts[:, 0].astype(np.int64), pts[:, 1].astype(np.int64)
+    off = np.arange(-3, 4)
+    oy, ox = np.meshgrid(off, off, indexing="ij")
+    yy = np.clip(y[:, None] + oy.ravel()[None], 0, h - 1)
+    xx = np.clip(x[:, None] + ox.ravel()[None], 0, w - 1)
+    m = walls[yy, xx].astype(np.float64)
+    n = np.maximum(m.sum(1), 1.0)
+    mx, my = (m * ox.ravel()).sum(1) / n, (m * oy.ravel()).sum(1) / n
+    sxx = (m * ox.ravel() ** 2).sum(1) / n - mx * mx
+    syy = (m * oy.ravel() ** 2).sum(1) / n - my * my
+    sxy = (m * (ox * oy).ravel()).sum(1) / n - mx * my
+    along = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    return np.stack((-np.sin(along), np.cos(along)), 1)
+
+
+def _complete(
+    fronts: NDArray[np.float64], walls: NDArray[np.bool_], pts: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Wall normals: the front where a wall was seen from one side, else its own axis."""
+    out = fronts.copy()
+    two_sided = ~fronts.any(1)
+    out[two_sided] = _normals(walls, pts[two_sided])
+    return out
+
+
 def prepare(grid: GridMap, resolution: float, cfg: MergeConfig) -> PreparedMap:
     """Everything the pairwise estimator needs of one grid, at working ``resolution``."""
     lab = _labels(grid.data, cfg)
@@ -230,6 +263,7 @@ def prepare(grid: GridMap, resolution: float, cfg: MergeConfig) -> PreparedMap:
     n_walls = min(len(xs), cfg.verify_points // 3)
     wi = _even(len(xs), n_walls)
     free_pts, free_weight = _free_lattice(lab, free_cells, cfg.verify_points - n_walls)
+    fronts = _fronts(lab, wall_pts[wi])
     to_map = pixel_to_map(resolution, grid.origin) @ np.array(
         [[1.0, 0.0, c0], [0.0, 1.0, r0], [0.0, 0.0, 1.0]]
     )
@@ -242,7 +276,8 @@ def prepare(grid: GridMap, resolution: float, cfg: MergeConfig) -> PreparedMap:
         wall_pts=wall_pts,
         samples=np.concatenate((wall_pts[wi], free_pts)),
         n_wall_samples=len(wi),
-        fronts=_fronts(lab, wall_pts[wi]),
+        fronts=fronts,
+        normals=_complete(fronts, walls, wall_pts[wi]),
         wall_weight=len(xs) / max(1, len(wi)),
         free_weight=free_weight,
         known_cells=int(np.count_nonzero(lab)),

@@ -109,7 +109,7 @@ def _one_way(x: PreparedMap, y: PreparedMap, h: NDArray[np.float64], tol: float)
     fronts = x.fronts[inside]
     ahead = q[inside] + FRONT * (fronts @ rot.T)
     ok, fx, fy = _lookup(y, ahead)
-    seen = ~fronts.any(1)  # a wall with free space on both sides or neither: no side to check
+    seen = np.asarray(~fronts.any(1))  # free space on both sides or neither: no side to check
     seen[np.flatnonzero(ok)[y.labels[fy, fx] == FREE]] = True
     sup = (d <= tol) & seen
     con = np.count_nonzero((d > y.clear_margin) & (lab == FREE))
@@ -124,7 +124,7 @@ def _one_way(x: PreparedMap, y: PreparedMap, h: NDArray[np.float64], tol: float)
         agree_free=float(np.count_nonzero(glab == FREE)) * wf,
         overlap=float(landed) * w + float(np.count_nonzero(glab != UNKNOWN)) * wf,
         pts=x.wall_samples[inside][sup],
-        normals=fronts[sup],
+        normals=x.normals[inside][sup],
         weight=w,
     )
 
@@ -189,7 +189,7 @@ def _level_one_way(x: Level, y: Level, h: NDArray[np.float64], n: int) -> tuple[
         pts = pts[np.linspace(0, len(pts) - 1, n).astype(np.int64)]
     if not len(pts):
         return 0.0, 0.0
-    inside, xi, yi = _level_lookup(y, pts @ h[:2, :2].T + h[:2, 2])
+    _, xi, yi = _level_lookup(y, pts @ h[:2, :2].T + h[:2, 2])
     d = y.dist[yi, xi]
     w = len(x.pts) / len(pts) * x.factor
     sup = float(np.count_nonzero(d <= 1.0)) * w

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 
@@ -19,8 +20,16 @@ WILLOW = DATA / "willow_garage" / "willow-full-0.05.yaml"
 BOOKSTORE = DATA / "aws_bookstore" / "map.yaml"
 
 
+@functools.cache
+def _willow() -> OccupancyGrid:
+    return read_map(WILLOW)
+
+
+@functools.cache
 def willow_pair(overlap: float, seed: int) -> CutPair:
-    src = read_map(WILLOW)
+    """A cut pair of the Willow Garage map (cached: ray casting is the slow part; callers
+    must not modify the arrays)."""
+    src = _willow()
     rng = np.random.default_rng(seed)
     for _ in range(10):
         p = cut_pair(src, overlap, rng)
@@ -52,3 +61,28 @@ def square_room(size: int = 160, res: float = 0.05, origin: Rigid2 | None = None
 
 def featureless(size: int = 200) -> GridMap:
     return GridMap(np.zeros((size, size), dtype=np.int8), 0.05)
+
+
+def walls_map(segments: list[tuple[int, int, int, int]], size: int = 200) -> GridMap:
+    """A synthetic map: free inside ``size``, walls along the given axis-aligned segments
+    (x0, y0, x1, y1 in cells, inclusive), unknown outside a one-cell border."""
+    d = np.zeros((size, size), dtype=np.int8)
+    d[0, :] = d[-1, :] = d[:, 0] = d[:, -1] = -1
+    for x0, y0, x1, y1 in segments:
+        d[min(y0, y1) : max(y0, y1) + 1, min(x0, x1) : max(x0, x1) + 1] = 100
+    return GridMap(d, 0.05)
+
+
+def l_room() -> GridMap:
+    """An L-shaped room with a pillar: no symmetry, walls in both directions."""
+    return walls_map(
+        [
+            (20, 20, 180, 20),
+            (20, 20, 20, 180),
+            (20, 180, 100, 180),
+            (100, 100, 100, 180),
+            (100, 100, 180, 100),
+            (180, 20, 180, 100),
+            (50, 50, 60, 60),
+        ]
+    )

@@ -8,11 +8,19 @@ import numpy as np
 import pytest
 
 from merge_server.merging.config import MergeConfig
+from merge_server.merging.gridmap import GridMap
 from merge_server.merging.pairwise import estimate_pair, to_pixels
 from merge_server.merging.prepared import prepare
 from merge_server.merging.se2 import Rigid2
 from merge_server.merging.verify import verify
-from tests.unit.merging.helpers import errors, featureless, grid, square_room, willow_pair
+from tests.unit.merging.helpers import (
+    errors,
+    featureless,
+    grid,
+    square_room,
+    walls_map,
+    willow_pair,
+)
 
 CFG = MergeConfig()
 
@@ -46,6 +54,16 @@ def test_rotationally_symmetric_room_is_declined() -> None:
     r = estimate_pair(a, b, CFG)
     assert r.best is None
     assert "ambiguous" in r.reason or "constraint" in r.reason
+
+
+def test_a_straight_corridor_is_declined_not_slid_along() -> None:
+    corridor = walls_map([(5, 90, 195, 90), (5, 110, 195, 110)])
+    d = corridor.data.copy()
+    d[:, 120:] = -1  # the second robot saw only the west end
+    view = GridMap(d, 0.05, Rigid2(0.35, -0.2, 0.0))
+    r = estimate_pair(prepare(corridor, 0.05, CFG), prepare(view, 0.05, CFG), CFG)
+    assert r.best is None
+    assert "pinning" in r.reason or "ambiguous" in r.reason, r.reason
 
 
 def test_featureless_map_is_declined() -> None:
