@@ -90,7 +90,9 @@ def classify(
         cv = c.verification
         if displacement(pb, c.pixels, ht) < cfg.rival_pixels:
             continue
-        close = cv.support >= cfg.rival_support * vt.support and cv.score >= vt.score - 0.05
+        close = (
+            cv.support >= cfg.rival_support * vt.support and cv.score >= vt.score - cfg.rival_score
+        )
         if close or cv.evidence(cfg) >= cfg.ambiguity_ratio * ev:
             rot, cells = errors(c.transform.matrix(), truth, a, b)
             return Outcome(

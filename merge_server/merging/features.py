@@ -63,10 +63,8 @@ def match_candidates(
     nearest one, and the guided RANSAC copes with the outliers."""
     if len(fa.descriptors) < 2 or len(fb.descriptors) < 2:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    ia: list[int] = []
-    ib: list[int] = []
-    for ms in cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(fb.descriptors, fa.descriptors, k=k):
-        for m in ms:
-            ia.append(m.trainIdx)
-            ib.append(m.queryIdx)
-    return np.array(ia, dtype=np.int64), np.array(ib, dtype=np.int64)
+    found = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(fb.descriptors, fa.descriptors, k=k)
+    pairs = np.array([(m.trainIdx, m.queryIdx) for ms in found for m in ms], dtype=np.int64)
+    if not len(pairs):
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return pairs[:, 0], pairs[:, 1]

@@ -1,7 +1,9 @@
 """Where does map B sit in map A? Hypotheses from both estimators (ORB and the Hough
-spectrum), each refined coarse to fine and verified on the full-resolution maps; the best is
-accepted only if it passes verification with enough evidence and no distinct placement found
-along the way explains the maps nearly as well: declining is fine, a wrong merge is not."""
+spectrum), screened at a coarse level, refined coarse to fine and verified on the
+full-resolution maps, all by the same evidence; the best is accepted only if it passes
+verification and no distinct placement found along the way (its 90, 180 and 270-degree
+turns are always searched) explains the maps nearly as well: declining is fine, a wrong
+merge is not."""
 
 from __future__ import annotations
 

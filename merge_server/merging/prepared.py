@@ -94,16 +94,20 @@ class PreparedMap:
         return self.samples[self.n_wall_samples :]
 
     def level(self, factor: int) -> Level:
+        """The map at ``1/factor`` of the working resolution (a power of two), built from
+        the next finer level (max-pooling composes) and cached."""
         lv = self.cache.get(("level", factor))
-        if not isinstance(lv, Level):
-            if factor == 1:
-                clear = (self.labels == FREE) & (self.dist > self.clear_margin)
-                lv = Level(1, self.walls.astype(np.uint8), clear.astype(np.uint8))
-                lv._dist, lv._pts = self.dist, self.wall_pts
-            else:
-                notclear = (self.labels != FREE) | (self.dist <= self.clear_margin)
-                lv = Level(factor, max_pool(self.walls, factor), 1 - max_pool(notclear, factor))
-            self.cache[("level", factor)] = lv
+        if isinstance(lv, Level):
+            return lv
+        if factor == 1:
+            clear = (self.labels == FREE) & (self.dist > self.clear_margin)
+            lv = Level(1, self.walls.astype(np.uint8), clear.astype(np.uint8))
+            lv._dist, lv._pts = self.dist, self.wall_pts
+        else:
+            finer = self.level(factor // 2)
+            walls = max_pool(finer.walls.astype(bool), 2)
+            lv = Level(factor, walls, 1 - max_pool(finer.clear == 0, 2))
+        self.cache[("level", factor)] = lv
         return lv
 
 

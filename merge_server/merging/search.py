@@ -1,8 +1,9 @@
 """Raw hypotheses for where map B sits in map A, from both estimators, at search levels.
 
-- ORB on the walls at a level where the maps are at most ``cfg.orb_size`` pixels, brute-force
-  Hamming 2-NN with Lowe's ratio test, 2-point RANSAC for a rigid transform (several
-  hypotheses: the best model's inliers are removed and the search repeats);
+- ORB on the walls at a level where the maps are at most ``cfg.orb_size`` pixels,
+  brute-force Hamming k-NN (on occupancy grids the right match is often the second or third
+  nearest descriptor, so no ratio test), and a 2-point RANSAC for a rigid transform guided
+  by the keypoints' orientations (several hypotheses);
 - Hough-spectrum rotations, each with its best translations by FFT correlation at a level
   where the maps are at most ``cfg.correlation_size`` pixels.
 
