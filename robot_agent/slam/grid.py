@@ -1,0 +1,204 @@
+"""One log-odds occupancy grid: cell <-> world conversions, growth, ray updates, and the
+bilinear map access the matcher needs.
+
+``data[row, col]`` holds the log-odds of the cell whose lower-left corner is at
+``origin + (col, row) * resolution`` (row 0 at the bottom, as ``nav_msgs/OccupancyGrid``).
+Log-odds 0 is "unknown" (p = 0.5). Map values for matching are sampled at cell centres.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["LogOddsGrid", "MapSample"]
+
+F64 = NDArray[np.float64]
+_SHIFT = 4  # fixed-point bits for sub-cell ray end points
+_ONE = 1 << _SHIFT
+
+
+class MapSample:
+    """Bilinear map value M and its gradient (per cell) at a set of points."""
+
+    __slots__ = ("dx", "dy", "value")
+
+    def __init__(self, value: F64, dx: F64, dy: F64) -> None:
+        self.value = value
+        self.dx = dx
+        self.dy = dy
+
+
+class LogOddsGrid:
+    def __init__(
+        self, resolution: float, width: int, height: int, origin: tuple[float, float]
+    ) -> None:
+        if not (resolution > 0 and width > 0 and height > 0):
+            raise ValueError(f"bad grid geometry {resolution=} {width=} {height=}")
+        self.resolution = float(resolution)
+        self.origin = (float(origin[0]), float(origin[1]))
+        self.data = np.zeros((height, width), dtype=np.float32)
+        self._offsets = np.zeros((4, 1), dtype=np.intp)
+        self._offsets_for = -1
+        self._lim = np.zeros((2, 1))
+        self._limits_for: tuple[int, ...] = ()
+
+    # -- geometry ---------------------------------------------------------------------
+    @property
+    def width(self) -> int:
+        return int(self.data.shape[1])
+
+    @property
+    def height(self) -> int:
+        return int(self.data.shape[0])
+
+    def world_to_map(self, x: F64 | float, y: F64 | float) -> tuple[F64, F64]:
+        """World metres -> continuous cell coordinates (cell (i, j) spans [i, i+1))."""
+        r = self.resolution
+        return (
+            (np.asarray(x, dtype=np.float64) - self.origin[0]) / r,
+            (np.asarray(y, dtype=np.float64) - self.origin[1]) / r,
+        )
+
+    def world_to_cell(
+        self, x: F64 | float, y: F64 | float
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        u, v = self.world_to_map(x, y)
+        return np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+
+    def cell_to_world(
+        self, col: NDArray[np.int64] | int, row: NDArray[np.int64] | int
+    ) -> tuple[F64, F64]:
+        """Cell indices -> world metres of the cell centre."""
+        r = self.resolution
+        return (
+            self.origin[0] + (np.asarray(col, dtype=np.float64) + 0.5) * r,
+            self.origin[1] + (np.asarray(row, dtype=np.float64) + 0.5) * r,
+        )
+
+    def contains(self, x: float, y: float) -> bool:
+        u, v = self.world_to_map(x, y)
+        return bool(0 <= u < self.width and 0 <= v < self.height)
+
+    def pad(self, left: int, bottom: int, right: int, top: int) -> None:
+        """Grow by whole cells on each side; existing cells keep their world position."""
+        if min(left, bottom, right, top) < 0:
+            raise ValueError("pad amounts must be >= 0")
+        if not (left or bottom or right or top):
+            return
+        self.data = np.pad(self.data, ((bottom, top), (left, right)))
+        r = self.resolution
+        self.origin = (self.origin[0] - left * r, self.origin[1] - bottom * r)
+
+    # -- map update -------------------------------------------------------------------
+    def integrate(
+        self,
+        sensor: tuple[float, float],
+        ex: F64,
+        ey: F64,
+        miss: float,
+        hit: float,
+        lo: float,
+        hi: float,
+    ) -> int:
+        """Trace beams from ``sensor`` to the end points (world metres): every crossed cell
+        gets ``miss``, every end cell ``hit``, each cell at most once (a hit wins), then the
+        touched window is clamped to [lo, hi]. Beams ending outside the grid are dropped
+        (the caller grows the grid first). Returns the number of beams used."""
+        r = self.resolution
+        w, h = self.width, self.height
+        su = (sensor[0] - self.origin[0]) / r - 0.5  # pixel-centre coordinates
+        sv = (sensor[1] - self.origin[1]) / r - 0.5
+        eu = (ex - self.origin[0]) / r - 0.5
+        ev = (ey - self.origin[1]) / r - 0.5
+        keep = (eu > -0.5) & (eu < w - 0.5) & (ev > -0.5) & (ev < h - 0.5)
+        if not (-0.5 < su < w - 0.5 and -0.5 < sv < h - 0.5) or not keep.any():
+            return 0
+        if not keep.all():
+            eu, ev = eu[keep], ev[keep]
+        c0 = max(int(math.floor(min(float(eu.min()), su))), 0)
+        r0 = max(int(math.floor(min(float(ev.min()), sv))), 0)
+        c1 = min(int(math.ceil(max(float(eu.max()), su))) + 2, w)
+        r1 = min(int(math.ceil(max(float(ev.max()), sv))) + 2, h)
+        mask = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+        n = eu.size
+        segs = np.empty((n, 2, 2), dtype=np.int32)
+        segs[:, 0, 0] = round((su - c0) * _ONE)
+        segs[:, 0, 1] = round((sv - r0) * _ONE)
+        segs[:, 1, 0] = np.rint((eu - c0) * _ONE)
+        segs[:, 1, 1] = np.rint((ev - r0) * _ONE)
+        cv2.polylines(
+            mask, segs, isClosed=False, color=1, thickness=1, lineType=cv2.LINE_8, shift=_SHIFT
+        )
+        hc = np.clip(np.rint(eu).astype(np.intp) - c0, 0, c1 - c0 - 1)
+        hr = np.clip(np.rint(ev).astype(np.intp) - r0, 0, r1 - r0 - 1)
+        mask[hr, hc] = 2
+        window = self.data[r0:r1, c0:c1]
+        free = cv2.compare(mask, 1, cv2.CMP_EQ)
+        cv2.add(window, miss, dst=window, mask=free)
+        flat = np.unique(hr * (c1 - c0) + hc)
+        window[flat // (c1 - c0), flat % (c1 - c0)] += np.float32(hit)
+        cv2.max(window, lo, dst=window)
+        cv2.min(window, hi, dst=window)
+        return int(n)
+
+    # -- map access for matching --------------------------------------------------------
+    def sample(self, uv: F64) -> MapSample:
+        """Occupancy probability M at continuous cell coordinates ``uv`` (2 x N; cell (i, j)
+        spans [i, i+1)), bilinearly interpolated between cell centres, and its exact
+        gradient dM/du, dM/dv. ``uv`` is overwritten.
+
+        With (x0, y0) the lower-left of the four centres around a point and (fx, fy) the
+        fractions, I0..I3 = M(x0,y0), M(x0+1,y0), M(x0,y0+1), M(x0+1,y0+1):
+        dM/du = (1-fy)(I1-I0) + fy(I3-I2) and dM/dv = (1-fx)(I2-I0) + fx(I3-I1) (the
+        weights hector_slam's shipped code swaps). Points beyond the grid read the border
+        cells, which the map keeps unknown by growing before a scan gets there."""
+        w = self.width
+        uv -= 0.5  # cell centres at integer coordinates
+        np.maximum(uv, 0.0, out=uv)
+        np.minimum(uv, self._limits(), out=uv)
+        f0 = np.floor(uv)
+        fx, fy = np.subtract(uv, f0, out=uv)
+        idx = (f0[1] * w + f0[0]).astype(np.intp)
+        # the four corners' log-odds -> probabilities in one vectorised pass (rows i0..i3)
+        c = np.take(self.data.reshape(-1), idx + self._corner_offsets())
+        np.negative(c, out=c)
+        np.exp(c, out=c)
+        c += 1.0
+        i0, i1, i2, i3 = np.reciprocal(c, out=c).astype(np.float64)
+        d10 = i1 - i0
+        d32 = i3 - i2
+        top = fx * d10
+        top += i0
+        bottom = fx * d32
+        bottom += i2
+        dy = np.subtract(bottom, top, out=bottom)  # (1-fx)(I2-I0) + fx(I3-I1)
+        value = fy * dy
+        value += top
+        d32 -= d10
+        d32 *= fy
+        dx = np.add(d10, d32, out=d10)  # (1-fy)(I1-I0) + fy(I3-I2)
+        return MapSample(value, dx, dy)
+
+    def _limits(self) -> F64:
+        if self._limits_for != self.data.shape:
+            self._lim = np.array([[self.width - 1.000001], [self.height - 1.000001]])
+            self._limits_for = self.data.shape
+        return self._lim
+
+    def _corner_offsets(self) -> NDArray[np.intp]:
+        w = self.width
+        if self._offsets_for != w:
+            self._offsets = np.array([[0], [1], [w], [w + 1]], dtype=np.intp)
+            self._offsets_for = w
+        return self._offsets
+
+    def occupancy(self) -> NDArray[np.int8]:
+        """int8 cells: -1 unknown (never updated, log-odds 0), else probability in percent."""
+        p = 100.0 / (1.0 + np.exp(-self.data.astype(np.float64)))
+        out = np.rint(p).astype(np.int8)
+        out[self.data == 0] = -1
+        return out

@@ -1,0 +1,314 @@
+"""Hector-style SLAM, one scan at a time (Kohlbrecher et al. 2011, plus what RPLIDAR
+robots need). Per scan:
+
+1. predict the pose and velocity (constant velocity, or the odometry increment);
+2. turn the valid beams into base-frame points, de-skewed with the predicted velocity;
+3. Gauss-Newton match against the multi-resolution map, coarse to fine, from the
+   prediction; on the finest level the scan's velocity is estimated with its pose, so
+   each beam is de-skewed by the motion that best explains the scan;
+4. if the scan then disagrees with the map, run the correlative recovery search and keep
+   its best refined candidate when that agrees clearly better;
+5. covariance sigma^2 H^-1 and degeneracy from the Hessian;
+6. insert the scan into every level if the robot moved or turned enough since the last
+   insertion.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from robot_agent.slam.config import SlamConfig
+from robot_agent.slam.maps import MultiResolutionMap
+from robot_agent.slam.matcher import LevelMatch, Prior, Steps, match_level, match_levels
+from robot_agent.slam.motion import MotionModel, Prediction
+from robot_agent.slam.quality import Agreement, agreement, covariance, degeneracy
+from robot_agent.slam.recovery import correlative_search
+from robot_agent.slam.scan import Points, Scan, scan_points
+from robot_agent.slam.se2 import Pose, compose, relative, transform_points
+
+__all__ = ["HectorSlam", "SlamResult"]
+
+F64 = NDArray[np.float64]
+Twist = tuple[float, float, float]
+STATE_VERSION = 1
+_ACCEPT_MARGIN = 0.05  # a recovery candidate must agree this much better to replace
+
+
+@dataclass(frozen=True)
+class SlamResult:
+    stamp: float
+    pose: Pose
+    covariance: F64  # 3x3, metres and radians
+    twist: Twist  # body-frame velocity during the scan (estimated or predicted)
+    degenerate: bool  # the scan cannot fix the pose along ``degenerate_axis``
+    degenerate_axis: tuple[float, float]  # unit vector, world frame
+    information_ratio: float  # weakest / strongest translational information
+    match_score: float  # share of the scan's points in known cells that hit occupied ones
+    recovered: bool  # the recovery search replaced the Gauss-Newton match
+    map_updated: bool
+    matched: bool  # False: first scan, or too few valid beams (the pose is the prediction)
+    points: int
+    iterations: int
+    prediction: str  # what the match started from: odometry, constant_velocity, ...
+    timings: Mapping[str, float] = field(default_factory=dict)  # seconds
+
+
+@dataclass(frozen=True)
+class _Match:
+    level: LevelMatch
+    xy: F64  # the points, de-skewed with ``twist``
+    twist: Twist | None
+    iterations: int
+
+
+class HectorSlam:
+    def __init__(
+        self, config: SlamConfig | None = None, *, clock: Callable[[], float] = time.perf_counter
+    ) -> None:
+        self.config = c = config if config is not None else SlamConfig()
+        self._clock = clock
+        self._map = MultiResolutionMap(c, (c.initial_pose[0], c.initial_pose[1]))
+        self._motion = MotionModel(c)
+        self._pose: Pose = self._motion.pose
+        self._cov: F64 = np.zeros((3, 3))
+        self._last_insert: Pose | None = None
+        self._steps = [
+            Steps(
+                c.max_iterations_fine if i == 0 else c.max_iterations_coarse,
+                c.converge_cells * c.resolution * 2**i,
+                c.converge_angle * 2**i,
+                c.max_step_cells * c.resolution * 2**i,
+                c.max_step_angle,
+            )
+            for i in range(c.levels)
+        ]
+        self.scans = 0
+        self.map_updates = 0
+        self.recoveries = 0
+
+    # -- public state --------------------------------------------------------------------
+    @property
+    def pose(self) -> Pose:
+        return self._pose
+
+    @property
+    def covariance(self) -> F64:
+        return self._cov.copy()
+
+    @property
+    def map(self) -> MultiResolutionMap:
+        return self._map
+
+    def occupancy(self) -> tuple[NDArray[np.int8], float, tuple[float, float]]:
+        """The finest level as int8 (-1 unknown, 0..100), its resolution and the world
+        position of cell (0, 0)'s lower-left corner (row 0 is the bottom row)."""
+        return self._map.occupancy()
+
+    # -- the per-scan step --------------------------------------------------------------
+    def update(self, scan: Scan, odometry: Pose | None = None) -> SlamResult:
+        c = self.config
+        t_start = self._clock()
+        timings: dict[str, float] = {}
+        pred = self._motion.predict(scan.stamp, odometry)
+        pts = scan_points(scan, c.min_range, c.max_range, c.sensor_pose)
+        if self._last_insert is None or len(pts) < c.min_points:
+            xy = pts.deskewed(pred.twist if c.deskew else None)
+            return self._finish(scan.stamp, pred, xy, None, None, False, timings, t_start, odometry)
+        t0 = self._clock()
+        match = self._match(pts, pred.pose, pred, use_prior=True)
+        quality = self._agreement(match.xy, match.level.pose)
+        timings["match"] = self._clock() - t0
+        recovered = False
+        if c.recovery and quality.poor(c.recovery_threshold, self._min_known(pts)):
+            t0 = self._clock()
+            found = self._recover(pts, pred, quality)
+            timings["recovery"] = self._clock() - t0
+            if found is not None:
+                match, quality = found
+                recovered = True
+        return self._finish(
+            scan.stamp, pred, match.xy, match, quality, recovered, timings, t_start, odometry
+        )
+
+    # -- steps ----------------------------------------------------------------------------
+    def _match(
+        self,
+        pts: Points,
+        start: Pose,
+        pred: Prediction,
+        *,
+        use_prior: bool,
+        coarsest: int | None = None,
+    ) -> _Match:
+        """Rigid coarse-to-fine match of the points de-skewed with the predicted velocity;
+        on the finest level the velocity is estimated too (when the beams have times)."""
+        c = self.config
+        levels = self._map.levels
+        twist0 = pred.twist if c.deskew else None
+        xy0 = pts.deskewed(twist0)
+        prior = pred.prior if use_prior else None
+        joint = c.deskew and pts.dt is not None and pts.span > 0.0
+        finest = 1 if joint and len(levels) > 1 and (coarsest is None or coarsest >= 1) else 0
+        m, n = match_levels(levels, xy0, start, self._steps, prior, coarsest, finest)
+        if not joint or pts.dt is None:
+            return _Match(m, xy0, twist0, n)
+        jm = match_level(
+            levels[0],
+            pts.xy,
+            m.pose,
+            self._steps[0],
+            self._twist_prior(pred, prior, m.pose),
+            dt=pts.dt,
+            twist=twist0,
+            max_twist=(c.max_speed, c.max_turn_rate),
+        )
+        return _Match(jm, pts.deskewed(jm.twist), jm.twist, n + jm.iterations)
+
+    def _twist_prior(self, pred: Prediction, prior: Prior | None, pose: Pose) -> Prior:
+        """6x6 prior: the pose block of ``prior`` (none: free) and a weak twist block
+        around the predicted velocity."""
+        c = self.config
+        info = np.zeros((6, 6))
+        if prior is not None:
+            info[:3, :3] = prior.information
+        info[3, 3] = info[4, 4] = c.twist_sigma_v**-2
+        info[5, 5] = c.twist_sigma_w**-2
+        mean = prior.mean if prior is not None else pose
+        return Prior(mean, info, pred.twist)
+
+    def _agreement(self, xy: F64, pose: Pose) -> Agreement:
+        return agreement(self._map.levels[min(1, len(self._map.levels) - 1)], xy, pose)
+
+    def _min_known(self, pts: Points) -> int:
+        return max(self.config.min_points, len(pts) // 4)
+
+    def _recover(
+        self, pts: Points, pred: Prediction, current: Agreement
+    ) -> tuple[_Match, Agreement] | None:
+        """Correlative search around the prediction (stretched to cover the last pose when
+        the velocity extrapolated far), each candidate refined by Gauss-Newton without the
+        pose prior (the prediction is what failed); the best must agree clearly better."""
+        c = self.config
+        last = self._pose
+        d = relative(last, pred.pose)
+        centre = compose(last, (d[0] / 2, d[1] / 2, d[2] / 2))
+        wxy = c.recovery_window_xy + math.hypot(d[0], d[1]) / 2
+        wth = c.recovery_window_theta + abs(d[2]) / 2
+        level = min(1, len(self._map.levels) - 1)
+        xy0 = pts.deskewed(pred.twist if c.deskew else None)
+        cands = correlative_search(
+            self._map.levels[level], xy0, centre, wxy, wth, c.recovery_candidates
+        )
+        best: tuple[_Match, Agreement] | None = None
+        for cand in cands:
+            m = self._match(pts, cand.pose, pred, use_prior=False, coarsest=level)
+            q = self._agreement(m.xy, m.level.pose)
+            if best is None or (q.fraction, m.level.score) > (
+                best[1].fraction,
+                best[0].level.score,
+            ):
+                best = (m, q)
+        if best is None or best[1].fraction < current.fraction + _ACCEPT_MARGIN:
+            return None
+        return best
+
+    def _finish(
+        self,
+        stamp: float,
+        pred: Prediction,
+        xy: F64,
+        match: _Match | None,
+        quality: Agreement | None,
+        recovered: bool,
+        timings: dict[str, float],
+        t_start: float,
+        odometry: Pose | None,
+    ) -> SlamResult:
+        c = self.config
+        twist = pred.twist
+        if match is not None:
+            m = match.level
+            pose = m.pose
+            self._cov = covariance(m.hessian[:3, :3], m.sigma2, None if recovered else pred.prior)
+            deg = degeneracy(m.hessian[:3, :3], c.degenerate_ratio)
+            if match.twist is not None:
+                twist = match.twist
+        else:
+            pose = pred.pose
+            if pred.prior is not None:
+                self._cov = np.linalg.inv(pred.prior.information)
+            deg = None
+        self._pose = pose
+        self._motion.correct(stamp, pose, odometry, match.twist if match else None)
+        self.scans += 1
+        self.recoveries += int(recovered)
+        updated = False
+        if xy.shape[1] >= 3 and self._moved_enough(pose):
+            t0 = self._clock()
+            wx, wy = transform_points(pose, xy[0], xy[1])
+            sensor = compose(pose, c.sensor_pose)
+            if self._map.integrate((sensor[0], sensor[1]), wx, wy):
+                self._last_insert = pose
+                self.map_updates += 1
+                updated = True
+            timings["map_update"] = self._clock() - t0
+        timings["total"] = self._clock() - t_start
+        return SlamResult(
+            stamp=stamp,
+            pose=pose,
+            covariance=self._cov.copy(),
+            twist=twist,
+            degenerate=bool(deg.degenerate) if deg else False,
+            degenerate_axis=deg.axis if deg else (1.0, 0.0),
+            information_ratio=deg.ratio if deg else 0.0,
+            match_score=quality.fraction if quality else 0.0,
+            recovered=recovered,
+            map_updated=updated,
+            matched=match is not None,
+            points=int(xy.shape[1]),
+            iterations=match.iterations if match else 0,
+            prediction=pred.source,
+            timings=timings,
+        )
+
+    def _moved_enough(self, pose: Pose) -> bool:
+        last = self._last_insert
+        if last is None:
+            return True
+        c = self.config
+        d = relative(last, pose)
+        return math.hypot(d[0], d[1]) >= c.update_distance or abs(d[2]) >= c.update_angle
+
+    # -- persistence ------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue later: plain Python values and numpy arrays (the
+        agent stores it with msgpack or np.savez)."""
+        return {
+            "version": STATE_VERSION,
+            "config": asdict(self.config),
+            "origin": list(self._map.finest.origin),
+            "levels": [level.data.copy() for level in self._map.levels],
+            "pose": list(self._pose),
+            "covariance": self._cov.copy(),
+            "last_insert": None if self._last_insert is None else list(self._last_insert),
+            "motion": self._motion.state_dict(),
+            "counters": {
+                "scans": self.scans,
+                "map_updates": self.map_updates,
+                "recoveries": self.recoveries,
+            },
+        }
+
+    @classmethod
+    def from_state_dict(cls, state: Mapping[str, Any]) -> HectorSlam:
+        """Rebuild from :meth:`state_dict`; ValueError names what is missing or wrong."""
+        from robot_agent.slam.state import restore
+
+        return restore(cls, state)

@@ -1,0 +1,120 @@
+"""Where the robot probably is when the next scan arrives: a constant-velocity model from
+the last two matched poses, or the odometry increment when odometry is given.
+
+Hector itself starts every match at the last pose (constant position); at 5.5 Hz and
+1.5 rad/s an RPLIDAR robot turns 0.27 rad between scans, which is outside the matcher's
+basin. The prediction also gives the velocity used to de-skew the scan, and a Gaussian
+prior that keeps the pose defined along directions the scan cannot see (a corridor).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from robot_agent.slam.config import SlamConfig
+from robot_agent.slam.matcher import Prior
+from robot_agent.slam.se2 import Pose, compose, relative
+
+__all__ = ["MotionModel", "Prediction"]
+
+Twist = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Prediction:
+    pose: Pose
+    twist: Twist  # body-frame velocity (m/s, m/s, rad/s) during the scan
+    prior: Prior | None
+    source: str  # "initial", "odometry", "constant_velocity" or "constant_position"
+
+
+def _clamp_twist(t: Twist, max_speed: float, max_turn: float) -> Twist:
+    vx, vy, wz = t
+    speed = math.hypot(vx, vy)
+    if speed > max_speed:
+        vx, vy = vx * max_speed / speed, vy * max_speed / speed
+    return (vx, vy, max(-max_turn, min(max_turn, wz)))
+
+
+class MotionModel:
+    def __init__(self, config: SlamConfig) -> None:
+        self.config = config
+        self.pose: Pose = tuple(float(v) for v in config.initial_pose)  # type: ignore[assignment]
+        self.stamp: float | None = None
+        self.twist: Twist = (0.0, 0.0, 0.0)
+        self.odometry: Pose | None = None  # odometry reading at the last scan
+
+    def predict(self, stamp: float, odometry: Pose | None = None) -> Prediction:
+        c = self.config
+        if self.stamp is None:
+            return Prediction(self.pose, (0.0, 0.0, 0.0), None, "initial")
+        dt = stamp - self.stamp
+        if odometry is not None and self.odometry is not None:
+            delta = relative(self.odometry, odometry)
+            twist = (delta[0] / dt, delta[1] / dt, delta[2] / dt) if dt > 0 else self.twist
+            dist = math.hypot(delta[0], delta[1])
+            sxy = c.odom_sigma_xy + c.odom_sigma_xy_per_m * dist
+            sth = c.odom_sigma_theta + c.odom_sigma_theta_per_rad * abs(delta[2])
+            info = np.diag([sxy**-2, sxy**-2, sth**-2])
+            pose = compose(self.pose, delta)
+            twist = _clamp_twist(twist, c.max_speed, c.max_turn_rate)
+            return Prediction(pose, twist, Prior(pose, info), "odometry")
+        if c.motion_model == "constant_position":
+            return Prediction(self.pose, (0.0, 0.0, 0.0), None, "constant_position")
+        h = max(0.0, min(dt, c.max_extrapolation))
+        vx, vy, wz = self.twist
+        pose = compose(self.pose, (vx * h, vy * h, wz * h))
+        info = np.diag([c.prior_sigma_xy**-2, c.prior_sigma_xy**-2, c.prior_sigma_theta**-2])
+        return Prediction(pose, self.twist, Prior(pose, info), "constant_velocity")
+
+    def correct(
+        self,
+        stamp: float,
+        pose: Pose,
+        odometry: Pose | None = None,
+        twist: Twist | None = None,
+    ) -> None:
+        """The matched pose of the scan at ``stamp``, and the velocity the scan itself
+        showed if it was estimated (else it is the motion since the last scan)."""
+        c = self.config
+        if twist is not None:
+            self.twist = _clamp_twist(twist, c.max_speed, c.max_turn_rate)
+        elif self.stamp is not None:
+            dt = stamp - self.stamp
+            if dt > 1e-6:
+                d = relative(self.pose, pose)
+                self.twist = _clamp_twist(
+                    (d[0] / dt, d[1] / dt, d[2] / dt), c.max_speed, c.max_turn_rate
+                )
+        self.pose = pose
+        self.stamp = stamp
+        if odometry is not None:
+            self.odometry = odometry
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "pose": list(self.pose),
+            "stamp": self.stamp,
+            "twist": list(self.twist),
+            "odometry": None if self.odometry is None else list(self.odometry),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        def pose3(v: Any, name: str) -> tuple[float, float, float]:
+            if not isinstance(v, list | tuple) or len(v) != 3:
+                raise ValueError(f"motion.{name} must be 3 numbers, got {v!r}")
+            out = tuple(float(x) for x in v)
+            if not all(math.isfinite(x) for x in out):
+                raise ValueError(f"motion.{name} must be finite, got {v!r}")
+            return out  # type: ignore[return-value]
+
+        self.pose = pose3(state["pose"], "pose")
+        self.twist = pose3(state["twist"], "twist")
+        stamp = state["stamp"]
+        self.stamp = None if stamp is None else float(stamp)
+        odo = state["odometry"]
+        self.odometry = None if odo is None else pose3(odo, "odometry")

@@ -1,0 +1,48 @@
+"""Rigid 2-D poses ``(x, y, theta)`` in metres and radians: compose, invert, relate.
+
+Poses are plain float tuples on the hot path (numpy's per-call overhead dominates for
+three numbers); array versions transform many points at once.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["Pose", "compose", "inverse", "relative", "transform_points", "wrap_angle"]
+
+Pose = tuple[float, float, float]
+
+
+def wrap_angle(a: float) -> float:
+    """``a`` wrapped to (-pi, pi]."""
+    w = math.remainder(a, math.tau)
+    return math.pi if w == -math.pi else w
+
+
+def compose(a: Pose, b: Pose) -> Pose:
+    """``a ⊕ b``: the pose ``b`` (given in frame ``a``) expressed in ``a``'s parent frame."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap_angle(a[2] + b[2]))
+
+
+def inverse(a: Pose) -> Pose:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (-c * a[0] - s * a[1], s * a[0] - c * a[1], wrap_angle(-a[2]))
+
+
+def relative(a: Pose, b: Pose) -> Pose:
+    """``a⁻¹ ⊕ b``: where ``b`` is, seen from ``a``."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return (c * dx + s * dy, -s * dx + c * dy, wrap_angle(b[2] - a[2]))
+
+
+def transform_points(
+    pose: Pose, x: NDArray[np.float64], y: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Points given in frame ``pose`` -> the parent frame."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return c * x - s * y + pose[0], s * x + c * y + pose[1]
