@@ -23,6 +23,10 @@ __all__ = ["COMMANDS", "main"]
 # name -> (module, one-line help). Modules define add_arguments(parser) and run(args) -> int.
 COMMANDS: dict[str, tuple[str, str]] = {
     "keys": ("fleetmap.keys_cmd", "print the key expressions, encodings and QoS of every stream"),
+    "slam": (
+        "robot_agent.cli.slam",
+        "replay a scan log through the SLAM: map, trajectory, summary",
+    ),
 }
 
 

@@ -1,6 +1,6 @@
 """Every tunable of the SLAM in one frozen dataclass (the ``[slam]`` table of a TOML file).
 
-Units: metres, radians, seconds. Probabilities are converted to log-odds once here.
+Units: metres, radians, seconds. Probabilities are converted to log-odds here.
 """
 
 from __future__ import annotations
@@ -9,7 +9,45 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-__all__ = ["SlamConfig"]
+__all__ = ["MotionModelName", "SlamConfig"]
+
+MotionModelName = Literal["constant_velocity", "constant_step", "constant_position"]
+_MOTION_MODELS = ("constant_velocity", "constant_step", "constant_position")
+
+_POSITIVE = (
+    "resolution",
+    "initial_size",
+    "grow_step",
+    "max_size",
+    "max_range",
+    "max_speed",
+    "max_turn_rate",
+    "max_extrapolation",
+    "prior_sigma_xy",
+    "prior_sigma_theta",
+    "odom_sigma_xy",
+    "odom_sigma_theta",
+    "twist_sigma_v",
+    "twist_sigma_w",
+    "converge_cells",
+    "converge_angle",
+    "max_step_angle",
+    "max_step_cells",
+    "recovery_window_xy",
+    "recovery_window_theta",
+    "recovery_motion_xy",
+    "recovery_motion_theta",
+    "recovery_gap",
+)
+_NON_NEGATIVE = (
+    "min_range",
+    "free_margin",
+    "grazing_cells",
+    "odom_sigma_xy_per_m",
+    "odom_sigma_theta_per_rad",
+    "update_distance",
+    "update_angle",
+)
 
 
 def _log_odds(p: float) -> float:
@@ -18,73 +56,74 @@ def _log_odds(p: float) -> float:
 
 @dataclass(frozen=True)
 class SlamConfig:
-    # -- map --------------------------------------------------------------------------
-    resolution: float = 0.05  # finest cell size
+    # -- map -------------------------------------------------------------------------------
+    resolution: float = 0.05  # finest cell size (m)
     levels: int = 3  # level i has cells of resolution * 2**i
     initial_size: float = 24.0  # side of the square map at start, centred on the start pose
-    grow_step: float = 8.0  # the map grows by at least this much on the side that is needed
-    max_size: float = 400.0  # never grow a side beyond this; rays outside are dropped
-    hit_probability: float = 0.9  # occupied update of a beam's end cell (hector node: 0.9)
-    miss_probability: float = 0.4  # free update of the cells a beam crosses (hector: 0.4)
+    grow_step: float = 8.0  # the map grows by at least this much on the side that needs it
+    max_size: float = 400.0  # no side grows beyond this; beams ending outside are dropped
+    hit_probability: float = 0.9  # update of a beam's end cell (hector's node default)
+    miss_probability: float = 0.4  # update of the cells a beam crosses
     log_odds_min: float = -2.0  # clamps, both sides (hector clamps only the top)
     log_odds_max: float = 3.5
-    # -- scan -------------------------------------------------------------------------
+    free_margin: float = 0.0  # beams mark cells free up to this short of their end (m)
+    grazing_cells: float = 2.0  # ... and this many cells / sin(incidence) short of it, so
+    # that a beam running along a wall does not erase it
+    # -- scan ------------------------------------------------------------------------------
     min_range: float = 0.15
     max_range: float = 12.0  # beams at or beyond this are dropped (no-return, max-range)
-    sensor_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # lidar in the base frame
+    sensor_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the lidar in the base frame
     min_points: int = 20  # fewer valid beams: the scan is not matched (pose = prediction)
     deskew: bool = True  # estimate the scan's velocity and move each beam to the stamp
-    twist_sigma_v: float = 0.3  # prior on that velocity around the prediction (m/s)
-    twist_sigma_w: float = 1.0  # (rad/s)
-    # -- Gauss-Newton matching ------------------------------------------------------------
+    twist_sigma_v: float = 0.03  # prior on that velocity around the prediction (m/s) ...
+    twist_sigma_w: float = 1.0  # ... (rad/s): rotation skew is what a turning lidar sees
+    # -- Gauss-Newton matching ---------------------------------------------------------------
     max_iterations_fine: int = 12
     max_iterations_coarse: int = 8
-    converge_cells: float = 0.05  # stop when the step is below this many cells ...
-    converge_angle: float = 1e-3  # ... and this many radians
-    max_step_angle: float = 0.2  # per iteration (as hector), radians
-    max_step_cells: float = 2.0  # per iteration, cells of the level being matched
-    # -- motion -----------------------------------------------------------------------
-    motion_model: Literal["constant_velocity", "constant_position"] = "constant_velocity"
+    converge_cells: float = 0.05  # stop when a step is below this many cells ...
+    converge_angle: float = 1e-3  # ... and this many radians (both scaled per level)
+    max_step_angle: float = 0.2  # per iteration (as hector)
+    max_step_cells: float = 2.0  # per iteration, in cells of the level being matched
+    # -- motion ----------------------------------------------------------------------------
+    motion_model: MotionModelName = "constant_velocity"  # constant_step: repeat the last
+    # scan-to-scan motion (logs whose scans are spaced by distance, not time)
     max_speed: float = 2.0  # velocity estimates are clamped to these (m/s, rad/s)
     max_turn_rate: float = 6.0
-    max_extrapolation: float = 1.0  # never extrapolate a velocity over more than this (s)
-    prior_sigma_xy: float = 0.5  # weak prior on the predicted pose without odometry
-    prior_sigma_theta: float = 0.5
+    max_extrapolation: float = 2.0  # never extrapolate a velocity over more than this (s)
+    prior_sigma_xy: float = 0.2  # prior on the predicted pose without odometry
+    prior_sigma_theta: float = 0.3
     odom_sigma_xy: float = 0.02  # odometry prior: sigma = base + per-unit * motion
     odom_sigma_xy_per_m: float = 0.1
     odom_sigma_theta: float = 0.01
     odom_sigma_theta_per_rad: float = 0.1
-    # -- recovery search (coarse correlative) -------------------------------------------
+    # -- recovery search (coarse correlative) -------------------------------------------------
     recovery: bool = True
-    recovery_threshold: float = 0.6  # run it when fewer of the scan's points agree with the map
-    recovery_window_xy: float = 1.0  # +- around the prediction
+    recovery_threshold: float = 0.6  # run it when fewer of the points agree with the map,
+    recovery_motion_xy: float = 0.5  # or the prediction moved more than this since the
+    recovery_motion_theta: float = 0.35  # last scan (beyond the matcher's basin),
+    recovery_gap: float = 0.5  # or the last scan is older than this (s)
+    recovery_window_xy: float = 1.0  # search +- this around the prediction ...
     recovery_window_theta: float = 0.8
     recovery_candidates: int = 6  # best coarse poses refined by Gauss-Newton
-    # -- degeneracy -------------------------------------------------------------------
+    # -- degeneracy ------------------------------------------------------------------------
     degenerate_ratio: float = 0.04  # weakest / strongest translational information
-    # -- map update -------------------------------------------------------------------
-    update_distance: float = 0.2
-    update_angle: float = 0.1
+    # -- map update ------------------------------------------------------------------------
+    update_distance: float = 0.2  # insert a scan after moving this far ...
+    update_angle: float = 0.1  # ... or turning this much since the last insertion
     initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        self.validate()
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad field."""
-        positive = (
-            "resolution initial_size grow_step max_size max_range max_speed max_turn_rate "
-            "max_extrapolation prior_sigma_xy prior_sigma_theta odom_sigma_xy "
-            "odom_sigma_theta twist_sigma_v twist_sigma_w converge_cells converge_angle max_step_angle max_step_cells "
-            "recovery_window_xy recovery_window_theta"
-        ).split()
-        for name in positive:
+        for name in _POSITIVE:
             v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
+            if isinstance(v, bool) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be > 0, got {v!r}")
-        non_negative = (
-            "min_range odom_sigma_xy_per_m odom_sigma_theta_per_rad update_distance update_angle"
-        ).split()
-        for name in non_negative:
+        for name in _NON_NEGATIVE:
             v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
+            if isinstance(v, bool) or not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be >= 0, got {v!r}")
         if not 1 <= self.levels <= 6:
             raise ValueError(f"levels must be 1..6, got {self.levels}")
@@ -93,13 +132,11 @@ class SlamConfig:
         if self.initial_size > self.max_size:
             raise ValueError(f"initial_size {self.initial_size} must be <= max_size")
         if self.initial_size < 4 * self.resolution * 2 ** (self.levels - 1):
-            raise ValueError("initial_size is too small for the number of levels")
-        for name in ("hit_probability", "miss_probability"):
-            p = getattr(self, name)
-            if not 0.0 < p < 1.0:
-                raise ValueError(f"{name} must be in (0, 1), got {p!r}")
-        if self.hit_probability <= 0.5 or self.miss_probability >= 0.5:
-            raise ValueError("hit_probability must be > 0.5 and miss_probability < 0.5")
+            raise ValueError("initial_size is too small for the resolution and levels")
+        if not (0.5 < self.hit_probability < 1.0):
+            raise ValueError(f"hit_probability must be in (0.5, 1), got {self.hit_probability}")
+        if not (0.0 < self.miss_probability < 0.5):
+            raise ValueError(f"miss_probability must be in (0, 0.5), got {self.miss_probability}")
         if not self.log_odds_min < 0.0 < self.log_odds_max:
             raise ValueError("log_odds_min must be < 0 < log_odds_max")
         if self.max_iterations_fine < 1 or self.max_iterations_coarse < 0:
@@ -112,15 +149,12 @@ class SlamConfig:
             raise ValueError("recovery_candidates must be >= 1")
         if not 0.0 < self.degenerate_ratio < 1.0:
             raise ValueError("degenerate_ratio must be in (0, 1)")
-        if self.motion_model not in ("constant_velocity", "constant_position"):
-            raise ValueError(f"motion_model must be constant_velocity or constant_position")
+        if self.motion_model not in _MOTION_MODELS:
+            raise ValueError(f"motion_model must be one of {_MOTION_MODELS}")
         for name in ("sensor_pose", "initial_pose"):
             v = getattr(self, name)
             if len(v) != 3 or not all(math.isfinite(float(c)) for c in v):
                 raise ValueError(f"{name} must be three finite numbers (x, y, yaw)")
-
-    def __post_init__(self) -> None:
-        self.validate()
 
     @property
     def log_odds_hit(self) -> float:

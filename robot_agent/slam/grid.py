@@ -103,6 +103,8 @@ class LogOddsGrid:
         hit: float,
         lo: float,
         hi: float,
+        free_margin: float = 0.0,
+        grazing: float = 0.0,
     ) -> int:
         """Trace beams from ``sensor`` to the end points (world metres): every crossed cell
         gets ``miss``, every end cell ``hit``, each cell at most once (a hit wins), then the
@@ -119,17 +121,37 @@ class LogOddsGrid:
             return 0
         if not keep.all():
             eu, ev = eu[keep], ev[keep]
-        c0 = max(int(math.floor(min(float(eu.min()), su))), 0)
-        r0 = max(int(math.floor(min(float(ev.min()), sv))), 0)
-        c1 = min(int(math.ceil(max(float(eu.max()), su))) + 2, w)
-        r1 = min(int(math.ceil(max(float(ev.max()), sv))) + 2, h)
+        c0 = max(math.floor(min(float(eu.min()), su)), 0)
+        r0 = max(math.floor(min(float(ev.min()), sv)), 0)
+        c1 = min(math.ceil(max(float(eu.max()), su)) + 2, w)
+        r1 = min(math.ceil(max(float(ev.max()), sv)) + 2, h)
         mask = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
         n = eu.size
         segs = np.empty((n, 2, 2), dtype=np.int32)
         segs[:, 0, 0] = round((su - c0) * _ONE)
         segs[:, 0, 1] = round((sv - r0) * _ONE)
-        segs[:, 1, 0] = np.rint((eu - c0) * _ONE)
-        segs[:, 1, 1] = np.rint((ev - r0) * _ONE)
+        fu, fv = eu, ev
+        if free_margin > 0.0 or grazing > 0.0:  # stop the free part short of the end
+            du, dv = eu - su, ev - sv
+            length = np.hypot(du, dv)
+            cut = np.full(length.shape, free_margin / r)
+            if grazing > 0.0 and n >= 3:
+                # a beam that meets its surface at a shallow angle runs alongside it for
+                # 1/tan(angle) cells before it ends: without this it would erase the wall
+                tu = np.empty_like(eu)
+                tv = np.empty_like(ev)
+                tu[1:-1], tv[1:-1] = eu[2:] - eu[:-2], ev[2:] - ev[:-2]
+                tu[0], tv[0] = eu[1] - eu[0], ev[1] - ev[0]
+                tu[-1], tv[-1] = eu[-1] - eu[-2], ev[-1] - ev[-2]
+                tl = np.hypot(tu, tv)
+                sin_a = np.abs(du * tv - dv * tu) / np.maximum(length * tl, 1e-9)
+                smooth = tl < 0.1 * length + 4.0  # neighbours on the same surface
+                extra = np.where(smooth, grazing / np.maximum(sin_a, 0.05), 0.0)
+                cut = np.maximum(cut, np.minimum(extra, 0.5 * length))
+            k = np.maximum(length - cut, 0.0) / np.maximum(length, 1e-9)
+            fu, fv = su + du * k, sv + dv * k
+        segs[:, 1, 0] = np.rint((fu - c0) * _ONE)
+        segs[:, 1, 1] = np.rint((fv - r0) * _ONE)
         cv2.polylines(
             mask, segs, isClosed=False, color=1, thickness=1, lineType=cv2.LINE_8, shift=_SHIFT
         )
@@ -182,6 +204,20 @@ class LogOddsGrid:
         d32 *= fy
         dx = np.add(d10, d32, out=d10)  # (1-fy)(I1-I0) + fy(I3-I2)
         return MapSample(value, dx, dy)
+
+    def knownness(self, uv: F64) -> F64:
+        """Bilinear share of seen (non-zero log-odds) cells around each point, 0..1.
+        ``uv`` (2 x N, continuous cell coordinates) is not modified."""
+        w = self.width
+        c = np.maximum(uv - 0.5, 0.0)
+        np.minimum(c, self._limits(), out=c)
+        f0 = np.floor(c)
+        fx, fy = c - f0
+        idx = (f0[1] * w + f0[0]).astype(np.intp)
+        k = (np.take(self.data.reshape(-1), idx + self._corner_offsets()) != 0).astype(np.float64)
+        top = k[0] + fx * (k[1] - k[0])
+        bottom = k[2] + fx * (k[3] - k[2])
+        return top + fy * (bottom - top)  # type: ignore[no-any-return]
 
     def _limits(self) -> F64:
         if self._limits_for != self.data.shape:

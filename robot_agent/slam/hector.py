@@ -38,7 +38,7 @@ __all__ = ["HectorSlam", "SlamResult"]
 F64 = NDArray[np.float64]
 Twist = tuple[float, float, float]
 STATE_VERSION = 1
-_ACCEPT_MARGIN = 0.05  # a recovery candidate must agree this much better to replace
+_ACCEPT_MARGIN = 0.1  # a recovery may not agree with the map this much worse
 
 
 @dataclass(frozen=True)
@@ -64,8 +64,9 @@ class SlamResult:
 class _Match:
     level: LevelMatch
     xy: F64  # the points, de-skewed with ``twist``
-    twist: Twist | None
+    twist: Twist | None  # the velocity the scan was de-skewed with
     iterations: int
+    estimated: bool  # whether ``twist`` was estimated from the scan
 
 
 class HectorSlam:
@@ -126,9 +127,12 @@ class HectorSlam:
         quality = self._agreement(match.xy, match.level.pose)
         timings["match"] = self._clock() - t0
         recovered = False
-        if c.recovery and quality.poor(c.recovery_threshold, self._min_known(pts)):
+        if c.recovery and (
+            quality.poor(c.recovery_threshold, self._min_known(pts))
+            or self._big_motion(pred, scan.stamp)
+        ):
             t0 = self._clock()
-            found = self._recover(pts, pred, quality)
+            found = self._recover(pts, pred, match, quality)
             timings["recovery"] = self._clock() - t0
             if found is not None:
                 match, quality = found
@@ -158,7 +162,7 @@ class HectorSlam:
         finest = 1 if joint and len(levels) > 1 and (coarsest is None or coarsest >= 1) else 0
         m, n = match_levels(levels, xy0, start, self._steps, prior, coarsest, finest)
         if not joint or pts.dt is None:
-            return _Match(m, xy0, twist0, n)
+            return _Match(m, xy0, twist0, n, False)
         jm = match_level(
             levels[0],
             pts.xy,
@@ -169,7 +173,7 @@ class HectorSlam:
             twist=twist0,
             max_twist=(c.max_speed, c.max_turn_rate),
         )
-        return _Match(jm, pts.deskewed(jm.twist), jm.twist, n + jm.iterations)
+        return _Match(jm, pts.deskewed(jm.twist), jm.twist, n + jm.iterations, True)
 
     def _twist_prior(self, pred: Prediction, prior: Prior | None, pose: Pose) -> Prior:
         """6x6 prior: the pose block of ``prior`` (none: free) and a weak twist block
@@ -189,12 +193,25 @@ class HectorSlam:
     def _min_known(self, pts: Points) -> int:
         return max(self.config.min_points, len(pts) // 4)
 
+    def _big_motion(self, pred: Prediction, stamp: float) -> bool:
+        """The prediction is far from the last pose, or the last scan is old: the robot may
+        be beyond the matcher's basin, where a wrong velocity guess leaves it in a wrong
+        local optimum (along a corridor)."""
+        c = self.config
+        last = self._motion.stamp
+        if last is not None and stamp - last > c.recovery_gap:
+            return True
+        d = relative(self._pose, pred.pose)
+        return math.hypot(d[0], d[1]) > c.recovery_motion_xy or abs(d[2]) > c.recovery_motion_theta
+
     def _recover(
-        self, pts: Points, pred: Prediction, current: Agreement
+        self, pts: Points, pred: Prediction, current: _Match, agree: Agreement
     ) -> tuple[_Match, Agreement] | None:
         """Correlative search around the prediction (stretched to cover the last pose when
         the velocity extrapolated far), each candidate refined by Gauss-Newton without the
-        pose prior (the prediction is what failed); the best must agree clearly better."""
+        pose prior (the prediction is what may have failed). The refined candidate with the
+        best map score replaces the current match if it scores better and agrees with the
+        map at least as well."""
         c = self.config
         last = self._pose
         d = relative(last, pred.pose)
@@ -206,18 +223,34 @@ class HectorSlam:
         cands = correlative_search(
             self._map.levels[level], xy0, centre, wxy, wth, c.recovery_candidates
         )
-        best: tuple[_Match, Agreement] | None = None
+        sigma2 = current.level.sigma2
+        best: _Match | None = None
+        best_cost = self._objective(current, pred, sigma2)
         for cand in cands:
-            m = self._match(pts, cand.pose, pred, use_prior=False, coarsest=level)
-            q = self._agreement(m.xy, m.level.pose)
-            if best is None or (q.fraction, m.level.score) > (
-                best[1].fraction,
-                best[0].level.score,
-            ):
-                best = (m, q)
-        if best is None or best[1].fraction < current.fraction + _ACCEPT_MARGIN:
+            m = self._match(pts, cand.pose, pred, use_prior=True, coarsest=level)
+            cost = self._objective(m, pred, sigma2)
+            if cost < best_cost:
+                best, best_cost = m, cost
+        if best is None:
             return None
-        return best
+        moved = relative(current.level.pose, best.level.pose)
+        if math.hypot(moved[0], moved[1]) < 2 * c.resolution and abs(moved[2]) < 0.01:
+            return None  # the same optimum
+        q = self._agreement(best.xy, best.level.pose)
+        if q.fraction < agree.fraction - _ACCEPT_MARGIN:
+            return None
+        return best, q
+
+    @staticmethod
+    def _objective(m: _Match, pred: Prediction, sigma2: float) -> float:
+        """What Gauss-Newton minimises, comparable between candidates: the scan's squared
+        residuals over their variance plus the prior's Mahalanobis distance."""
+        cost = m.level.cost / sigma2
+        if pred.prior is not None:
+            p, mu = m.level.pose, pred.prior.mean
+            e = np.array([p[0] - mu[0], p[1] - mu[1], math.remainder(p[2] - mu[2], math.tau)])
+            cost += float(e @ pred.prior.information @ e)
+        return cost
 
     def _finish(
         self,
@@ -238,7 +271,7 @@ class HectorSlam:
             pose = m.pose
             self._cov = covariance(m.hessian[:3, :3], m.sigma2, None if recovered else pred.prior)
             deg = degeneracy(m.hessian[:3, :3], c.degenerate_ratio)
-            if match.twist is not None:
+            if match.twist is not None and match.estimated:
                 twist = match.twist
         else:
             pose = pred.pose
@@ -246,7 +279,9 @@ class HectorSlam:
                 self._cov = np.linalg.inv(pred.prior.information)
             deg = None
         self._pose = pose
-        self._motion.correct(stamp, pose, odometry, match.twist if match else None)
+        self._motion.correct(
+            stamp, pose, odometry, match.twist if match and match.estimated else None
+        )
         self.scans += 1
         self.recoveries += int(recovered)
         updated = False

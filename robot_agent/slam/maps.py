@@ -35,7 +35,7 @@ class MultiResolutionMap:
 
     def _round_up(self, cells: float) -> int:
         u = self._unit
-        return max(u, int(math.ceil(cells / u)) * u)
+        return max(u, math.ceil(cells / u) * u)
 
     @property
     def finest(self) -> LogOddsGrid:
@@ -95,7 +95,15 @@ class MultiResolutionMap:
         used = 0
         for level in self.levels:
             used = level.integrate(
-                sensor, ex, ey, c.log_odds_miss, c.log_odds_hit, c.log_odds_min, c.log_odds_max
+                sensor,
+                ex,
+                ey,
+                c.log_odds_miss,
+                c.log_odds_hit,
+                c.log_odds_min,
+                c.log_odds_max,
+                c.free_margin * level.resolution / c.resolution if c.free_margin else 0.0,
+                c.grazing_cells,
             )
         return used
 

@@ -63,13 +63,14 @@ class LevelMatch:
     converged: bool
     score: float  # mean map value M at the points (1 = every point on an occupied cell)
     twist: Twist | None = None  # the estimated velocity, when it was estimated
+    cost: float = float("nan")  # sum of squared residuals (1 - M)^2 at ``pose``
 
 
 class _Linearisation:
     """The normal equations at one state on one level, computed in cell units (one matrix
     product rotates and scales all points) and scaled to metres."""
 
-    __slots__ = ("b", "grad", "h", "res", "value")
+    __slots__ = ("b", "grad", "h", "res", "uv", "value")
 
     def __init__(
         self, grid: LogOddsGrid, pts: F64, pose: Pose, dt: F64 | None, twist: Twist | None
@@ -82,7 +83,9 @@ class _Linearisation:
         shift = np.array(
             [[(pose[0] - grid.origin[0]) * inv_r], [(pose[1] - grid.origin[1]) * inv_r]]
         )
-        m = grid.sample(rot + shift)
+        uv = rot + shift
+        self.uv = uv.copy()
+        m = grid.sample(uv)
         dim = 3 if dt is None else 6
         j = np.empty((dim, pts.shape[1]))
         j[0] = m.dx
@@ -238,7 +241,12 @@ def match_level(
     out_twist = twist if estimate_twist else None
     if not final_linearisation:
         return LevelMatch(pose, lin.h, 0.0, it, converged, float("nan"), out_twist)
-    return LevelMatch(pose, lin.h, lin.sigma2(), it, converged, float(lin.value.mean()), out_twist)
+    # the cost that compares candidates counts points in unseen space as typical ones:
+    # otherwise a pose that keeps the scan inside the mapped area always looks better
+    sigma2 = lin.sigma2()
+    known = grid.knownness(lin.uv)
+    cost = float(np.dot(known, lin.res * lin.res) + (known.size - known.sum()) * sigma2)
+    return LevelMatch(pose, lin.h, sigma2, it, converged, float(lin.value.mean()), out_twist, cost)
 
 
 def match_levels(

@@ -29,7 +29,7 @@ class Prediction:
     pose: Pose
     twist: Twist  # body-frame velocity (m/s, m/s, rad/s) during the scan
     prior: Prior | None
-    source: str  # "initial", "odometry", "constant_velocity" or "constant_position"
+    source: str  # "initial", "odometry", or the motion model's name
 
 
 def _clamp_twist(t: Twist, max_speed: float, max_turn: float) -> Twist:
@@ -47,6 +47,7 @@ class MotionModel:
         self.stamp: float | None = None
         self.twist: Twist = (0.0, 0.0, 0.0)
         self.odometry: Pose | None = None  # odometry reading at the last scan
+        self.last_dt: float | None = None
 
     def predict(self, stamp: float, odometry: Pose | None = None) -> Prediction:
         c = self.config
@@ -66,10 +67,12 @@ class MotionModel:
         if c.motion_model == "constant_position":
             return Prediction(self.pose, (0.0, 0.0, 0.0), None, "constant_position")
         h = max(0.0, min(dt, c.max_extrapolation))
+        if c.motion_model == "constant_step" and self.last_dt:
+            h = self.last_dt  # the same motion as between the last two scans
         vx, vy, wz = self.twist
         pose = compose(self.pose, (vx * h, vy * h, wz * h))
         info = np.diag([c.prior_sigma_xy**-2, c.prior_sigma_xy**-2, c.prior_sigma_theta**-2])
-        return Prediction(pose, self.twist, Prior(pose, info), "constant_velocity")
+        return Prediction(pose, self.twist, Prior(pose, info), c.motion_model)
 
     def correct(
         self,
@@ -90,6 +93,8 @@ class MotionModel:
                 self.twist = _clamp_twist(
                     (d[0] / dt, d[1] / dt, d[2] / dt), c.max_speed, c.max_turn_rate
                 )
+        if self.stamp is not None:
+            self.last_dt = stamp - self.stamp
         self.pose = pose
         self.stamp = stamp
         if odometry is not None:
@@ -101,6 +106,7 @@ class MotionModel:
             "stamp": self.stamp,
             "twist": list(self.twist),
             "odometry": None if self.odometry is None else list(self.odometry),
+            "last_dt": self.last_dt,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -116,5 +122,7 @@ class MotionModel:
         self.twist = pose3(state["twist"], "twist")
         stamp = state["stamp"]
         self.stamp = None if stamp is None else float(stamp)
+        last_dt = state.get("last_dt")
+        self.last_dt = None if last_dt is None else float(last_dt)
         odo = state["odometry"]
         self.odometry = None if odo is None else pose3(odo, "odometry")

@@ -25,7 +25,7 @@ __all__ = ["Candidate", "correlative_search"]
 F64 = NDArray[np.float64]
 _DEPTH = 3  # coarsest translation step: 2**_DEPTH cells
 _BEAM = 32  # candidates kept per refinement step
-_MAX_POINTS = 150  # the search subsamples the scan to at most this many points
+_MAX_POINTS = 120  # the search subsamples the scan to at most this many points
 
 
 @dataclass(frozen=True)
@@ -68,11 +68,11 @@ def correlative_search(
         pts = pts[:, np.linspace(0, n - 1, _MAX_POINTS).astype(np.intp)]
     r = grid.resolution
     reach = float(np.sqrt((pts * pts).sum(axis=0)).max())
-    win = max(1, int(math.ceil(window_xy / r)))
+    win = max(1, math.ceil(window_xy / r))
     block = 1 << _DEPTH
-    margin = int(math.ceil(reach / r)) + win + 2 * block + 2
+    margin = math.ceil(reach / r) + win + 2 * block + 2
     cu, cv = grid.world_to_map(centre[0], centre[1])
-    cc, cr = int(math.floor(cu)), int(math.floor(cv))
+    cc, cr = math.floor(cu), math.floor(cv)
     c0, r0 = cc - margin, cr - margin
     size = 2 * margin + 1
     field = _field(grid, c0, r0, c0 + size, r0 + size)
@@ -82,9 +82,10 @@ def correlative_search(
         pyramid.append(cv2.dilate(field, kernel, anchor=(0, 0), borderValue=0.0))
     flat = [p.reshape(-1) for p in pyramid]
 
-    # every rotation: the step moves the farthest point by at most one cell
-    dth = min(0.05, r / max(reach, r))
-    nrot = int(math.ceil(window_theta / dth))
+    # rotation steps move a point 10 m away by one cell (farther ones a bit more: the
+    # search only has to land in the Gauss-Newton basin)
+    dth = min(0.05, r / max(min(reach, 10.0), r))
+    nrot = math.ceil(window_theta / dth)
     thetas = centre[2] + dth * np.arange(-nrot, nrot + 1)
     c, s = np.cos(thetas)[:, None], np.sin(thetas)[:, None]
     # base cell of each point for each rotation, relative to the window corner

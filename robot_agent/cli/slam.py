@@ -1,0 +1,91 @@
+"""``fleetmap slam LOG --out DIR``: replay a scan log through the SLAM and write the map,
+the trajectory and a summary (printed as one JSON line)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+from typing import Any
+
+from protocol.errors import ConfigError
+from protocol.progress import Progress
+
+__all__ = ["add_arguments", "run"]
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "log", type=Path, help="the scan log (CARMEN .log[.gz], BreezySLAM .dat, fleetmap .fmlog)"
+    )
+    p.add_argument("--out", type=Path, required=True, help="directory for the outputs")
+    p.add_argument(
+        "--format",
+        default="auto",
+        choices=("auto", "carmen", "breezyslam", "fleetmap"),
+        help="log format (default: detect from the content)",
+    )
+    p.add_argument(
+        "--odometry",
+        action="store_true",
+        help="use the log's odometry as a prior (default: scans only)",
+    )
+    p.add_argument("--config", type=Path, help="TOML file with a [slam] table of SlamConfig fields")
+    p.add_argument("--max-range", type=float, help="drop beams at or beyond this (m)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    from robot_agent.replay import replay, slam_config_for, write_outputs
+    from robot_agent.scanlog import ScanLogError, open_log
+    from robot_agent.scanlog.formats import count_records
+    from robot_agent.slam.config import SlamConfig
+    from robot_agent.slam.hector import HectorSlam
+
+    try:
+        base = _load_config(args.config) if args.config else None
+        info = open_log(args.log, args.format)
+        total = count_records(info.path, info.format)
+        records = iter(info.records)
+        first = next(records, None)  # reading the first record fills the metadata
+        if first is None:
+            return 2
+        overrides: dict[str, Any] = {}
+        if args.max_range is not None:
+            overrides["max_range"] = args.max_range
+        config = slam_config_for(info.meta, base, **overrides)
+        slam = HectorSlam(config)
+
+        def all_records() -> Any:
+            yield first
+            yield from records
+
+        with Progress(total, "slam", enabled=not args.quiet) as bar:
+            result = replay(
+                all_records(), slam, odometry=args.odometry, on_scan=lambda r: bar.update(1)
+            )
+        write_outputs(args.out, result, {"log": str(args.log), "format": info.format})
+    except ScanLogError:
+        return 2
+    except (ConfigError, ValueError):
+        return 2
+    except OSError:
+        return 1
+    del SlamConfig
+    return 0
+
+
+def _load_config(path: Path) -> Any:
+    from dataclasses import dataclass, field
+
+    from protocol.tomlconfig import load
+    from robot_agent.slam.config import SlamConfig
+
+    @dataclass(frozen=True)
+    class _File:
+        slam: SlamConfig = field(default_factory=SlamConfig)
+
+    return load(_File, path).slam
