@@ -14,8 +14,11 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from types import FrameType
+from typing import Generic, TypeVar
 
-__all__ = ["Pacer", "RateLimitedLog", "configure_logging", "stop_on_signals"]
+T = TypeVar("T")
+
+__all__ = ["Mailbox", "Pacer", "RateLimitedLog", "configure_logging", "stop_on_signals"]
 
 
 @contextmanager
@@ -102,3 +105,35 @@ def configure_logging(level: str | int = "INFO", *, robot_id: str | None = None)
     logging.basicConfig(
         level=level if isinstance(level, int) else level.upper(), format=fmt, force=True
     )
+
+
+class Mailbox(Generic[T]):
+    """A one-slot hand-off between threads where the latest item wins: ``put`` never
+    blocks (it replaces an unread item and counts it as dropped); ``get`` waits."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._item: T | None = None
+        self._full = False
+        self.dropped = 0
+
+    def put(self, item: T) -> None:
+        with self._cond:
+            if self._full:
+                self.dropped += 1
+            self._item, self._full = item, True
+            self._cond.notify()
+
+    def get(self, timeout: float | None = None) -> T | None:
+        """The pending item (clearing the slot), or None after ``timeout`` seconds."""
+        with self._cond:
+            if not self._full:
+                self._cond.wait(timeout)
+            if not self._full:
+                return None
+            item, self._item, self._full = self._item, None, False
+            return item
+
+    def pending(self) -> bool:
+        with self._cond:
+            return self._full

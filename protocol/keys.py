@@ -202,6 +202,16 @@ STREAMS: dict[str, Stream] = {
             description="robots, placement, merge timings, counters",
         ),
         Stream(
+            "global.cmd",
+            "global/cmd/{verb}",
+            "queryable",
+            "operator -> server",
+            JSON,
+            None,
+            priority="interactive_high",
+            description="save: write the global map to disk now (JSON reply)",
+        ),
+        Stream(
             "global.alive",
             "global/alive",
             "liveliness",

@@ -147,3 +147,21 @@ def test_atomic_write_and_move_aside(tmp_path: Path) -> None:
     assert [q.name for q in p.parent.iterdir()] == ["state.bin"]  # no temp files left
     moved = move_aside(p)
     assert not p.exists() and moved.read_bytes() == b"two" and "corrupt" in moved.name
+
+
+def test_mailbox_latest_wins_and_counts_drops() -> None:
+    from protocol.daemon import Mailbox
+
+    box: Mailbox[int] = Mailbox()
+    assert box.get(timeout=0.0) is None
+    box.put(1)
+    box.put(2)
+    assert box.pending() and box.dropped == 1
+    assert box.get(timeout=0.0) == 2
+    assert box.get(timeout=0.0) is None
+    got: list[int | None] = []
+    t = threading.Thread(target=lambda: got.append(box.get(timeout=5.0)))
+    t.start()
+    box.put(3)
+    t.join(5.0)
+    assert got == [3]

@@ -1,0 +1,109 @@
+"""server.toml: one frozen dataclass per table, loaded strictly (errors name file and key).
+
+Defaults -> file -> CLI flags. By default the server's zenoh session is itself the router
+that robots connect to (mode router, listening on tcp/0.0.0.0:7447).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from merge_server.merging.config import MergeConfig
+from protocol import tomlconfig
+from protocol.keys import DEFAULT_PREFIX, validate_prefix, validate_robot_id
+from protocol.session import ZenohSettings
+
+__all__ = ["ServerConfig", "load_config"]
+
+
+@dataclass(frozen=True)
+class ServerSection:
+    """``[server]``"""
+
+    prefix: str = DEFAULT_PREFIX
+    reference: str = ""  # robot whose map frame is the fleet frame; "" = the first robot
+    state_dir: str = "/var/lib/fleetmap"
+    save_interval_s: float = 10.0
+    output_dir: str = ""  # global map PGM/YAML/PNG on request and shutdown ("" = state_dir)
+    loop_hz: float = 20.0
+
+    def validate(self) -> None:
+        validate_prefix(self.prefix)
+        if self.reference:
+            validate_robot_id(self.reference)
+        if not self.state_dir:
+            raise ValueError("state_dir must not be empty")
+        if not self.save_interval_s > 0:
+            raise ValueError("save_interval_s must be > 0")
+        if not 1.0 <= self.loop_hz <= 200.0:
+            raise ValueError("loop_hz must be within 1..200")
+
+    @property
+    def output_path(self) -> Path:
+        return Path(self.output_dir or self.state_dir)
+
+
+@dataclass(frozen=True)
+class MergingSection:
+    """``[merging]``: when to re-estimate, plus the engine's tuning."""
+
+    interval_s: float = 1.0  # at most one merge per interval
+    min_new_cells: int = 200  # re-estimate a robot only after this many newly known cells
+    snapshot_retry_s: float = 2.0
+    stale_after_s: float = 0.0  # 0: stale only when the liveliness token goes
+    initial_poses: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    engine: MergeConfig = field(default_factory=MergeConfig)
+
+    def validate(self) -> None:
+        if not self.interval_s > 0:
+            raise ValueError("interval_s must be > 0")
+        if self.min_new_cells < 0:
+            raise ValueError("min_new_cells must be >= 0")
+        for rid, pose in self.initial_poses.items():
+            validate_robot_id(rid)
+            if not all(math.isfinite(v) for v in pose):
+                raise ValueError(f"initial_poses.{rid} must be finite [x, y, theta]")
+
+
+@dataclass(frozen=True)
+class PublishSection:
+    """``[publish]``"""
+
+    compression: str = "zlib"
+    level: int = 6
+    transform_hz: float = 1.0
+    status_hz: float = 1.0
+
+    def validate(self) -> None:
+        if self.compression not in ("none", "zlib", "lzma"):
+            raise ValueError("compression must be none, zlib or lzma")
+        if not 0 <= self.level <= 9:
+            raise ValueError("level must be within 0..9")
+        if not (0 < self.transform_hz <= 50 and 0 < self.status_hz <= 50):
+            raise ValueError("transform_hz and status_hz must be within (0, 50]")
+
+
+@dataclass(frozen=True)
+class ServerZenoh(ZenohSettings):
+    """``[zenoh]``: as :class:`ZenohSettings`, but the server is the router by default."""
+
+    mode: Literal["peer", "client", "router"] | None = "router"
+    listen: tuple[str, ...] | None = ("tcp/0.0.0.0:7447",)
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    server: ServerSection = field(default_factory=ServerSection)
+    zenoh: ServerZenoh = field(default_factory=ServerZenoh)
+    merging: MergingSection = field(default_factory=MergingSection)
+    publish: PublishSection = field(default_factory=PublishSection)
+
+
+def load_config(
+    path: str | Path | None, overrides: dict[str, dict[str, Any]] | None = None
+) -> ServerConfig:
+    """Read server.toml (None: defaults only); raises ConfigError naming file and key."""
+    return tomlconfig.load(ServerConfig, path, overrides)

@@ -1,0 +1,425 @@
+"""merge-server: subscribes to every robot, merges their maps, publishes one global map.
+
+The loop (one thread) handles presence, map updates, snapshot fetches, poses, queries and
+publishing; the merge engine runs on its own thread (:mod:`merge_server.merger`); global map
+updates go out from a publisher thread (congestion control BLOCK must never stall the loop);
+state is saved atomically from a saver thread.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import secrets
+import statistics
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from merge_server import __version__
+from merge_server.config import ServerConfig
+from merge_server.convert import from_occupancy
+from merge_server.fleet import FleetState
+from merge_server.merger import MergeJob, MergeResult, MergeWorker
+from merge_server.merging.engine import MergeEngine, Placement
+from merge_server.merging.se2 import Rigid2
+from merge_server.render import render_paths
+from merge_server.state import load_fleet_state, save_fleet_state
+from merge_server.transport import ServerTransport
+from protocol.daemon import Mailbox, Pacer
+from protocol.gridcodec import MapStreamEncoder
+from protocol.keys import Keys
+from protocol.mapfile import write_map, write_png
+from protocol.messages import MapDelta, MapSnapshot, Pose, RobotEntry, ServerStatus, Transform
+from protocol.systemd import Notifier
+
+__all__ = ["MergeServer"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class _Track:
+    """A robot's recent trajectory in the fleet frame (decimated), for the map picture."""
+
+    points: list[tuple[float, float]] = field(default_factory=list)
+
+    def add(self, x: float, y: float, min_step: float = 0.1) -> None:
+        if not self.points or math.dist(self.points[-1], (x, y)) >= min_step:
+            self.points.append((x, y))
+            if len(self.points) > 20000:
+                del self.points[::2]
+
+
+def to_fleet(tf: Rigid2, pose: Pose) -> Pose:
+    """A robot's pose in its own map frame -> the fleet frame (covariance rotated)."""
+    c, s = math.cos(tf.theta), math.sin(tf.theta)
+    x = tf.x + c * pose.x - s * pose.y
+    y = tf.y + s * pose.x + c * pose.y
+    th = math.atan2(math.sin(pose.theta + tf.theta), math.cos(pose.theta + tf.theta))
+    cov = np.asarray(pose.covariance, dtype=np.float64).reshape(3, 3)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    cov_f = rot @ cov @ rot.T
+    return Pose(
+        pose.robot_id,
+        pose.stamp,
+        x,
+        y,
+        th,
+        tuple(float(v) for v in cov_f.ravel()),
+        "fleet",
+        pose.seq,
+    )
+
+
+class MergeServer:
+    def __init__(
+        self,
+        cfg: ServerConfig,
+        transport: ServerTransport,
+        notifier: Notifier | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        wall: Callable[[], float] = time.time,
+        stop: threading.Event | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.transport = transport
+        self.notifier = notifier or Notifier({})
+        self.clock = clock
+        self.wall = wall
+        self.keys = Keys(cfg.server.prefix)
+        m = cfg.merging
+        self.fleet = FleetState(snapshot_retry_s=m.snapshot_retry_s)
+        engine = MergeEngine(m.engine, reference=cfg.server.reference or None)
+        for rid, (x, y, th) in m.initial_poses.items():
+            engine.set_initial_pose(rid, Rigid2(x, y, th))
+        self.worker = MergeWorker(engine)
+        self.placements: dict[str, Placement] = {}
+        self.global_enc = MapStreamEncoder(
+            "global",
+            secrets.token_hex(8),
+            compression=cfg.publish.compression,
+            level=cfg.publish.level,
+        )
+        self._global_snapshot: tuple[int, bytes] | None = None
+        self._publish: Mailbox[MapDelta | MapSnapshot] = Mailbox()
+        self._save: Mailbox[dict[str, object]] = Mailbox()
+        self._engine_state: dict[str, object] | None = None
+        self.tracks: dict[str, _Track] = {}
+        self.latency_ms: deque[float] = deque(maxlen=200)
+        self.timings: dict[str, float] = {}
+        self.counters: dict[str, int] = {}
+        self._t0 = clock()
+        self._last_merge = -math.inf
+        self._last_save = clock()
+        self._last_status = -math.inf
+        self._last_transforms = -math.inf
+        self._all_placed_at: float | None = None
+        self.stop_event = stop or threading.Event()
+        self._threads: list[threading.Thread] = []
+
+    # --- life -----------------------------------------------------------------------------
+
+    @property
+    def state_path(self) -> Path:
+        return Path(self.cfg.server.state_dir) / "merge-server.state"
+
+    def restore(self) -> str:
+        """Load the saved fleet state (if any) so the same global map is served at once."""
+        restored, message = load_fleet_state(self.state_path)
+        if restored is None:
+            return message
+        engine = self.worker.engine
+        try:
+            engine.load_state(restored.engine_state)
+        except ValueError as e:
+            return f"{message}; merge state ignored: {e}"
+        for rid, snap in restored.robot_maps.items():
+            rec = self.fleet.robot(rid)
+            self.fleet.on_snapshot(rid, snap, self.clock())
+            rec.needs_snapshot = True  # refresh when it comes back
+            if rec.grid is not None:
+                engine.update(rid, from_occupancy(rec.grid))
+                self.fleet.mark_merged(rec)
+        self.placements = {
+            rid: Placement(
+                rid,
+                p[5] > 0.5,
+                Rigid2(p[0], p[1], p[2]) if p[5] > 0.5 else None,
+                p[3],
+                restored.methods.get(rid, "kept"),
+            )
+            for rid, p in restored.placements.items()
+        }
+        if restored.global_grid is not None:
+            self.global_enc = MapStreamEncoder(
+                "global",
+                restored.global_map_id,
+                compression=self.cfg.publish.compression,
+                level=self.cfg.publish.level,
+                seq=restored.global_seq,
+                last=restored.global_grid,
+            )
+            self._publish.put(self.global_enc.snapshot(self.wall()))
+        return message
+
+    def start_threads(self) -> None:
+        self.worker.start()
+        for name, target in (
+            ("global-map-publisher", self._publisher),
+            ("state-saver", self._saver),
+        ):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def shutdown(self) -> None:
+        """Save state and write the global map; called once the loop ended."""
+        self.stop_event.set()
+        self.worker.stop()
+        try:
+            self._save_now()
+        except OSError as e:
+            log.error("could not save state on shutdown: %s", e)
+        try:
+            self.write_global_map()
+        except OSError as e:
+            log.error("could not write the global map on shutdown: %s", e)
+        for t in self._threads:
+            t.join(2.0)
+
+    def run(self) -> None:
+        pacer = Pacer(1.0 / self.cfg.server.loop_hz, clock=self.clock)
+        while pacer.wait(self.stop_event):
+            self.tick()
+            if self.notifier.watchdog_interval is not None:
+                self.notifier.watchdog()
+        self.counters["loop_lagged"] = pacer.lagged
+
+    # --- one loop iteration ---------------------------------------------------------------
+
+    def tick(self) -> None:
+        now, wall = self.clock(), self.wall()
+        t = self.transport
+        for p in t.presence():
+            if p.alive:
+                was = self.fleet.robots.get(p.robot_id)
+                self.fleet.on_alive(p.robot_id, now)
+                if was is None or not was.alive:
+                    log.info("robot %s is up", p.robot_id)
+            else:
+                self.fleet.on_gone(p.robot_id, now)
+                log.info("robot %s went away (kept, marked stale)", p.robot_id)
+        for u in t.map_updates():
+            if isinstance(u.msg, MapDelta):
+                self.fleet.on_delta(u.robot_id, u.msg, now)
+            else:
+                self.fleet.on_snapshot(u.robot_id, u.msg, now)
+        for rid in self.fleet.snapshot_requests(now):
+            t.fetch_snapshot(rid)
+        for rid, snap in t.snapshots():
+            if snap is not None:
+                self.fleet.on_snapshot(rid, snap, now)
+        for rid, pose in t.poses().items():
+            rec = self.fleet.robot(rid)
+            rec.pose = pose
+            rec.last_seen = now
+            pl = self.placements.get(rid)
+            if pl is not None and pl.transform is not None:
+                fp = to_fleet(pl.transform, pose)
+                t.publish_pose(fp)
+                self.tracks.setdefault(rid, _Track()).add(fp.x, fp.y)
+        result = self.worker.result()
+        if result is not None:
+            self._on_result(result, now, wall)
+        self._schedule_merge(now)
+        for q in t.pending_map_queries():
+            t.answer_map_query(q, self._global_snapshot_bytes(wall))
+        for _verb, q in t.pending_commands():
+            try:
+                files = self.write_global_map()
+            except OSError as e:
+                t.answer_command(q, False, message=str(e))
+            else:
+                t.answer_command(
+                    q,
+                    bool(files),
+                    files=[str(f) for f in files],
+                    message="" if files else "no global map yet",
+                )
+        if now - self._last_transforms >= 1.0 / self.cfg.publish.transform_hz:
+            self._last_transforms = now
+            self._publish_transforms(wall)
+        if now - self._last_status >= 1.0 / self.cfg.publish.status_hz:
+            self._last_status = now
+            t.publish_status(self.status(now, wall))
+        if now - self._last_save >= self.cfg.server.save_interval_s:
+            self._last_save = now
+            self._save.put(self._state_snapshot())
+
+    def _schedule_merge(self, now: float) -> None:
+        if self.worker.busy or now - self._last_merge < self.cfg.merging.interval_s:
+            return
+        changed = {
+            rid: rec
+            for rid, rec in self.fleet.robots.items()
+            if self.fleet.changed_enough(rec, self.cfg.merging.min_new_cells)
+        }
+        if not changed:
+            return
+        grids = {rid: rec.grid for rid, rec in changed.items() if rec.grid is not None}
+        stamps = {rid: rec.last_map_stamp for rid, rec in changed.items()}
+        for rec in changed.values():
+            self.fleet.mark_merged(rec)
+        self._last_merge = now
+        self.worker.submit(MergeJob(grids, stamps))
+
+    def _on_result(self, r: MergeResult, now: float, wall: float) -> None:
+        before = {k: (p.placed, p.transform) for k, p in self.placements.items()}
+        self.placements = r.placements
+        self._engine_state = dict(r.engine_state)
+        self.timings.update(r.timings)
+        self.counters["conflict_cells"] = r.conflicts
+        if {k: (p.placed, p.transform) for k, p in r.placements.items()} != before:
+            self._publish_transforms(wall)
+            for rid, p in r.placements.items():
+                if p.placed and not (before.get(rid) or (False, None))[0]:
+                    log.info("robot %s placed (%s, score %.2f)", rid, p.method, p.score)
+        placed = [p for p in r.placements.values() if p.placed]
+        if placed and len(placed) == len(self.fleet.robots) and self._all_placed_at is None:
+            self._all_placed_at = now - self._t0
+        if r.grid is not None:
+            msg = self.global_enc.update(r.grid, wall)
+            if msg is not None:
+                self._publish.put(msg)
+                for stamp in r.stamps.values():
+                    if stamp > 0:
+                        self.latency_ms.append(1000.0 * max(0.0, wall - stamp))
+
+    def _publish_transforms(self, wall: float) -> None:
+        ref = self.worker.engine.reference
+        for rid in self.fleet.robots:
+            p = self.placements.get(rid)
+            if p is None or ref is None:
+                tf = Transform(rid, ref or rid, False, wall, method="")
+            elif p.transform is None:
+                tf = Transform(rid, ref, False, wall, method=p.method)
+            else:
+                tf = Transform(
+                    rid,
+                    ref,
+                    True,
+                    wall,
+                    p.transform.x,
+                    p.transform.y,
+                    p.transform.theta,
+                    p.score,
+                    p.method,
+                )
+            self.transport.publish_transform(tf)
+
+    def _global_snapshot_bytes(self, wall: float) -> bytes | None:
+        if self.global_enc.last is None:
+            return None
+        seq = self.global_enc.seq
+        if self._global_snapshot is None or self._global_snapshot[0] != seq:
+            self._global_snapshot = (seq, self.global_enc.snapshot(wall).encode())
+        return self._global_snapshot[1]
+
+    # --- status, threads, files ------------------------------------------------------------
+
+    def status(self, now: float, wall: float) -> ServerStatus:
+        entries = []
+        for rid, rec in sorted(self.fleet.robots.items()):
+            p = self.placements.get(rid)
+            entries.append(
+                RobotEntry(
+                    rid,
+                    rec.alive,
+                    bool(p and p.placed),
+                    max(rec.receiver.seq, 0),
+                    p.score if p else 0.0,
+                    max(0.0, now - rec.last_seen),
+                    p.method if p else "",
+                )
+            )
+        timings = dict(self.timings)
+        if self.latency_ms:
+            lat = sorted(self.latency_ms)
+            timings["latency_ms_median"] = statistics.median(lat)
+            timings["latency_ms_p95"] = lat[min(len(lat) - 1, int(0.95 * len(lat)))]
+        if self._all_placed_at is not None:
+            timings["all_placed_s"] = self._all_placed_at
+        counters = {
+            **self.transport.snapshot_counters(),
+            **self.counters,
+            "merges": self.worker.merges,
+            "merge_errors": self.worker.errors,
+            "publish_dropped": self._publish.dropped,
+        }
+        for rec in self.fleet.robots.values():
+            for k, v in rec.counters.items():
+                counters[k] = counters.get(k, 0) + v
+        return ServerStatus(
+            wall,
+            now - self._t0,
+            __version__,
+            self.worker.engine.reference,
+            tuple(entries),
+            self.global_enc.seq,
+            counters,
+            timings,
+        )
+
+    def _publisher(self) -> None:
+        while not self.stop_event.is_set():
+            msg = self._publish.get(timeout=0.5)
+            if msg is not None:
+                self.transport.publish_global_map(msg)
+
+    def _state_snapshot(self) -> dict[str, object]:
+        robots = {}
+        for rid, rec in self.fleet.robots.items():
+            if rec.grid is not None and rec.receiver.map_id is not None:
+                robots[rid] = (rec.receiver.map_id, rec.receiver.seq, rec.grid)
+        return {
+            "robots": robots,
+            "engine": self._engine_state or self.worker.engine.state(),
+            "placements": dict(self.placements),
+            "global": (self.global_enc.map_id, self.global_enc.seq, self.global_enc.last),
+        }
+
+    def _save_now(self) -> None:
+        snap = self._state_snapshot()
+        save_fleet_state(self.state_path, snap)
+
+    def _saver(self) -> None:
+        while not self.stop_event.is_set():
+            snap = self._save.get(timeout=0.5)
+            if snap is None:
+                continue
+            try:
+                save_fleet_state(self.state_path, snap)
+            except OSError as e:
+                log.error("could not save state to %s: %s", self.state_path, e)
+
+    def write_global_map(self) -> list[Path]:
+        """global_map.yaml/.pgm/.png plus global_map_paths.png (trajectories)."""
+        grid = self.global_enc.last
+        if grid is None:
+            return []
+        out = self.cfg.server.output_path
+        written = write_map(out / "global_map.yaml", grid)
+        paths = {
+            rid: np.asarray(t.points, dtype=np.float64).reshape(-1, 2)
+            for rid, t in self.tracks.items()
+        }
+        write_png(out / "global_map_paths.png", render_paths(grid, paths))
+        written.append(out / "global_map_paths.png")
+        log.info("wrote the global map to %s", out)
+        return written

@@ -1,0 +1,286 @@
+"""The merge server's zenoh side: the only module of merge_server that imports zenoh.
+
+Everything incoming goes through channels polled by the server loop (no callbacks): robot
+presence (liveliness, with history so robots already up are seen), robot map updates and
+poses (ring channels: if the server falls behind, the newest win and a missed delta turns
+into a snapshot fetch), snapshot replies, and queries on the global map and commands.
+Malformed samples are counted, logged (rate-limited) and dropped here.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from protocol.daemon import RateLimitedLog
+from protocol.errors import DecodeError, KeyExprError
+from protocol.keys import Keys
+from protocol.messages import MapDelta, MapSnapshot, Pose, ServerStatus, Transform
+from protocol.session import (
+    ZenohSettings,
+    close_quietly,
+    declare_publisher,
+    finish_query,
+    open_session,
+)
+
+__all__ = ["MapUpdate", "Presence", "ServerTransport"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Presence:
+    robot_id: str
+    alive: bool
+
+
+@dataclass(frozen=True)
+class MapUpdate:
+    robot_id: str
+    msg: MapDelta | MapSnapshot
+    size: int
+
+
+class ServerTransport:
+    def __init__(self, session: zenoh.Session, keys: Keys) -> None:
+        self.session = session
+        self.keys = keys
+        self.counters: Counter[str] = Counter()
+        self._lock = threading.Lock()
+        self._ratelog = RateLimitedLog(log, interval=10.0)
+        k = keys
+        self._alive = session.liveliness().declare_subscriber(
+            k.wildcard("robot.alive"), zenoh.handlers.FifoChannel(256), history=True
+        )
+        self._maps = session.declare_subscriber(
+            k.wildcard("robot.map_delta"), zenoh.handlers.RingChannel(256)
+        )
+        self._poses = session.declare_subscriber(
+            k.wildcard("robot.pose"), zenoh.handlers.RingChannel(256)
+        )
+        self._map_queries = session.declare_queryable(
+            k.key("global.map"), zenoh.handlers.FifoChannel(32), complete=True
+        )
+        self._cmd_queries = session.declare_queryable(
+            k.pattern("global.cmd"), zenoh.handlers.FifoChannel(8)
+        )
+        self._global_delta = declare_publisher(session, k, "global.map_delta")
+        self._status = declare_publisher(session, k, "global.status")
+        self._transform_pubs: dict[str, zenoh.Publisher] = {}
+        self._pose_pubs: dict[str, zenoh.Publisher] = {}
+        self._fetches: dict[str, Any] = {}
+        self._token = session.liveliness().declare_token(k.key("global.alive"))
+
+    @classmethod
+    def open(cls, settings: ZenohSettings, keys: Keys) -> ServerTransport:
+        session = open_session(settings)
+        try:
+            return cls(session, keys)
+        except BaseException:
+            close_quietly(session)
+            raise
+
+    def close(self) -> None:
+        close_quietly(self.session)
+
+    def _bad(self, what: str, err: Exception) -> None:
+        with self._lock:
+            self.counters[f"bad_{what}"] += 1
+        self._ratelog(logging.WARNING, f"bad-{what}", "dropped malformed %s: %s", what, err)
+
+    def _robot_of(self, key: str, stream: str) -> str:
+        got, rid = self.keys.parse(key)
+        if got != stream or rid is None:
+            raise KeyExprError(f"{key} is not a {stream} key")
+        return rid
+
+    # --- incoming -------------------------------------------------------------------------
+
+    def presence(self) -> list[Presence]:
+        out = []
+        while (s := self._alive.try_recv()) is not None:
+            try:
+                rid = self._robot_of(str(s.key_expr), "robot.alive")
+            except KeyExprError as e:
+                self._bad("liveliness", e)
+                continue
+            out.append(Presence(rid, s.kind == zenoh.SampleKind.PUT))
+        return out
+
+    def map_updates(self, limit: int = 512) -> list[MapUpdate]:
+        out: list[MapUpdate] = []
+        while len(out) < limit and (s := self._maps.try_recv()) is not None:
+            raw = s.payload.to_bytes()
+            try:
+                rid = self._robot_of(str(s.key_expr), "robot.map_delta")
+                msg = _decode_map(raw)
+                if msg.source != rid:
+                    raise DecodeError(f"map of {msg.source!r} published under robot {rid!r}")
+            except (KeyExprError, DecodeError) as e:
+                self._bad("map", e)
+                continue
+            with self._lock:
+                self.counters["map_msgs"] += 1
+                self.counters["map_bytes"] += len(raw)
+            out.append(MapUpdate(rid, msg, len(raw)))
+        return out
+
+    def poses(self) -> dict[str, Pose]:
+        """The newest valid pose of each robot since the last call."""
+        out: dict[str, Pose] = {}
+        while (s := self._poses.try_recv()) is not None:
+            try:
+                rid = self._robot_of(str(s.key_expr), "robot.pose")
+                pose = Pose.decode(s.payload.to_bytes())
+                if pose.robot_id != rid:
+                    raise DecodeError(f"pose of {pose.robot_id!r} published under {rid!r}")
+            except (KeyExprError, DecodeError) as e:
+                self._bad("pose", e)
+                continue
+            out[rid] = pose
+        return out
+
+    def fetch_snapshot(self, robot_id: str, timeout: float = 5.0) -> None:
+        """Ask a robot's map queryable for a snapshot (answers arrive in :meth:`snapshots`)."""
+        if robot_id in self._fetches:
+            return
+        try:
+            self._fetches[robot_id] = self.session.get(
+                self.keys.key("robot.map", robot_id), zenoh.handlers.FifoChannel(4), timeout=timeout
+            )
+        except zenoh.ZError as e:
+            self._ratelog(
+                logging.WARNING, "fetch", "snapshot request to %s failed: %s", robot_id, e
+            )
+            return
+        with self._lock:
+            self.counters["snapshot_requests"] += 1
+
+    def snapshots(self) -> list[tuple[str, MapSnapshot | None]]:
+        """Finished snapshot fetches: (robot id, snapshot or None when none came back)."""
+        done: list[tuple[str, MapSnapshot | None]] = []
+        for rid, handler in list(self._fetches.items()):
+            result: MapSnapshot | None = None
+            finished = False
+            while True:
+                try:
+                    reply = handler.try_recv()
+                except zenoh.ZError:  # channel closed: the query is over
+                    finished = True
+                    break
+                if reply is None:
+                    break
+                if reply.ok is None:
+                    continue  # an error reply (no map yet, timeout): keep waiting for close
+                try:
+                    result = MapSnapshot.decode(reply.ok.payload.to_bytes())
+                    if result.source != rid:
+                        raise DecodeError(f"snapshot of {result.source!r} for robot {rid!r}")
+                except DecodeError as e:
+                    self._bad("snapshot", e)
+                    result = None
+            if finished or result is not None:
+                del self._fetches[rid]
+                done.append((rid, result))
+        return done
+
+    def pending_map_queries(self) -> list[zenoh.Query]:
+        out = []
+        while (q := self._map_queries.try_recv()) is not None:
+            out.append(q)
+        return out
+
+    def answer_map_query(self, query: zenoh.Query, payload: bytes | None) -> None:
+        try:
+            if payload is None:
+                query.reply_err("no global map yet")
+            else:
+                query.reply(self.keys.key("global.map"), payload, encoding="application/msgpack")
+        except zenoh.ZError as e:
+            self._ratelog(logging.WARNING, "map-query", "could not answer a map query: %s", e)
+        finally:
+            finish_query(query)
+
+    def pending_commands(self) -> list[tuple[str, zenoh.Query]]:
+        """``(verb, query)`` of command queries; answer each with :meth:`answer_command`."""
+        out = []
+        while (q := self._cmd_queries.try_recv()) is not None:
+            verb = str(q.key_expr).rsplit("/", 1)[-1]
+            if verb != "save":
+                self._bad("command", KeyExprError(f"unknown server command {q.key_expr}"))
+                self.answer_command(q, False, message="the merge server only knows 'save'")
+                continue
+            out.append((verb, q))
+        return out
+
+    def answer_command(self, query: zenoh.Query, ok: bool, **fields: object) -> None:
+        try:
+            query.reply(str(query.key_expr), json_reply(ok, **fields), encoding="application/json")
+        except zenoh.ZError as e:
+            self._ratelog(logging.WARNING, "cmd", "could not answer a command: %s", e)
+        finally:
+            finish_query(query)
+
+    # --- outgoing -------------------------------------------------------------------------
+
+    def publish_global_map(self, msg: MapDelta | MapSnapshot) -> int:
+        """Blocking (congestion control BLOCK): call from the publisher thread."""
+        payload = msg.encode()
+        self._put(self._global_delta, payload, "global_map")
+        return len(payload)
+
+    def publish_transform(self, tf: Transform) -> None:
+        pub = self._transform_pubs.get(tf.robot_id)
+        if pub is None:
+            pub = self._transform_pubs[tf.robot_id] = declare_publisher(
+                self.session, self.keys, "global.transform", tf.robot_id
+            )
+        self._put(pub, tf.to_json(), "transform")
+
+    def publish_pose(self, pose: Pose) -> None:
+        pub = self._pose_pubs.get(pose.robot_id)
+        if pub is None:
+            pub = self._pose_pubs[pose.robot_id] = declare_publisher(
+                self.session, self.keys, "global.pose", pose.robot_id
+            )
+        self._put(pub, pose.to_json(), "pose")
+
+    def publish_status(self, status: ServerStatus) -> None:
+        self._put(self._status, status.to_json(), "status")
+
+    def _put(self, pub: zenoh.Publisher, payload: bytes, what: str) -> None:
+        try:
+            pub.put(payload)
+        except zenoh.ZError as e:
+            with self._lock:
+                self.counters["publish_errors"] += 1
+            self._ratelog(logging.WARNING, f"put-{what}", "publishing %s failed: %s", what, e)
+            return
+        with self._lock:
+            self.counters[f"{what}_out_msgs"] += 1
+            self.counters[f"{what}_out_bytes"] += len(payload)
+
+    def snapshot_counters(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.counters)
+
+
+def _decode_map(raw: bytes) -> MapDelta | MapSnapshot:
+    """A robot publishes deltas, and a snapshot when no delta can express the change."""
+    try:
+        return MapDelta.decode(raw)
+    except DecodeError as delta_error:
+        if "expected message type" not in str(delta_error):
+            raise
+    return MapSnapshot.decode(raw)
+
+
+def json_reply(ok: bool, **fields: object) -> str:
+    return json.dumps({"ok": ok, **fields})

@@ -1,0 +1,308 @@
+"""merge-server end to end on loopback: its real main() (the router) in a thread, stand-in
+robots as zenoh clients publishing two views of a real map with a known transform."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from merge_server.__main__ import main
+from merge_server.merging.se2 import angle_diff
+from protocol.gridcodec import MapReceiver
+from protocol.keys import Keys
+from protocol.messages import MapDelta, MapSnapshot, Pose, ServerStatus, Transform
+from tests.conftest import SessionFactory
+from tests.fleet_support import FakeRobot
+from tests.support import free_port, wait_until
+from tests.unit.merging.helpers import willow_pair
+
+KEYS = Keys()
+PAIR = willow_pair(0.7, 3)
+
+
+class Server:
+    def __init__(self, tmp: Path, endpoint: str) -> None:
+        self.state = tmp / "state"
+        cfg = tmp / "server.toml"
+        cfg.write_text(
+            "[server]\n"
+            f'state_dir = "{self.state}"\nsave_interval_s = 0.5\nloop_hz = 50\n'
+            "[zenoh]\n"
+            f'listen = ["{endpoint}"]\nshared_memory = false\n'
+            "[merging]\ninterval_s = 0.2\nmin_new_cells = 0\n"
+        )
+        self.args = ["--config", str(cfg), "--log-level", "WARNING"]
+        self.stop = threading.Event()
+        self.rc: list[int] = []
+        self.thread = threading.Thread(
+            target=lambda: self.rc.append(main(self.args, stop=self.stop)), daemon=True
+        )
+
+    def start(self) -> Server:
+        self.thread.start()
+        return self
+
+    def halt(self) -> int:
+        self.stop.set()
+        self.thread.join(30)
+        assert not self.thread.is_alive(), "merge-server did not stop"
+        return self.rc[0]
+
+
+class Observer:
+    """Follows the global map stream and collects transforms/status like a viewer would."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self.transforms: dict[str, Transform] = {}
+        self.status: ServerStatus | None = None
+        self.global_rx = MapReceiver()
+        self.poses: list[Pose] = []
+        self.lock = threading.Lock()
+        session.declare_subscriber(KEYS.wildcard("global.transform"), self._tf)
+        session.declare_subscriber(KEYS.key("global.status"), self._st)
+        session.declare_subscriber(KEYS.key("global.map_delta"), self._map)
+        session.declare_subscriber(KEYS.wildcard("global.pose"), self._pose)
+
+    def _tf(self, s: zenoh.Sample) -> None:
+        tf = Transform.decode(s.payload.to_bytes())
+        with self.lock:
+            self.transforms[tf.robot_id] = tf
+
+    def _st(self, s: zenoh.Sample) -> None:
+        with self.lock:
+            self.status = ServerStatus.decode(s.payload.to_bytes())
+
+    def _pose(self, s: zenoh.Sample) -> None:
+        with self.lock:
+            self.poses.append(Pose.decode(s.payload.to_bytes()))
+
+    def _map(self, s: zenoh.Sample) -> None:
+        raw = s.payload.to_bytes()
+        with self.lock:
+            try:
+                self.global_rx.on_delta(MapDelta.decode(raw))
+            except Exception:
+                try:
+                    self.global_rx.on_snapshot(MapSnapshot.decode(raw))
+                except Exception:
+                    pass
+
+    def placed(self, rid: str) -> Transform | None:
+        with self.lock:
+            tf = self.transforms.get(rid)
+        return tf if tf is not None and tf.placed else None
+
+
+@pytest.fixture
+def endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+@pytest.fixture
+def robots(open_session: SessionFactory, endpoint: str) -> Iterator[dict[str, FakeRobot]]:
+    made: dict[str, FakeRobot] = {}
+    yield made
+    for r in made.values():
+        r.close()
+
+
+def _client(open_session: SessionFactory, endpoint: str) -> zenoh.Session:
+    s = None
+
+    def try_open() -> bool:
+        nonlocal s
+        try:
+            s = open_session(mode="client", connect=[endpoint])
+        except zenoh.ZError:
+            return False
+        return True
+
+    assert wait_until(try_open, timeout=10.0), f"no router at {endpoint}"
+    assert s is not None
+    return s
+
+
+def _check_truth(tf: Transform) -> None:
+    t = PAIR.truth
+    assert math.degrees(abs(angle_diff(tf.theta, t.theta))) < 1.0
+    assert math.hypot(tf.x - t.x, tf.y - t.y) < 0.15, (tf, t)
+
+
+def test_two_robots_merge_to_the_true_transform_and_state_survives_a_restart(
+    open_session: SessionFactory,
+    endpoint: str,
+    robots: dict[str, FakeRobot],
+    tmp_path: Path,
+) -> None:
+    server = Server(tmp_path, endpoint).start()
+    try:
+        obs = Observer(_client(open_session, endpoint))
+        for rid in ("r1", "r2"):
+            robots[rid] = FakeRobot(_client(open_session, endpoint), KEYS, rid)
+        robots["r1"].update(PAIR.a, send=False)
+        robots["r2"].update(PAIR.b, send=False)
+        robots["r1"].come_up()  # the server fetches both maps through the queryables
+        robots["r2"].come_up()
+        assert wait_until(lambda: obs.placed("r2") is not None, timeout=60.0)
+        tf = obs.placed("r2")
+        assert tf is not None and tf.reference_id == "r1"
+        _check_truth(tf)
+        assert robots["r1"].queries >= 1 and robots["r2"].queries >= 1
+        assert wait_until(lambda: obs.global_rx.grid is not None, timeout=20.0)
+        # poses come back in the fleet frame
+        assert wait_until(
+            lambda: (
+                robots["r2"].pose(1.0, 0.0, 0.0) is None
+                and any(p.robot_id == "r2" for p in obs.poses)
+            ),
+            timeout=10.0,
+        )
+        with obs.lock:
+            p = next(p for p in obs.poses if p.robot_id == "r2")
+        assert p.frame == "fleet"
+        assert (
+            math.hypot(p.x - (tf.x + math.cos(tf.theta)), p.y - (tf.y + math.sin(tf.theta))) < 1e-6
+        )
+        assert wait_until(
+            lambda: (
+                obs.status is not None
+                and obs.status.robots
+                and all(r.placed for r in obs.status.robots)
+            ),
+            timeout=10.0,
+        )
+        merged = obs.global_rx.grid
+        assert merged is not None
+        known = int((merged.data >= 0).sum())
+        assert known > 0.9 * max(int((PAIR.a.data >= 0).sum()), int((PAIR.b.data >= 0).sum()))
+        assert wait_until(lambda: (server.state / "merge-server.state").exists())
+    finally:
+        assert server.halt() == 0
+    assert (server.state / "global_map.yaml").exists()
+    assert (server.state / "global_map_paths.png").exists()
+    for r in robots.values():
+        r.go_away()
+
+    # restart: the same global map and transforms come back before any robot says anything
+    server2 = Server(tmp_path, endpoint).start()
+    try:
+        viewer = _client(open_session, endpoint)
+        tf2: list[Transform] = []
+        viewer.declare_subscriber(
+            KEYS.wildcard("global.transform"),
+            lambda s: tf2.append(Transform.decode(s.payload.to_bytes())),
+        )
+
+        def fetched() -> MapSnapshot | None:
+            for reply in viewer.get(KEYS.key("global.map"), timeout=2.0):
+                if reply.ok is not None:
+                    return MapSnapshot.decode(reply.ok.payload.to_bytes())
+            return None
+
+        snaps: list[MapSnapshot] = []
+        assert wait_until(
+            lambda: (s := fetched()) is not None and snaps.append(s) is None, timeout=15.0
+        )
+        assert snaps[0].map_id == obs.global_rx.map_id and snaps[0].seq == obs.global_rx.seq
+        assert wait_until(lambda: any(t.robot_id == "r2" and t.placed for t in tf2))
+        again = next(t for t in tf2 if t.robot_id == "r2" and t.placed)
+        assert (again.x, again.y, again.theta) == (tf.x, tf.y, tf.theta)
+    finally:
+        assert server2.halt() == 0
+
+
+def test_gap_leave_return_and_garbage(
+    open_session: SessionFactory,
+    endpoint: str,
+    robots: dict[str, FakeRobot],
+    tmp_path: Path,
+) -> None:
+    server = Server(tmp_path, endpoint).start()
+    try:
+        obs = Observer(_client(open_session, endpoint))
+        r1 = robots["r1"] = FakeRobot(_client(open_session, endpoint), KEYS, "r1")
+        r1.come_up()
+        h = PAIR.a.height
+        from protocol.grid import OccupancyGrid
+
+        def part(rows: int) -> OccupancyGrid:
+            d = PAIR.a.data.copy()
+            d[rows:] = -1
+            return OccupancyGrid(d, PAIR.a.resolution, PAIR.a.origin_x, PAIR.a.origin_y)
+
+        r1.update(part(h // 4))
+        assert wait_until(lambda: obs.global_rx.grid is not None, timeout=20.0)
+        before = r1.queries
+        # a delta is lost on the way: the next one shows a gap, the server fetches a snapshot
+        r1.update(part(h // 2), send=False)
+        r1.update(part(3 * h // 4))
+        assert wait_until(lambda: r1.queries > before, timeout=10.0)
+
+        # garbage on every key the server subscribes to (and its queryables) is survived
+        junk = _client(open_session, endpoint)
+        for key in (
+            "fleet/robot/r1/map/delta",
+            "fleet/robot/r9/map/delta",
+            "fleet/robot/r1/pose",
+            "fleet/robot/zz/pose",
+        ):
+            for payload in (
+                b"",
+                b"\xc1",
+                b"{]",
+                json.dumps({"v": 1, "type": "map_delta"}).encode(),
+                b"\x00" * 1000,
+            ):
+                junk.put(key, payload)
+        junk.liveliness().declare_token("fleet/robot/NOT_AN_ID/alive")
+        list(junk.get("fleet/global/cmd/dance", timeout=2.0))
+        r1.update(PAIR.a)
+
+        def caught_up() -> bool:
+            g = obs.global_rx.grid
+            return g is not None and int((g.data >= 0).sum()) >= int((PAIR.a.data >= 0).sum())
+
+        assert wait_until(caught_up, timeout=20.0)
+        assert wait_until(
+            lambda: (
+                obs.status is not None
+                and obs.status.counters.get("bad_map", 0) >= 5
+                and obs.status.counters.get("bad_pose", 0) >= 5
+            ),
+            timeout=10.0,
+        )
+
+        # the robot leaves: stale, not forgotten; it comes back: resynchronised, not duplicated
+        r1.go_away()
+        assert wait_until(
+            lambda: obs.status is not None and obs.status.robots and not obs.status.robots[0].alive,
+            timeout=10.0,
+        )
+        queries = r1.queries
+        r1.come_up()
+        assert wait_until(lambda: r1.queries > queries, timeout=10.0)
+        assert wait_until(
+            lambda: (
+                obs.status is not None
+                and [e.robot_id for e in obs.status.robots] == ["r1"]
+                and obs.status.robots[0].alive
+            ),
+            timeout=10.0,
+        )
+    finally:
+        assert server.halt() == 0
+
+
+def test_bad_config_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = tmp_path / "server.toml"
+    cfg.write_text("[merging]\ninterval_s = -1\n")
+    assert main(["--config", str(cfg)]) == 2
+    err = capsys.readouterr().err
+    assert "server.toml" in err and "[merging]" in err and "interval_s" in err
