@@ -21,7 +21,14 @@ import zenoh
 from protocol.daemon import RateLimitedLog
 from protocol.errors import DecodeError, KeyExprError
 from protocol.keys import Keys
-from protocol.messages import MapDelta, MapSnapshot, Pose, ServerStatus, Transform
+from protocol.messages import (
+    MapDelta,
+    MapSnapshot,
+    Pose,
+    ServerStatus,
+    Transform,
+    decode_map_message,
+)
 from protocol.session import (
     ZenohSettings,
     close_quietly,
@@ -120,7 +127,7 @@ class ServerTransport:
             raw = s.payload.to_bytes()
             try:
                 rid = self._robot_of(str(s.key_expr), "robot.map_delta")
-                msg = _decode_map(raw)
+                msg = decode_map_message(raw)
                 if msg.source != rid:
                     raise DecodeError(f"map of {msg.source!r} published under robot {rid!r}")
             except (KeyExprError, DecodeError) as e:
@@ -270,16 +277,6 @@ class ServerTransport:
     def snapshot_counters(self) -> dict[str, int]:
         with self._lock:
             return dict(self.counters)
-
-
-def _decode_map(raw: bytes) -> MapDelta | MapSnapshot:
-    """A robot publishes deltas, and a snapshot when no delta can express the change."""
-    try:
-        return MapDelta.decode(raw)
-    except DecodeError as delta_error:
-        if "expected message type" not in str(delta_error):
-            raise
-    return MapSnapshot.decode(raw)
 
 
 def json_reply(ok: bool, **fields: object) -> str:

@@ -14,6 +14,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal, Self
 
+from protocol.errors import DecodeError
 from protocol.keys import ROBOT_ID_RE
 from protocol.wire import Fields, pack, unpack
 
@@ -29,6 +30,7 @@ __all__ = [
     "ServerStatus",
     "Transform",
     "VelocityCommand",
+    "decode_map_message",
 ]
 
 _ID = ROBOT_ID_RE
@@ -457,3 +459,14 @@ class MapDelta(_GridHeader, _Message):
             tiles=tiles,
             payload=f.blob("payload"),
         )
+
+
+def decode_map_message(raw: bytes | bytearray | memoryview) -> MapDelta | MapSnapshot:
+    """A map stream carries deltas, and a snapshot whenever no delta can express a change:
+    decode either (DecodeError names the field of whichever it claims to be)."""
+    try:
+        return MapDelta.decode(raw)
+    except DecodeError as delta_error:
+        if "expected message type" not in str(delta_error):
+            raise
+    return MapSnapshot.decode(raw)

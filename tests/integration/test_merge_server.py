@@ -16,7 +16,14 @@ from merge_server.__main__ import main
 from merge_server.merging.se2 import angle_diff
 from protocol.gridcodec import MapReceiver
 from protocol.keys import Keys
-from protocol.messages import MapDelta, MapSnapshot, Pose, ServerStatus, Transform
+from protocol.messages import (
+    MapDelta,
+    MapSnapshot,
+    Pose,
+    ServerStatus,
+    Transform,
+    decode_map_message,
+)
 from tests.conftest import SessionFactory
 from tests.fleet_support import FakeRobot
 from tests.support import free_port, wait_until
@@ -85,14 +92,12 @@ class Observer:
 
     def _map(self, s: zenoh.Sample) -> None:
         raw = s.payload.to_bytes()
+        msg = decode_map_message(raw)  # the server only publishes valid ones
         with self.lock:
-            try:
-                self.global_rx.on_delta(MapDelta.decode(raw))
-            except Exception:
-                try:
-                    self.global_rx.on_snapshot(MapSnapshot.decode(raw))
-                except Exception:
-                    pass
+            if isinstance(msg, MapDelta):
+                self.global_rx.on_delta(msg)  # a gap would raise and fail the test
+            else:
+                self.global_rx.on_snapshot(msg)
 
     def placed(self, rid: str) -> Transform | None:
         with self.lock:

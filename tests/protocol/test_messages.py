@@ -219,3 +219,17 @@ def test_wrong_types_in_every_field_give_decode_error(cls: type, data: st.DataOb
         return
     # accepted: then it must be a complete, valid object that re-encodes identically
     assert cls.decode(out.encode()) == out
+
+
+def test_decode_map_message_dispatches_on_type() -> None:
+    from protocol.messages import decode_map_message
+
+    snap, delta = EXAMPLES[9], EXAMPLES[10]
+    assert decode_map_message(snap.encode()) == snap
+    assert decode_map_message(delta.encode()) == delta
+    with pytest.raises(DecodeError, match=r"map_snapshot\.type"):
+        decode_map_message(EXAMPLES[0].encode())
+    bad = _fields(delta)
+    bad["tile_size"] = 1
+    with pytest.raises(DecodeError, match=r"map_delta\.tile_size"):
+        decode_map_message(msgpack.packb(bad, use_bin_type=True))
