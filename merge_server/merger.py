@@ -72,7 +72,7 @@ class MergeWorker:
     def run_once(self, job: MergeJob) -> MergeResult:
         """One merge on the caller's thread (used before start, e.g. after a restore)."""
         t0 = time.perf_counter()
-        for rid, robot_grid in job.grids.items():
+        for rid, robot_grid in sorted(job.grids.items()):  # deterministic first reference
             self.engine.update(rid, from_occupancy(robot_grid))
         t1 = time.perf_counter()
         placements = self.engine.solve()

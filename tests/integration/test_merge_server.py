@@ -39,7 +39,7 @@ class Server:
         cfg = tmp / "server.toml"
         cfg.write_text(
             "[server]\n"
-            f'state_dir = "{self.state}"\nsave_interval_s = 0.5\nloop_hz = 50\n'
+            f'state_dir = "{self.state}"\nsave_interval_s = 0.5\nloop_hz = 50\nreference = "r1"\n'
             "[zenoh]\n"
             f'listen = ["{endpoint}"]\nshared_memory = false\n'
             "[merging]\ninterval_s = 0.2\nmin_new_cells = 0\n"
