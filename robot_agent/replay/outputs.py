@@ -53,11 +53,14 @@ def _pixels(grid: OccupancyGrid, xy: NDArray[np.float64], scale: int) -> NDArray
 
 def trajectory_image(grid: OccupancyGrid, replay: Replay) -> NDArray[np.uint8]:
     """The map in grey with the estimated path (and the aligned ground truth) drawn."""
-    grey = grid_to_image(grid)
+    grey: NDArray[np.uint8] = grid_to_image(grid)
     scale = max(1, min(4, 1200 // max(grid.width, grid.height, 1)))
     if scale > 1:
-        grey = cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
-    img = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+        grey = np.asarray(
+            cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST),
+            dtype=np.uint8,
+        )
+    img = np.asarray(cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR), dtype=np.uint8)
     traj = replay.trajectory
     est, true = replay.truth_pairs()
     thick = max(1, scale)

@@ -44,10 +44,10 @@ def carmen_angles(n: int) -> NDArray[np.float64]:
         step = math.radians(0.5)
     elif n in (400, 401):
         step = math.radians(0.25)
-        return -math.radians(50.0) + step * np.arange(n)
+        return -math.radians(50.0) + step * np.arange(n, dtype=np.float64)
     else:
         step = math.pi / max(n - 1, 1)
-    return -math.pi / 2 + step * np.arange(n)
+    return -math.pi / 2 + step * np.arange(n, dtype=np.float64)
 
 
 class _Bad(Exception):

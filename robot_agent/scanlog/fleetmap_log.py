@@ -106,7 +106,9 @@ class ScanLogWriter:
         self._packer = msgpack.Packer(use_bin_type=True)
         existing = segment_paths(self.base)
         if existing and not overwrite:
-            raise where.error("log exists (pass overwrite=True to replace it)", path=str(self.base))
+            raise ScanLogError(
+                "log exists (pass overwrite=True to replace it)", path=str(self.base)
+            )
         for p in existing:
             p.unlink()
         self.base.parent.mkdir(parents=True, exist_ok=True)
@@ -117,7 +119,7 @@ class ScanLogWriter:
         self._open_next()
 
     def _frame(self, payload: Mapping[str, Any]) -> bytes:
-        body = self._packer.pack(payload)
+        body: bytes = self._packer.pack(payload)
         return _FRAME.pack(len(body), zlib.crc32(body)) + body
 
     def _open_next(self) -> None:
@@ -249,7 +251,7 @@ def _read_segment(
     try:
         data = path.read_bytes()
     except OSError as e:
-        raise where.error(f"cannot read: {e}", path=str(path)) from e
+        raise ScanLogError(f"cannot read: {e}", path=str(path)) from e
     if not data.startswith(MAGIC):
         raise ScanLogError("not a fleetmap scan log (bad magic)", path=str(path), offset=0)
     pos = len(MAGIC)
@@ -289,7 +291,6 @@ def _read_segment(
             if payload.get("version") != VERSION:
                 raise where.error(
                     f"format version {payload.get('version')!r}, this build reads {VERSION}",
-                    **where,
                 )
             meta = payload.get("meta")
             if not isinstance(meta, dict):

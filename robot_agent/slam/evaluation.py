@@ -33,6 +33,10 @@ def _poses(a: F64 | list[tuple[float, float, float]]) -> F64:
     return p
 
 
+def _pose(row: F64) -> tuple[float, float, float]:
+    return (float(row[0]), float(row[1]), float(row[2]))
+
+
 def align(est: F64, truth: F64) -> F64:
     """``est`` moved by the rigid motion that best fits its positions onto ``truth``'s
     (least squares, no scale)."""
@@ -70,8 +74,8 @@ def relative_errors(est: F64, truth: F64, delta: int) -> RelativeError:
         raise ValueError(f"delta must be >= 1, got {delta}")
     trans, rot = [], []
     for i in range(len(e) - delta):
-        de = relative(tuple(e[i]), tuple(e[i + delta]))  # type: ignore[arg-type]
-        dt = relative(tuple(t[i]), tuple(t[i + delta]))  # type: ignore[arg-type]
+        de = relative(_pose(e[i]), _pose(e[i + delta]))
+        dt = relative(_pose(t[i]), _pose(t[i + delta]))
         err = relative(dt, de)
         trans.append(math.hypot(err[0], err[1]))
         rot.append(abs(err[2]))

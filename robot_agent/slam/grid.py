@@ -152,14 +152,16 @@ class LogOddsGrid:
             fu, fv = su + du * k, sv + dv * k
         segs[:, 1, 0] = np.rint((fu - c0) * _ONE)
         segs[:, 1, 1] = np.rint((fv - r0) * _ONE)
-        cv2.polylines(
+        # one C call draws every beam (OpenCV's stubs want a sequence; an N x 2 x 2 array
+        # is one)
+        cv2.polylines(  # type: ignore[call-overload]
             mask, segs, isClosed=False, color=1, thickness=1, lineType=cv2.LINE_8, shift=_SHIFT
         )
         hc = np.clip(np.rint(eu).astype(np.intp) - c0, 0, c1 - c0 - 1)
         hr = np.clip(np.rint(ev).astype(np.intp) - r0, 0, r1 - r0 - 1)
         mask[hr, hc] = 2
         window = self.data[r0:r1, c0:c1]
-        free = cv2.compare(mask, 1, cv2.CMP_EQ)
+        free = np.asarray(mask == 1, dtype=np.uint8)
         cv2.add(window, miss, dst=window, mask=free)
         flat = np.unique(hr * (c1 - c0) + hc)
         window[flat // (c1 - c0), flat % (c1 - c0)] += np.float32(hit)

@@ -276,7 +276,7 @@ class HectorSlam:
         else:
             pose = pred.pose
             if pred.prior is not None:
-                self._cov = np.linalg.inv(pred.prior.information)
+                self._cov = np.asarray(np.linalg.inv(pred.prior.information), dtype=np.float64)
             deg = None
         self._pose = pose
         self._motion.correct(

@@ -21,7 +21,7 @@ F64 = NDArray[np.float64]
 class MultiResolutionMap:
     def __init__(self, config: SlamConfig, centre: tuple[float, float]) -> None:
         self.config = config
-        unit = 2 ** (config.levels - 1)  # level-0 cells per coarsest cell
+        unit: int = 1 << (config.levels - 1)  # level-0 cells per coarsest cell
         self._unit = unit
         cells = self._round_up(config.initial_size / config.resolution)
         half = cells // 2 // unit * unit
@@ -35,7 +35,8 @@ class MultiResolutionMap:
 
     def _round_up(self, cells: float) -> int:
         u = self._unit
-        return max(u, math.ceil(cells / u) * u)
+        blocks: int = math.ceil(cells / u)
+        return max(u, blocks * u)
 
     @property
     def finest(self) -> LogOddsGrid:

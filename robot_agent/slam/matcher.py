@@ -134,7 +134,7 @@ def solve3(a: list[list[float]], b: list[float]) -> tuple[float, float, float] |
 
 
 def _solve(h: F64, b: F64, lam: F64 | None, err: F64 | None) -> F64 | None:
-    a = h if lam is None else h + lam
+    a = np.asarray(h if lam is None else h + lam, dtype=np.float64)
     rhs = b if lam is None or err is None else b + lam @ err
     n = a.shape[0]
     if n == 3:
@@ -146,7 +146,7 @@ def _solve(h: F64, b: F64, lam: F64 | None, err: F64 | None) -> F64 | None:
         return None if x is None else np.array(x)
     a = a + np.eye(n) * (1e-9 * (1.0 + float(np.trace(a))))
     try:
-        out = np.linalg.solve(a, rhs)
+        out = np.asarray(np.linalg.solve(a, rhs), dtype=np.float64)
     except np.linalg.LinAlgError:
         return None
     return out if np.all(np.isfinite(out)) else None

@@ -44,11 +44,11 @@ def _field(grid: LogOddsGrid, c0: int, r0: int, c1: int, r1: int) -> NDArray[np.
     if gc1 > gc0 and gr1 > gr0:
         occ = grid.data[gr0:gr1, gc0:gc1] > 0.0
         free[gr0 - r0 : gr1 - r0, gc0 - c0 : gc1 - c0][occ] = 0
-    d = cv2.distanceTransform(free, cv2.DIST_L2, 3)
+    d = np.asarray(cv2.distanceTransform(free, cv2.DIST_L2, 3), dtype=np.float32)
     np.minimum(d, 4.0, out=d)
     np.multiply(d, d, out=d)
-    d *= -0.5
-    return cv2.exp(d)  # type: ignore[no-any-return]
+    d *= np.float32(-0.5)
+    return np.asarray(cv2.exp(d), dtype=np.float32)
 
 
 def correlative_search(
@@ -79,7 +79,8 @@ def correlative_search(
     pyramid = [field]
     for k in range(1, _DEPTH + 1):  # level k: max over the 2^k x 2^k block at (x, y)
         kernel = np.ones((1 << k, 1 << k), dtype=np.uint8)
-        pyramid.append(cv2.dilate(field, kernel, anchor=(0, 0), borderValue=0.0))
+        pooled = cv2.dilate(field, kernel, anchor=(0, 0), borderValue=0.0)
+        pyramid.append(np.asarray(pooled, dtype=np.float32))
     flat = [p.reshape(-1) for p in pyramid]
 
     # rotation steps move a point 10 m away by one cell (farther ones a bit more: the
@@ -95,8 +96,8 @@ def correlative_search(
 
     # coarsest: translations on a grid of blocks covering [-win, win]
     offs = np.arange(-win, win + 1, block)
-    tx, ty = np.meshgrid(offs, offs)
-    tx, ty = tx.reshape(-1), ty.reshape(-1)
+    gx, gy = np.meshgrid(offs, offs)
+    tx, ty = gx.reshape(-1), gy.reshape(-1)
     t_flat = ty * size + tx
     scores = np.take(flat[_DEPTH], base[:, :, None] + t_flat[None, None, :]).sum(axis=1)
     order = np.argsort(scores, axis=None)[::-1][:_BEAM]

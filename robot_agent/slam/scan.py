@@ -62,11 +62,11 @@ class Points:
 
     @property
     def x(self) -> F64:
-        return self.xy[0]
+        return np.asarray(self.xy[0], dtype=np.float64)
 
     @property
     def y(self) -> F64:
-        return self.xy[1]
+        return np.asarray(self.xy[1], dtype=np.float64)
 
     @property
     def span(self) -> float:

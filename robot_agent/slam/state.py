@@ -43,7 +43,7 @@ def _config(raw: Any) -> SlamConfig:
     unknown = sorted(set(raw) - set(known))
     if unknown:
         raise ValueError(f"SLAM state: unknown config keys {unknown}")
-    kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
+    kwargs: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
     try:
         return SlamConfig(**kwargs)
     except (TypeError, ValueError) as e:
