@@ -43,6 +43,7 @@ _NON_NEGATIVE = (
     "min_range",
     "free_margin",
     "grazing_cells",
+    "outline_gap",
     "odom_sigma_xy_per_m",
     "odom_sigma_theta_per_rad",
     "update_distance",
@@ -69,6 +70,8 @@ class SlamConfig:
     free_margin: float = 0.0  # beams mark cells free up to this short of their end (m)
     grazing_cells: float = 2.0  # ... and this many cells / sin(incidence) short of it, so
     # that a beam running along a wall does not erase it
+    outline_gap: float = 1.0  # end points on one straight surface closer than this are
+    # joined as hit (0: off), so walls seen at shallow angles are lines, not dots
     # -- scan ------------------------------------------------------------------------------
     min_range: float = 0.15
     max_range: float = 12.0  # beams at or beyond this are dropped (no-return, max-range)
@@ -106,7 +109,7 @@ class SlamConfig:
     recovery_window_theta: float = 0.8
     recovery_candidates: int = 6  # best coarse poses refined by Gauss-Newton
     # -- degeneracy ------------------------------------------------------------------------
-    degenerate_ratio: float = 0.04  # weakest / strongest translational information
+    degenerate_ratio: float = 0.05  # weakest / strongest translational information
     # -- map update ------------------------------------------------------------------------
     update_distance: float = 0.2  # insert a scan after moving this far ...
     update_angle: float = 0.1  # ... or turning this much since the last insertion

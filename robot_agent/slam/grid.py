@@ -105,6 +105,7 @@ class LogOddsGrid:
         hi: float,
         free_margin: float = 0.0,
         grazing: float = 0.0,
+        outline_gap: float = 0.0,
     ) -> int:
         """Trace beams from ``sensor`` to the end points (world metres): every crossed cell
         gets ``miss``, every end cell ``hit``, each cell at most once (a hit wins), then the
@@ -160,6 +161,9 @@ class LogOddsGrid:
         hc = np.clip(np.rint(eu).astype(np.intp) - c0, 0, c1 - c0 - 1)
         hr = np.clip(np.rint(ev).astype(np.intp) - r0, 0, r1 - r0 - 1)
         mask[hr, hc] = 2
+        if outline_gap > 0.0 and n >= 4:
+            self._outline(mask, eu - c0, ev - r0, outline_gap / r)
+            hr, hc = np.nonzero(mask == 2)
         window = self.data[r0:r1, c0:c1]
         free = np.asarray(mask == 1, dtype=np.uint8)
         cv2.add(window, miss, dst=window, mask=free)
@@ -168,6 +172,39 @@ class LogOddsGrid:
         cv2.max(window, lo, dst=window)
         cv2.min(window, hi, dst=window)
         return int(n)
+
+    @staticmethod
+    def _outline(mask: NDArray[np.uint8], u: F64, v: F64, max_gap: float) -> None:
+        """Mark as hit the surface between consecutive end points that lie on one straight
+        surface (with their neighbours on each side, all four within a cell of one line)
+        and less than ``max_gap`` cells apart. A wall seen at a shallow angle is hit only
+        every r * dtheta / sin(angle): without this it is a dotted line, whose gaps later
+        scans' free space erodes and whose dots look like structure along a corridor."""
+        if u.size < 4:
+            return
+        gap = np.hypot(np.diff(u), np.diff(v))
+        # chord from point i-1 to point i+2 for the segment (i, i+1), i = 1 .. n-3
+        au, av = u[:-3], v[:-3]
+        cu, cv = u[3:] - au, v[3:] - av
+        chord = np.maximum(np.hypot(cu, cv), 1e-9)
+
+        def off(k: int) -> F64:  # distance of point i+k-1 from the chord
+            pu, pv = u[k : u.size - 3 + k] - au, v[k : v.size - 3 + k] - av
+            return np.abs(pu * cv - pv * cu) / chord  # type: ignore[no-any-return]
+
+        close = (gap[:-2] < max_gap) & (gap[1:-1] < max_gap) & (gap[2:] < max_gap)
+        keep = close & (off(1) < 0.75) & (off(2) < 0.75)
+        idx = np.flatnonzero(keep) + 1
+        if idx.size == 0:
+            return
+        segs = np.empty((idx.size, 2, 2), dtype=np.int32)
+        segs[:, 0, 0] = np.rint(u[idx] * _ONE)
+        segs[:, 0, 1] = np.rint(v[idx] * _ONE)
+        segs[:, 1, 0] = np.rint(u[idx + 1] * _ONE)
+        segs[:, 1, 1] = np.rint(v[idx + 1] * _ONE)
+        cv2.polylines(  # type: ignore[call-overload]
+            mask, segs, isClosed=False, color=2, thickness=1, lineType=cv2.LINE_8, shift=_SHIFT
+        )
 
     # -- map access for matching --------------------------------------------------------
     def sample(self, uv: F64) -> MapSample:

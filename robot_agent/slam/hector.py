@@ -28,7 +28,13 @@ from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.maps import MultiResolutionMap
 from robot_agent.slam.matcher import LevelMatch, Prior, Steps, match_level, match_levels
 from robot_agent.slam.motion import MotionModel, Prediction
-from robot_agent.slam.quality import Agreement, agreement, covariance, degeneracy
+from robot_agent.slam.quality import (
+    Agreement,
+    agreement,
+    covariance,
+    degeneracy,
+    surface_degeneracy,
+)
 from robot_agent.slam.recovery import correlative_search
 from robot_agent.slam.scan import Points, Scan, scan_points
 from robot_agent.slam.se2 import Pose, compose, relative, transform_points
@@ -67,6 +73,7 @@ class _Match:
     twist: Twist | None  # the velocity the scan was de-skewed with
     iterations: int
     estimated: bool  # whether ``twist`` was estimated from the scan
+    blind: tuple[float, float] | None  # the degenerate axis the scan was not trusted along
 
 
 class HectorSlam:
@@ -160,9 +167,10 @@ class HectorSlam:
         prior = pred.prior if use_prior else None
         joint = c.deskew and pts.dt is not None and pts.span > 0.0
         finest = 1 if joint and len(levels) > 1 and (coarsest is None or coarsest >= 1) else 0
-        m, n = match_levels(levels, xy0, start, self._steps, prior, coarsest, finest)
+        blind = self._blind_axis(xy0, start) if prior is not None else None
+        m, n = match_levels(levels, xy0, start, self._steps, prior, coarsest, finest, blind)
         if not joint or pts.dt is None:
-            return _Match(m, xy0, twist0, n, False)
+            return _Match(m, xy0, twist0, n, False, blind)
         jm = match_level(
             levels[0],
             pts.xy,
@@ -172,8 +180,19 @@ class HectorSlam:
             dt=pts.dt,
             twist=twist0,
             max_twist=(c.max_speed, c.max_turn_rate),
+            blind=blind,
         )
-        return _Match(jm, pts.deskewed(jm.twist), jm.twist, n + jm.iterations, True)
+        return _Match(jm, pts.deskewed(jm.twist), jm.twist, n + jm.iterations, True, blind)
+
+    def _blind_axis(self, xy: F64, pose: Pose) -> tuple[float, float] | None:
+        """The world direction the scan's surfaces cannot fix (a corridor's axis), if the
+        scan is degenerate: there the prior (constant velocity, odometry) holds the pose
+        instead of the map's cell pattern, which would otherwise pull it along."""
+        ratio, axis = surface_degeneracy(xy)
+        if ratio >= self.config.degenerate_ratio:
+            return None
+        cth, sth = math.cos(pose[2]), math.sin(pose[2])
+        return (cth * axis[0] - sth * axis[1], sth * axis[0] + cth * axis[1])
 
     def _twist_prior(self, pred: Prediction, prior: Prior | None, pose: Pose) -> Prior:
         """6x6 prior: the pose block of ``prior`` (none: free) and a weak twist block
@@ -269,8 +288,10 @@ class HectorSlam:
         if match is not None:
             m = match.level
             pose = m.pose
-            self._cov = covariance(m.hessian[:3, :3], m.sigma2, None if recovered else pred.prior)
-            deg = degeneracy(m.hessian[:3, :3], c.degenerate_ratio)
+            self._cov = covariance(
+                m.hessian[:3, :3], m.sigma2, None if recovered else pred.prior, match.blind
+            )
+            deg = degeneracy(m.hessian[:3, :3], c.degenerate_ratio, xy, pose[2])
             if match.twist is not None and match.estimated:
                 twist = match.twist
         else:

@@ -105,6 +105,7 @@ class MultiResolutionMap:
                 c.log_odds_max,
                 c.free_margin * level.resolution / c.resolution if c.free_margin else 0.0,
                 c.grazing_cells,
+                c.outline_gap,
             )
         return used
 

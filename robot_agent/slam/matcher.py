@@ -133,7 +133,23 @@ def solve3(a: list[list[float]], b: list[float]) -> tuple[float, float, float] |
     )
 
 
-def _solve(h: F64, b: F64, lam: F64 | None, err: F64 | None) -> F64 | None:
+def blind_projection(dim: int, axis: tuple[float, float] | None) -> F64 | None:
+    """Q with Q H Q removing the scan's information along ``axis`` (a unit vector in the
+    world frame) from the translation: what a degenerate scan cannot see."""
+    if axis is None:
+        return None
+    q = np.eye(dim)
+    a = np.array(axis, dtype=np.float64)
+    q[:2, :2] -= np.outer(a, a)
+    return q
+
+
+def _solve(
+    h: F64, b: F64, lam: F64 | None, err: F64 | None, blind: F64 | None = None
+) -> F64 | None:
+    if blind is not None:
+        h = blind @ h @ blind
+        b = blind @ b
     a = np.asarray(h if lam is None else h + lam, dtype=np.float64)
     rhs = b if lam is None or err is None else b + lam @ err
     n = a.shape[0]
@@ -163,12 +179,15 @@ def match_level(
     dt: F64 | None = None,
     twist: Twist | None = None,
     max_twist: tuple[float, float] = (2.0, 6.0),
+    blind: tuple[float, float] | None = None,
 ) -> LevelMatch:
     """Gauss-Newton on one level: at most ``steps.iterations`` steps, stopping early when
     a step is below (``converge_xy``, ``converge_angle``). With ``dt`` (beam times, s) the
     twist is estimated too, from ``twist`` and the prior's twist block if any; ``pts`` are
-    then the raw (not de-skewed) base-frame points. Without ``final_linearisation``
-    (coarse levels) hessian, sigma2 and score belong to the last step's start."""
+    then the raw (not de-skewed) base-frame points. With ``blind`` (a world-frame unit
+    vector) the scan's information along it is ignored: the prior alone moves the pose
+    there (a corridor's axis). Without ``final_linearisation`` (coarse levels) hessian,
+    sigma2 and score belong to the last step's start."""
     estimate_twist = dt is not None
     if estimate_twist and twist is None:
         twist = (0.0, 0.0, 0.0)
@@ -178,6 +197,7 @@ def match_level(
     it = 0
     lin = _Linearisation(grid, pts, pose, dt, twist)
     dim = lin.h.shape[0]
+    project = blind_projection(dim, blind)
     lam: F64 | None = None
     if prior is not None:
         info = prior.information
@@ -203,7 +223,7 @@ def match_level(
                 pt = prior.twist if prior.twist is not None else twist
                 e += [pt[0] - twist[0], pt[1] - twist[1], pt[2] - twist[2]]
             err = np.array(e)
-        step = _solve(lin.h, lin.b, lam, err)
+        step = _solve(lin.h, lin.b, lam, err, project)
         if step is None:
             break
         dx, dy, dth = float(step[0]), float(step[1]), float(step[2])
@@ -215,7 +235,7 @@ def match_level(
         # undoes the previous one, the optimum lies between, so take half and stop there
         scaled = step * scale
         turned = float(np.dot(scaled, last * scale)) < 0.0
-        small = float(np.abs(scaled[:3]).max()) < 4 * steps.converge_xy
+        small = float(np.abs(scaled).max()) < 4 * steps.converge_xy
         if turned and small:
             step *= 0.5
         pose = (
@@ -257,6 +277,7 @@ def match_levels(
     prior: Prior | None = None,
     coarsest: int | None = None,
     finest: int = 0,
+    blind: tuple[float, float] | None = None,
 ) -> tuple[LevelMatch, int]:
     """Rigid matching coarse to fine, from level ``coarsest`` (default: the last) down to
     ``finest``; each level starts where the coarser one ended (world-frame poses).
@@ -269,7 +290,9 @@ def match_levels(
     for i in range(top, finest - 1, -1):
         if steps[i].iterations == 0 and i != finest:
             continue
-        result = match_level(levels[i], pts, pose, steps[i], prior, final_linearisation=i == finest)
+        result = match_level(
+            levels[i], pts, pose, steps[i], prior, final_linearisation=i == finest, blind=blind
+        )
         pose = result.pose
         total += result.iterations
     if result is None:

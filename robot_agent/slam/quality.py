@@ -13,7 +13,15 @@ from robot_agent.slam.grid import LogOddsGrid
 from robot_agent.slam.matcher import Prior
 from robot_agent.slam.se2 import Pose
 
-__all__ = ["Agreement", "Degeneracy", "agreement", "covariance", "degeneracy"]
+__all__ = [
+    "Agreement",
+    "Degeneracy",
+    "agreement",
+    "covariance",
+    "degeneracy",
+    "surface_degeneracy",
+    "surface_information",
+]
 
 F64 = NDArray[np.float64]
 
@@ -47,10 +55,19 @@ def agreement(grid: LogOddsGrid, pts: F64, pose: Pose) -> Agreement:
     return Agreement(agree / known if known else 1.0, known)
 
 
-def covariance(hessian: F64, sigma2: float, prior: Prior | None) -> F64:
+def covariance(
+    hessian: F64, sigma2: float, prior: Prior | None, blind: tuple[float, float] | None = None
+) -> F64:
     """Pose covariance sigma^2 H^-1 (metres, radians), combined with the prior if any.
-    Directions the scan cannot observe get the prior's variance, or a huge one without."""
-    info = hessian / sigma2
+    Directions the scan cannot observe (``blind``, or where H is singular) get the prior's
+    variance, or a huge one without."""
+    h = hessian
+    if blind is not None:
+        q = np.eye(3)
+        a = np.array(blind, dtype=np.float64)
+        q[:2, :2] -= np.outer(a, a)
+        h = q @ h @ q
+    info = h / sigma2
     if prior is not None:
         info = info + prior.information
     info = 0.5 * (info + info.T)
@@ -59,16 +76,53 @@ def covariance(hessian: F64, sigma2: float, prior: Prior | None) -> F64:
     return (v / w) @ v.T  # type: ignore[no-any-return]
 
 
-def degeneracy(hessian: F64, threshold: float) -> Degeneracy:
-    """Eigenvalues of the translational information (the Schur complement, so a rotation
-    that could explain the same residuals is accounted for): a corridor constrains the
-    pose across itself, not along."""
+def surface_information(xy: F64, max_gap: float = 0.5) -> F64:
+    """The translational Gauss-Newton Hessian of point-to-line matching for this scan:
+    sum over points of n n^T, n being the surface normal at the point (from its
+    neighbours). It depends on the geometry the scan sees, not on the map's cells, so a
+    corridor's walls give (close to) no information along it. Base frame, per point."""
+    if xy.shape[1] < 3:
+        return np.zeros((2, 2))
+    tx = xy[0, 2:] - xy[0, :-2]
+    ty = xy[1, 2:] - xy[1, :-2]
+    length = np.hypot(tx, ty)
+    ok = (length > 1e-6) & (length < 2 * max_gap)
+    if not ok.any():
+        return np.zeros((2, 2))
+    nx, ny = -ty[ok] / length[ok], tx[ok] / length[ok]
+    return np.array(  # type: ignore[no-any-return]
+        [[np.dot(nx, nx), np.dot(nx, ny)], [np.dot(nx, ny), np.dot(ny, ny)]]
+    ) / float(ok.sum())
+
+
+def surface_degeneracy(xy: F64) -> tuple[float, tuple[float, float]]:
+    """(weakest / strongest eigenvalue, weakest axis in the base frame) of
+    :func:`surface_information`."""
+    return _ratio_axis(surface_information(xy))
+
+
+def _ratio_axis(t: F64) -> tuple[float, tuple[float, float]]:
+    w, v = np.linalg.eigh(0.5 * (t + t.T))
+    top = float(w[1])
+    return (max(float(w[0]), 0.0) / top if top > 0 else 0.0), (float(v[0, 0]), float(v[1, 0]))
+
+
+def degeneracy(
+    hessian: F64, threshold: float, xy: F64 | None = None, heading: float = 0.0
+) -> Degeneracy:
+    """Translational information of the match: the map Hessian's (its Schur complement,
+    so a rotation that explains the same residuals is accounted for) and, given the
+    scan's points, the point-to-line Hessian of the scan's surfaces (immune to the map's
+    cell patterns, which can fake structure along a blank wall). The weaker decides: a
+    corridor constrains the pose across itself, not along."""
     h = hessian
     t = h[:2, :2]
     if h[2, 2] > 0:
         t = t - np.outer(h[:2, 2], h[2, :2]) / h[2, 2]
-    w, v = np.linalg.eigh(0.5 * (t + t.T))
-    top = float(w[1])
-    ratio = float(w[0]) / top if top > 0 else 0.0
-    axis = (float(v[0, 0]), float(v[1, 0]))
-    return Degeneracy(ratio < threshold, max(ratio, 0.0), axis)
+    ratio, axis = _ratio_axis(t)
+    if xy is not None:
+        g_ratio, (ax, ay) = _ratio_axis(surface_information(xy))
+        if g_ratio < ratio:
+            c, s = math.cos(heading), math.sin(heading)
+            ratio, axis = g_ratio, (c * ax - s * ay, s * ax + c * ay)
+    return Degeneracy(ratio < threshold, ratio, axis)

@@ -16,8 +16,10 @@ def box(x0: float, y0: float, x1: float, y1: float) -> list[tuple[float, float, 
     return [(x0, y0, x1, y0), (x1, y0, x1, y1), (x1, y1, x0, y1), (x0, y1, x0, y0)]
 
 
-def office() -> F64:
-    """A 14 m x 10 m office: outer walls, two rooms with doors, pillars and a cupboard."""
+def office(offset: tuple[float, float] = (0.013, -0.021)) -> F64:
+    """A 14 m x 10 m office: outer walls, two rooms with doors, pillars and a cupboard.
+    ``offset`` shifts it off the 5 cm cell lattice (walls exactly on cell edges are a
+    special case no real building is)."""
     walls: list[tuple[float, float, float, float]] = []
     walls += box(-4.0, -3.0, 10.0, 7.0)
     walls += [(3.0, -3.0, 3.0, 1.0), (3.0, 2.2, 3.0, 7.0)]  # wall with a door
@@ -27,13 +29,16 @@ def office() -> F64:
     walls += box(6.0, -1.5, 6.4, -1.1)  # pillar
     walls += [(-4.0, 1.0, -3.0, 2.0)]  # a slanted corner
     walls += box(7.5, 5.0, 8.7, 5.6)  # table
-    return np.array(walls, dtype=np.float64)
+    out = np.array(walls, dtype=np.float64)
+    out[:, [0, 2]] += offset[0]
+    out[:, [1, 3]] += offset[1]
+    return out
 
 
-def corridor(length: float = 60.0, width: float = 2.0) -> F64:
+def corridor(length: float = 60.0, width: float = 2.0, offset: float = 0.013) -> F64:
     """Two long parallel walls and nothing else: translation along x is unobservable."""
-    h = width / 2
-    return np.array([(-length / 2, -h, length / 2, -h), (-length / 2, h, length / 2, h)])
+    lo, hi = -width / 2 + offset, width / 2 + offset
+    return np.array([(-length / 2, lo, length / 2, lo), (-length / 2, hi, length / 2, hi)])
 
 
 def cast(walls: F64, x: F64, y: F64, angles: F64, max_range: float = 12.0) -> F64:
@@ -85,3 +90,77 @@ def lidar_scan(
         r = r + g.normal(0.0, noise, size=n)
     r[~np.isfinite(r)] = 0.0  # no return, as an RPLIDAR reports it
     return Scan(angles, r, times, stamp)
+
+
+def drive(
+    walls: F64,
+    waypoints: list[tuple[float, float]],
+    *,
+    speed: float = 0.5,
+    turn_rate: float = 1.5,
+    accel: float = 1.0,
+    angular_accel: float = 6.0,
+    rate: float = 5.5,
+    beams: int = 360,
+    noise: float = 0.01,
+    seed: int = 0,
+    still: int = 3,
+    max_scans: int | None = None,
+) -> list[tuple[Scan, tuple[float, float, float]]]:
+    """An RPLIDAR-like robot (one turn per 1/rate s, beams timed across the turn) following
+    ``waypoints`` from rest at the first one, heading along +x: (scan, true pose) pairs."""
+    rng = np.random.default_rng(seed)
+    period = 1.0 / rate
+    x, y = waypoints[0]
+    th = 0.0
+    t = 0.0
+    vx = wz = 0.0
+    out: list[tuple[Scan, tuple[float, float, float]]] = []
+    i = 1
+    while i < len(waypoints) and (max_scans is None or len(out) < max_scans):
+        tx, ty = waypoints[i]
+        dist = math.hypot(tx - x, ty - y)
+        if dist < 0.1:
+            i += 1
+            continue
+        err = math.remainder(math.atan2(ty - y, tx - x) - th, math.tau)
+        wz_goal = max(-turn_rate, min(turn_rate, 0.7 * err / period))
+        vx_goal = min(speed, dist) if abs(err) < 0.3 else 0.0
+        if still > 0:
+            still -= 1
+            vx_goal = wz_goal = 0.0
+        vx += max(-accel * period, min(accel * period, vx_goal - vx))
+        wz += max(-angular_accel * period, min(angular_accel * period, wz_goal - wz))
+        t += period
+        x += math.cos(th) * vx * period
+        y += math.sin(th) * vx * period
+        th += wz * period
+        pose = (x, y, th)
+        scan = lidar_scan(
+            walls,
+            pose,
+            beams=beams,
+            noise=noise,
+            rng=rng,
+            stamp=t,
+            twist=(vx, 0.0, wz),
+            period=period,
+        )
+        out.append((scan, pose))
+    return out
+
+
+OFFICE_TOUR = [
+    (0.0, 0.0),
+    (2.0, 0.0),
+    (2.0, 1.6),
+    (5.0, 1.6),
+    (8.0, 1.5),
+    (8.0, -2.0),
+    (4.0, -2.0),
+    (-2.0, -2.0),
+    (-3.0, 0.0),
+    (-2.0, 3.0),
+    (0.0, 3.0),
+    (0.0, 0.0),
+]
