@@ -190,7 +190,7 @@ class LogOddsGrid:
 
         def off(k: int) -> F64:  # distance of point i+k-1 from the chord
             pu, pv = u[k : u.size - 3 + k] - au, v[k : v.size - 3 + k] - av
-            return np.abs(pu * cv - pv * cu) / chord  # type: ignore[no-any-return]
+            return np.abs(pu * cv - pv * cu) / chord
 
         close = (gap[:-2] < max_gap) & (gap[1:-1] < max_gap) & (gap[2:] < max_gap)
         keep = close & (off(1) < 0.75) & (off(2) < 0.75)
