@@ -4,7 +4,10 @@ the trajectory and a summary (printed as one JSON line)."""
 from __future__ import annotations
 
 import argparse
+import json
 import logging
+import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -37,12 +40,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _fail(message: str, code: int) -> int:
+    sys.stderr.write(f"fleetmap slam: {message}\n")
+    return code
+
+
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     from robot_agent.replay import replay, slam_config_for, write_outputs
     from robot_agent.scanlog import ScanLogError, open_log
     from robot_agent.scanlog.formats import count_records
-    from robot_agent.slam.config import SlamConfig
+    from robot_agent.scanlog.record import ScanRecord
     from robot_agent.slam.hector import HectorSlam
 
     try:
@@ -52,14 +60,14 @@ def run(args: argparse.Namespace) -> int:
         records = iter(info.records)
         first = next(records, None)  # reading the first record fills the metadata
         if first is None:
-            return 2
+            return _fail(f"{args.log}: the log has no scans", 2)
         overrides: dict[str, Any] = {}
         if args.max_range is not None:
             overrides["max_range"] = args.max_range
         config = slam_config_for(info.meta, base, **overrides)
         slam = HectorSlam(config)
 
-        def all_records() -> Any:
+        def all_records() -> Iterator[ScanRecord]:
             yield first
             yield from records
 
@@ -67,14 +75,13 @@ def run(args: argparse.Namespace) -> int:
             result = replay(
                 all_records(), slam, odometry=args.odometry, on_scan=lambda r: bar.update(1)
             )
-        write_outputs(args.out, result, {"log": str(args.log), "format": info.format})
-    except ScanLogError:
-        return 2
-    except (ConfigError, ValueError):
-        return 2
-    except OSError:
-        return 1
-    del SlamConfig
+        summary = write_outputs(args.out, result, {"log": str(args.log), "format": info.format})
+    except (ScanLogError, ConfigError, ValueError) as e:
+        return _fail(str(e), 2)
+    except OSError as e:
+        return _fail(str(e), 1)
+    sys.stdout.write(json.dumps(summary, separators=(",", ":")) + "\n")
+    sys.stdout.flush()
     return 0
 
 

@@ -87,7 +87,7 @@ def write_trajectory_csv(path: Path, replay: Replay) -> None:
 def write_outputs(out: Path, replay: Replay, extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """Write every output into ``out``; returns the summary (also in summary.json)."""
     out.mkdir(parents=True, exist_ok=True)
-    data, res, origin = replay.slam.occupancy()
+    data, res, origin = replay.slam.occupancy(trinary=True)
     grid = cropped_grid(data, res, origin)
     write_map(out / "map.yaml", grid, png=True)
     write_trajectory_csv(out / "trajectory.csv", replay)

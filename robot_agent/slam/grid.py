@@ -271,8 +271,14 @@ class LogOddsGrid:
             self._offsets_for = w
         return self._offsets
 
-    def occupancy(self) -> NDArray[np.int8]:
-        """int8 cells: -1 unknown (never updated, log-odds 0), else probability in percent."""
+    def occupancy(self, trinary: bool = False) -> NDArray[np.int8]:
+        """int8 cells: -1 unknown (never updated, log-odds 0), else the probability in
+        percent; ``trinary``: 100 where log-odds > 0, 0 where < 0 (what hector publishes)."""
+        if trinary:
+            out = np.full(self.data.shape, -1, dtype=np.int8)
+            out[self.data > 0] = 100
+            out[self.data < 0] = 0
+            return out
         p = 100.0 / (1.0 + np.exp(-self.data.astype(np.float64)))
         out = np.rint(p).astype(np.int8)
         out[self.data == 0] = -1

@@ -90,9 +90,9 @@ def surface_information(xy: F64, max_gap: float = 0.5) -> F64:
     if not ok.any():
         return np.zeros((2, 2))
     nx, ny = -ty[ok] / length[ok], tx[ok] / length[ok]
-    return np.array(
-        [[np.dot(nx, nx), np.dot(nx, ny)], [np.dot(nx, ny), np.dot(ny, ny)]]
-    ) / float(ok.sum())
+    return np.array([[np.dot(nx, nx), np.dot(nx, ny)], [np.dot(nx, ny), np.dot(ny, ny)]]) / float(
+        ok.sum()
+    )
 
 
 def surface_degeneracy(xy: F64) -> tuple[float, tuple[float, float]]:
