@@ -27,7 +27,8 @@ class Replay:
     stamps: list[float] = field(default_factory=list)
     poses: list[tuple[float, float, float]] = field(default_factory=list)
     truth: list[tuple[float, float, float] | None] = field(default_factory=list)
-    times: list[float] = field(default_factory=list)  # seconds per update()
+    times: list[float] = field(default_factory=list)  # seconds per update(), wall clock
+    cpu_times: list[float] = field(default_factory=list)  # ... CPU time of this thread
     results: list[SlamResult] = field(default_factory=list)
     odometry_used: bool = False
 
@@ -44,6 +45,7 @@ class Replay:
 
     def summary(self, deltas: Iterable[int] = (1, 5, 20)) -> dict[str, Any]:
         times_ms = np.array(self.times) * 1e3
+        cpu_ms = np.array(self.cpu_times) * 1e3
         traj = self.trajectory
         steps = np.hypot(*np.diff(traj[:, :2], axis=0).T) if len(traj) > 1 else np.zeros(0)
         out: dict[str, Any] = {
@@ -56,6 +58,8 @@ class Replay:
             "time_ms_median": _r(float(np.median(times_ms))) if len(times_ms) else None,
             "time_ms_p95": _r(float(np.percentile(times_ms, 95))) if len(times_ms) else None,
             "time_ms_max": _r(float(times_ms.max())) if len(times_ms) else None,
+            "cpu_ms_median": _r(float(np.median(cpu_ms))) if len(cpu_ms) else None,
+            "cpu_ms_p95": _r(float(np.percentile(cpu_ms, 95))) if len(cpu_ms) else None,
             "distance_m": _r(float(steps.sum())),
             "final_pose": [_r(v) for v in self.poses[-1]] if self.poses else None,
         }
@@ -115,9 +119,11 @@ def replay(
     out = Replay(slam, odometry_used=odometry)
     for rec in records:
         scan = rec.to_scan()
+        c0 = time.thread_time()
         t0 = tick()
         res = slam.update(scan, rec.odometry if odometry else None)
         out.times.append(tick() - t0)
+        out.cpu_times.append(time.thread_time() - c0)
         out.stamps.append(rec.t)
         out.poses.append(res.pose)
         out.truth.append(rec.truth)

@@ -31,6 +31,8 @@ _POSITIVE = (
     "twist_sigma_w",
     "converge_cells",
     "converge_angle",
+    "converge_cells_coarse",
+    "converge_angle_coarse",
     "max_step_angle",
     "max_step_cells",
     "recovery_window_xy",
@@ -84,9 +86,13 @@ class SlamConfig:
     max_iterations_fine: int = 12
     max_iterations_coarse: int = 8
     converge_cells: float = 0.05  # stop when a step is below this many cells ...
-    converge_angle: float = 1e-3  # ... and this many radians (both scaled per level)
+    converge_angle: float = 1e-3  # ... and this many radians
+    converge_cells_coarse: float = 0.25  # coarse levels only seed the next one: looser
+    converge_angle_coarse: float = 4e-3  # (radians times 2**level)
     max_step_angle: float = 0.2  # per iteration (as hector)
     max_step_cells: float = 2.0  # per iteration, in cells of the level being matched
+    coarse_skip: float = 0.85  # match on the finest level only when this share of the scan
+    # already agrees with it at the prediction (1: always coarse to fine, as hector)
     # -- motion ----------------------------------------------------------------------------
     motion_model: MotionModelName = "constant_velocity"  # constant_step: repeat the last
     # scan-to-scan motion (logs whose scans are spaced by distance, not time)
@@ -146,6 +152,8 @@ class SlamConfig:
             raise ValueError("max_iterations_fine must be >= 1, max_iterations_coarse >= 0")
         if self.min_points < 3:
             raise ValueError(f"min_points must be >= 3, got {self.min_points}")
+        if not 0.0 <= self.coarse_skip <= 1.0:
+            raise ValueError("coarse_skip must be in [0, 1]")
         if not 0.0 <= self.recovery_threshold <= 1.0:
             raise ValueError("recovery_threshold must be in [0, 1]")
         if self.recovery_candidates < 1:

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["LogOddsGrid", "MapSample"]
+__all__ = ["LogOddsGrid", "MapSample", "incidence"]
 
 F64 = NDArray[np.float64]
 _SHIFT = 4  # fixed-point bits for sub-cell ray end points
@@ -30,6 +30,26 @@ class MapSample:
         self.value = value
         self.dx = dx
         self.dy = dy
+
+
+def incidence(sx: float, sy: float, ex: F64, ey: F64, near: float = 0.2) -> F64:
+    """Sine of the angle at which each beam (sensor -> end point, in angular order) meets
+    the surface through its neighbours' end points, floored at 0.05; 1 where the
+    neighbours are not on the same surface (a depth jump)."""
+    n = ex.size
+    if n < 3:
+        return np.ones(n)
+    du, dv = ex - sx, ey - sy
+    length = np.hypot(du, dv)
+    tu = np.empty_like(ex)
+    tv = np.empty_like(ey)
+    tu[1:-1], tv[1:-1] = ex[2:] - ex[:-2], ey[2:] - ey[:-2]
+    tu[0], tv[0] = ex[1] - ex[0], ey[1] - ey[0]
+    tu[-1], tv[-1] = ex[-1] - ex[-2], ey[-1] - ey[-2]
+    tl = np.hypot(tu, tv)
+    sin_a = np.abs(du * tv - dv * tu) / np.maximum(length * tl, 1e-12)
+    same = tl < 0.1 * length + near  # neighbours on one surface
+    return np.where(same, np.maximum(sin_a, 0.05), 1.0)
 
 
 class LogOddsGrid:
@@ -106,6 +126,7 @@ class LogOddsGrid:
         free_margin: float = 0.0,
         grazing: float = 0.0,
         outline_gap: float = 0.0,
+        sin_incidence: F64 | None = None,
     ) -> int:
         """Trace beams from ``sensor`` to the end points (world metres): every crossed cell
         gets ``miss``, every end cell ``hit``, each cell at most once (a hit wins), then the
@@ -135,20 +156,17 @@ class LogOddsGrid:
         if free_margin > 0.0 or grazing > 0.0:  # stop the free part short of the end
             du, dv = eu - su, ev - sv
             length = np.hypot(du, dv)
-            cut = np.full(length.shape, free_margin / r)
-            if grazing > 0.0 and n >= 3:
-                # a beam that meets its surface at a shallow angle runs alongside it for
+            cut: F64 | float = free_margin / r
+            if grazing > 0.0:
+                # a beam meeting its surface at a shallow angle runs alongside it for
                 # 1/tan(angle) cells before it ends: without this it would erase the wall
-                tu = np.empty_like(eu)
-                tv = np.empty_like(ev)
-                tu[1:-1], tv[1:-1] = eu[2:] - eu[:-2], ev[2:] - ev[:-2]
-                tu[0], tv[0] = eu[1] - eu[0], ev[1] - ev[0]
-                tu[-1], tv[-1] = eu[-1] - eu[-2], ev[-1] - ev[-2]
-                tl = np.hypot(tu, tv)
-                sin_a = np.abs(du * tv - dv * tu) / np.maximum(length * tl, 1e-9)
-                smooth = tl < 0.1 * length + 4.0  # neighbours on the same surface
-                extra = np.where(smooth, grazing / np.maximum(sin_a, 0.05), 0.0)
-                cut = np.maximum(cut, np.minimum(extra, 0.5 * length))
+                if sin_incidence is None:
+                    sin_a = incidence(su, sv, eu, ev, near=4.0)
+                else:
+                    sin_a = sin_incidence
+                if not keep.all() and sin_incidence is not None:
+                    sin_a = sin_a[keep]
+                cut = np.maximum(cut, np.minimum(grazing / sin_a, 0.5 * length))
             k = np.maximum(length - cut, 0.0) / np.maximum(length, 1e-9)
             fu, fv = su + du * k, sv + dv * k
         segs[:, 1, 0] = np.rint((fu - c0) * _ONE)
@@ -163,12 +181,10 @@ class LogOddsGrid:
         mask[hr, hc] = 2
         if outline_gap > 0.0 and n >= 4:
             self._outline(mask, eu - c0, ev - r0, outline_gap / r)
-            hr, hc = np.nonzero(mask == 2)
         window = self.data[r0:r1, c0:c1]
-        free = np.asarray(mask == 1, dtype=np.uint8)
-        cv2.add(window, miss, dst=window, mask=free)
-        flat = np.unique(hr * (c1 - c0) + hc)
-        window[flat // (c1 - c0), flat % (c1 - c0)] += np.float32(hit)
+        # one masked add per kind: each cell changes once, and a hit wins over a miss
+        cv2.add(window, miss, dst=window, mask=(mask == 1).view(np.uint8))
+        cv2.add(window, hit, dst=window, mask=(mask == 2).view(np.uint8))
         cv2.max(window, lo, dst=window)
         cv2.min(window, hi, dst=window)
         return int(n)
@@ -194,16 +210,17 @@ class LogOddsGrid:
 
         close = (gap[:-2] < max_gap) & (gap[1:-1] < max_gap) & (gap[2:] < max_gap)
         keep = close & (off(1) < 0.75) & (off(2) < 0.75)
-        idx = np.flatnonzero(keep) + 1
+        idx = np.flatnonzero(keep) + 1  # segment (i, i + 1) is surface
         if idx.size == 0:
             return
-        segs = np.empty((idx.size, 2, 2), dtype=np.int32)
-        segs[:, 0, 0] = np.rint(u[idx] * _ONE)
-        segs[:, 0, 1] = np.rint(v[idx] * _ONE)
-        segs[:, 1, 0] = np.rint(u[idx + 1] * _ONE)
-        segs[:, 1, 1] = np.rint(v[idx + 1] * _ONE)
-        cv2.polylines(  # type: ignore[call-overload]
-            mask, segs, isClosed=False, color=2, thickness=1, lineType=cv2.LINE_8, shift=_SHIFT
+        # consecutive segments form one polyline: far fewer (costly) separate lines
+        breaks = np.flatnonzero(np.diff(idx) > 1) + 1
+        starts = np.concatenate(([0], breaks))
+        ends = np.concatenate((breaks, [idx.size]))
+        pts = np.stack((np.rint(u * _ONE), np.rint(v * _ONE)), axis=1).astype(np.int32)
+        lines = [pts[idx[a] : idx[b - 1] + 2] for a, b in zip(starts, ends, strict=True)]
+        cv2.polylines(
+            mask, lines, isClosed=False, color=2, thickness=1, lineType=cv2.LINE_8, shift=_SHIFT
         )
 
     # -- map access for matching --------------------------------------------------------

@@ -26,7 +26,14 @@ from numpy.typing import NDArray
 
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.maps import MultiResolutionMap
-from robot_agent.slam.matcher import LevelMatch, Prior, Steps, match_level, match_levels
+from robot_agent.slam.matcher import (
+    LevelMatch,
+    Prior,
+    Steps,
+    fit_cost,
+    match_level,
+    match_levels,
+)
 from robot_agent.slam.motion import MotionModel, Prediction
 from robot_agent.slam.quality import (
     Agreement,
@@ -87,11 +94,12 @@ class HectorSlam:
         self._pose: Pose = self._motion.pose
         self._cov: F64 = np.zeros((3, 3))
         self._last_insert: Pose | None = None
+        self._surface: tuple[float, tuple[float, float]] | None = None  # of the current scan
         self._steps = [
             Steps(
                 c.max_iterations_fine if i == 0 else c.max_iterations_coarse,
-                c.converge_cells * c.resolution * 2**i,
-                c.converge_angle * 2**i,
+                (c.converge_cells if i == 0 else c.converge_cells_coarse) * c.resolution * 2**i,
+                (c.converge_angle if i == 0 else c.converge_angle_coarse) * 2**i,
                 c.max_step_cells * c.resolution * 2**i,
                 c.max_step_angle,
             )
@@ -133,6 +141,7 @@ class HectorSlam:
             xy = pts.deskewed(pred.twist if c.deskew else None)
             return self._finish(scan.stamp, pred, xy, None, None, False, timings, t_start, odometry)
         t0 = self._clock()
+        self._surface = surface_degeneracy(pts.deskewed(pred.twist if c.deskew else None))
         match = self._match(pts, pred.pose, pred, use_prior=True)
         quality = self._agreement(match.xy, match.level.pose)
         timings["match"] = self._clock() - t0
@@ -162,7 +171,10 @@ class HectorSlam:
         coarsest: int | None = None,
     ) -> _Match:
         """Rigid coarse-to-fine match of the points de-skewed with the predicted velocity;
-        on the finest level the velocity is estimated too (when the beams have times)."""
+        on the finest level the velocity is estimated too (when the beams have times).
+        When the scan already fits the finest level well at ``start`` (the usual case at
+        5-10 Hz with a constant-velocity prediction) the coarse levels are skipped: they
+        only widen the basin, and their optimum is a few centimetres off the fine one."""
         c = self.config
         levels = self._map.levels
         twist0 = pred.twist if c.deskew else None
@@ -171,15 +183,24 @@ class HectorSlam:
         joint = c.deskew and pts.dt is not None and pts.span > 0.0
         finest = 1 if joint and len(levels) > 1 and (coarsest is None or coarsest >= 1) else 0
         blind = self._blind_axis(xy0, start) if prior is not None else None
-        m, n = match_levels(levels, xy0, start, self._steps, prior, coarsest, finest, blind)
-        if not joint or pts.dt is None:
-            return _Match(m, xy0, twist0, n, False, blind)
+        fine_only = (
+            c.coarse_skip < 1.0 and agreement(levels[0], xy0, start).fraction >= c.coarse_skip
+        )
+        if fine_only and joint:
+            start_pose, n = start, 0
+        else:
+            top = 0 if fine_only else coarsest
+            low = 0 if fine_only else finest
+            m, n = match_levels(levels, xy0, start, self._steps, prior, top, low, blind)
+            if not joint or pts.dt is None:
+                return _Match(m, xy0, twist0, n, False, blind)
+            start_pose = m.pose
         jm = match_level(
             levels[0],
             pts.xy,
-            m.pose,
+            start_pose,
             self._steps[0],
-            self._twist_prior(pred, prior, m.pose),
+            self._twist_prior(pred, prior, start_pose),
             dt=pts.dt,
             twist=twist0,
             max_twist=(c.max_speed, c.max_turn_rate),
@@ -191,7 +212,7 @@ class HectorSlam:
         """The world direction the scan's surfaces cannot fix (a corridor's axis), if the
         scan is degenerate: there the prior (constant velocity, odometry) holds the pose
         instead of the map's cell pattern, which would otherwise pull it along."""
-        ratio, axis = surface_degeneracy(xy)
+        ratio, axis = self._surface if self._surface is not None else surface_degeneracy(xy)
         if ratio >= self.config.degenerate_ratio:
             return None
         cth, sth = math.cos(pose[2]), math.sin(pose[2])
@@ -263,11 +284,10 @@ class HectorSlam:
             return None
         return best, q
 
-    @staticmethod
-    def _objective(m: _Match, pred: Prediction, sigma2: float) -> float:
+    def _objective(self, m: _Match, pred: Prediction, sigma2: float) -> float:
         """What Gauss-Newton minimises, comparable between candidates: the scan's squared
         residuals over their variance plus the prior's Mahalanobis distance."""
-        cost = m.level.cost / sigma2
+        cost = fit_cost(self._map.levels[0], m.xy, m.level.pose, sigma2) / sigma2
         if pred.prior is not None:
             p, mu = m.level.pose, pred.prior.mean
             e = np.array([p[0] - mu[0], p[1] - mu[1], math.remainder(p[2] - mu[2], math.tau)])
@@ -294,7 +314,7 @@ class HectorSlam:
             self._cov = covariance(
                 m.hessian[:3, :3], m.sigma2, None if recovered else pred.prior, match.blind
             )
-            deg = degeneracy(m.hessian[:3, :3], c.degenerate_ratio, xy, pose[2])
+            deg = degeneracy(m.hessian[:3, :3], c.degenerate_ratio, self._surface, pose[2])
             if match.twist is not None and match.estimated:
                 twist = match.twist
         else:

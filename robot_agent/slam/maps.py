@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robot_agent.slam.config import SlamConfig
-from robot_agent.slam.grid import LogOddsGrid
+from robot_agent.slam.grid import LogOddsGrid, incidence
 
 __all__ = ["MultiResolutionMap"]
 
@@ -94,6 +94,7 @@ class MultiResolutionMap:
         margin = 2 * self.levels[-1].resolution
         self.ensure_contains(xmin - margin, ymin - margin, xmax + margin, ymax + margin)
         used = 0
+        sin_a = incidence(sensor[0], sensor[1], ex, ey) if c.grazing_cells > 0 else None
         for level in self.levels:
             used = level.integrate(
                 sensor,
@@ -105,7 +106,8 @@ class MultiResolutionMap:
                 c.log_odds_max,
                 c.free_margin * level.resolution / c.resolution if c.free_margin else 0.0,
                 c.grazing_cells,
-                c.outline_gap,
+                c.outline_gap if level is self.levels[0] else 0.0,
+                sin_a,
             )
         return used
 

@@ -26,7 +26,15 @@ from robot_agent.slam.grid import LogOddsGrid
 from robot_agent.slam.scan import deskew
 from robot_agent.slam.se2 import Pose, wrap_angle
 
-__all__ = ["LevelMatch", "Prior", "Steps", "match_level", "match_levels", "solve3"]
+__all__ = [
+    "LevelMatch",
+    "Prior",
+    "Steps",
+    "fit_cost",
+    "match_level",
+    "match_levels",
+    "solve3",
+]
 
 F64 = NDArray[np.float64]
 Twist = tuple[float, float, float]
@@ -63,7 +71,6 @@ class LevelMatch:
     converged: bool
     score: float  # mean map value M at the points (1 = every point on an occupied cell)
     twist: Twist | None = None  # the estimated velocity, when it was estimated
-    cost: float = float("nan")  # sum of squared residuals (1 - M)^2 at ``pose``
 
 
 class _Linearisation:
@@ -261,12 +268,17 @@ def match_level(
     out_twist = twist if estimate_twist else None
     if not final_linearisation:
         return LevelMatch(pose, lin.h, 0.0, it, converged, float("nan"), out_twist)
-    # the cost that compares candidates counts points in unseen space as typical ones:
-    # otherwise a pose that keeps the scan inside the mapped area always looks better
-    sigma2 = lin.sigma2()
+    return LevelMatch(pose, lin.h, lin.sigma2(), it, converged, float(lin.value.mean()), out_twist)
+
+
+def fit_cost(grid: LogOddsGrid, pts: F64, pose: Pose, sigma2: float) -> float:
+    """Sum of squared residuals (1 - M)^2 of the (de-skewed) points at ``pose``, counting
+    a point in unseen space as a typical one (``sigma2``): otherwise the pose that keeps a
+    scan inside the mapped area always looks best, and a robot entering a new corridor
+    would be pulled back into the known one."""
+    lin = _Linearisation(grid, pts, pose, None, None)
     known = grid.knownness(lin.uv)
-    cost = float(np.dot(known, lin.res * lin.res) + (known.size - known.sum()) * sigma2)
-    return LevelMatch(pose, lin.h, sigma2, it, converged, float(lin.value.mean()), out_twist, cost)
+    return float(np.dot(known, lin.res * lin.res) + (known.size - known.sum()) * sigma2)
 
 
 def match_levels(

@@ -108,20 +108,23 @@ def _ratio_axis(t: F64) -> tuple[float, tuple[float, float]]:
 
 
 def degeneracy(
-    hessian: F64, threshold: float, xy: F64 | None = None, heading: float = 0.0
+    hessian: F64,
+    threshold: float,
+    surface: tuple[float, tuple[float, float]] | None = None,
+    heading: float = 0.0,
 ) -> Degeneracy:
     """Translational information of the match: the map Hessian's (its Schur complement,
     so a rotation that explains the same residuals is accounted for) and, given the
-    scan's points, the point-to-line Hessian of the scan's surfaces (immune to the map's
-    cell patterns, which can fake structure along a blank wall). The weaker decides: a
-    corridor constrains the pose across itself, not along."""
+    scan's :func:`surface_degeneracy`, the point-to-line Hessian of its surfaces (immune
+    to the map's cell patterns, which can fake structure along a blank wall). The weaker
+    decides: a corridor constrains the pose across itself, not along."""
     h = hessian
     t = h[:2, :2]
     if h[2, 2] > 0:
         t = t - np.outer(h[:2, 2], h[2, :2]) / h[2, 2]
     ratio, axis = _ratio_axis(t)
-    if xy is not None:
-        g_ratio, (ax, ay) = _ratio_axis(surface_information(xy))
+    if surface is not None:
+        g_ratio, (ax, ay) = surface
         if g_ratio < ratio:
             c, s = math.cos(heading), math.sin(heading)
             ratio, axis = g_ratio, (c * ax - s * ay, s * ax + c * ay)

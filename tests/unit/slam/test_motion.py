@@ -60,5 +60,5 @@ def test_state_round_trip() -> None:
     n.load_state_dict(m.state_dict())
     a, b = n.predict(0.4), m.predict(0.4)
     assert (a.pose, a.twist, a.source) == (b.pose, b.twist, b.source)
-    with pytest.raises(ValueError, match="motion.pose"):
+    with pytest.raises(ValueError, match=r"motion\.pose"):
         n.load_state_dict({**m.state_dict(), "pose": [1.0, 2.0]})
