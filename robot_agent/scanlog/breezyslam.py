@@ -5,9 +5,10 @@ fields every BreezySLAM loader skips, then the ranges in millimetres (0 = no ret
 The scan has 682 beams over 240 degrees, beam k at -120 + k * 240/681 deg; the URG-04LX
 sweeps them counter-clockwise in 2/3 of its 100 ms turn, so each beam gets its own time
 (the line's timestamp is taken as the time of the last beam). Odometry is integrated from
-the wheel ticks with the rover model of BreezySLAM's examples: wheel angle (deg) =
-ticks * 180 / 2000, wheel radius 77 mm, half axle 165 mm; the laser sits 145 mm ahead of
-the axle.
+the wheel ticks exactly as BreezySLAM's rover model does: wheel angle (deg) = ticks * 180
+/ 2000, forward motion = r (a_left + a_right), turn = r (a_right - a_left) / half_axle,
+wheel radius 77 mm, half axle 165 mm (twice the textbook differential drive: that is the
+scale the lidar confirms on these logs); the laser sits 145 mm ahead of the axle.
 """
 
 from __future__ import annotations
@@ -92,8 +93,8 @@ def read_breezyslam(
         if last_ticks is not None:
             dl = (left - last_ticks[0]) * rad_per_tick * rover.wheel_radius
             dr = (right - last_ticks[1]) * rad_per_tick * rover.wheel_radius
-            d = 0.5 * (dl + dr)
-            dth = (dr - dl) / (2 * rover.half_axle)
+            d = dl + dr
+            dth = (dr - dl) / rover.half_axle
             x += d * math.cos(th + 0.5 * dth)
             y += d * math.sin(th + 0.5 * dth)
             th = math.remainder(th + dth, math.tau)

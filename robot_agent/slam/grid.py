@@ -182,9 +182,11 @@ class LogOddsGrid:
         if outline_gap > 0.0 and n >= 4:
             self._outline(mask, eu - c0, ev - r0, outline_gap / r)
         window = self.data[r0:r1, c0:c1]
-        # one masked add per kind: each cell changes once, and a hit wins over a miss
+        # each cell changes once, and a hit wins over a miss: a masked add for the many
+        # free cells, indexing for the few hit ones
         cv2.add(window, miss, dst=window, mask=(mask == 1).view(np.uint8))
-        cv2.add(window, hit, dst=window, mask=(mask == 2).view(np.uint8))
+        hr, hc = np.nonzero(mask == 2)
+        window[hr, hc] += np.float32(hit)
         cv2.max(window, lo, dst=window)
         cv2.min(window, hi, dst=window)
         return int(n)

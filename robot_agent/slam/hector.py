@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -43,6 +43,7 @@ from robot_agent.slam.quality import (
     surface_degeneracy,
 )
 from robot_agent.slam.recovery import correlative_search
+from robot_agent.slam.result import SlamResult
 from robot_agent.slam.scan import Points, Scan, scan_points
 from robot_agent.slam.se2 import Pose, compose, relative, transform_points
 
@@ -52,25 +53,6 @@ F64 = NDArray[np.float64]
 Twist = tuple[float, float, float]
 STATE_VERSION = 1
 _ACCEPT_MARGIN = 0.1  # a recovery may not agree with the map this much worse
-
-
-@dataclass(frozen=True)
-class SlamResult:
-    stamp: float
-    pose: Pose
-    covariance: F64  # 3x3, metres and radians
-    twist: Twist  # body-frame velocity during the scan (estimated or predicted)
-    degenerate: bool  # the scan cannot fix the pose along ``degenerate_axis``
-    degenerate_axis: tuple[float, float]  # unit vector, world frame
-    information_ratio: float  # weakest / strongest translational information
-    match_score: float  # share of the scan's points in known cells that hit occupied ones
-    recovered: bool  # the recovery search replaced the Gauss-Newton match
-    map_updated: bool
-    matched: bool  # False: first scan, or too few valid beams (the pose is the prediction)
-    points: int
-    iterations: int
-    prediction: str  # what the match started from: odometry, constant_velocity, ...
-    timings: Mapping[str, float] = field(default_factory=dict)  # seconds
 
 
 @dataclass(frozen=True)
@@ -369,21 +351,9 @@ class HectorSlam:
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue later: plain Python values and numpy arrays (the
         agent stores it with msgpack or np.savez)."""
-        return {
-            "version": STATE_VERSION,
-            "config": asdict(self.config),
-            "origin": list(self._map.finest.origin),
-            "levels": [level.data.copy() for level in self._map.levels],
-            "pose": list(self._pose),
-            "covariance": self._cov.copy(),
-            "last_insert": None if self._last_insert is None else list(self._last_insert),
-            "motion": self._motion.state_dict(),
-            "counters": {
-                "scans": self.scans,
-                "map_updates": self.map_updates,
-                "recoveries": self.recoveries,
-            },
-        }
+        from robot_agent.slam.state import capture
+
+        return capture(self)
 
     @classmethod
     def from_state_dict(cls, state: Mapping[str, Any]) -> HectorSlam:

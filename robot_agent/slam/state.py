@@ -15,7 +15,7 @@ from robot_agent.slam.config import SlamConfig
 if TYPE_CHECKING:
     from robot_agent.slam.hector import HectorSlam
 
-__all__ = ["restore"]
+__all__ = ["capture", "restore"]
 
 H = TypeVar("H", bound="HectorSlam")
 
@@ -48,6 +48,27 @@ def _config(raw: Any) -> SlamConfig:
         return SlamConfig(**kwargs)
     except (TypeError, ValueError) as e:
         raise ValueError(f"SLAM state: bad config: {e}") from e
+
+
+def capture(slam: HectorSlam) -> dict[str, Any]:
+    from robot_agent.slam.hector import STATE_VERSION
+
+    last = slam._last_insert
+    return {
+        "version": STATE_VERSION,
+        "config": dataclasses.asdict(slam.config),
+        "origin": list(slam.map.finest.origin),
+        "levels": [level.data.copy() for level in slam.map.levels],
+        "pose": list(slam.pose),
+        "covariance": slam.covariance,
+        "last_insert": None if last is None else list(last),
+        "motion": slam._motion.state_dict(),
+        "counters": {
+            "scans": slam.scans,
+            "map_updates": slam.map_updates,
+            "recoveries": slam.recoveries,
+        },
+    }
 
 
 def restore(cls: type[H], state: Mapping[str, Any]) -> H:
