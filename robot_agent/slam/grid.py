@@ -298,7 +298,11 @@ class LogOddsGrid:
             out[self.data > 0] = 100
             out[self.data < 0] = 0
             return out
-        p = 100.0 / (1.0 + np.exp(-self.data.astype(np.float64)))
-        out = np.rint(p).astype(np.int8)
+        p = np.negative(self.data)  # float32 in place: a 100 m map is 4 Mcells
+        np.exp(p, out=p)
+        p += np.float32(1.0)
+        np.divide(np.float32(100.0), p, out=p)
+        np.rint(p, out=p)
+        out = p.astype(np.int8)
         out[self.data == 0] = -1
         return out

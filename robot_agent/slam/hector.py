@@ -233,10 +233,10 @@ class HectorSlam:
         self, pts: Points, pred: Prediction, current: _Match, agree: Agreement
     ) -> tuple[_Match, Agreement] | None:
         """Correlative search around the prediction (stretched to cover the last pose when
-        the velocity extrapolated far), each candidate refined by Gauss-Newton without the
-        pose prior (the prediction is what may have failed). The refined candidate with the
-        best map score replaces the current match if it scores better and agrees with the
-        map at least as well."""
+        the velocity extrapolated far); each candidate is refined by Gauss-Newton with the
+        prior, and the one with the lowest objective (fit plus prior distance) replaces the
+        current match if it is lower than the current one's and the scan agrees with the
+        map nearly as well there."""
         c = self.config
         last = self._pose
         d = relative(last, pred.pose)
