@@ -8,11 +8,13 @@ import json
 import logging
 import sys
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from protocol.errors import ConfigError
 from protocol.progress import Progress
+from robot_agent.slam.config import SlamConfig
 
 __all__ = ["add_arguments", "run"]
 
@@ -85,14 +87,14 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_config(path: Path) -> Any:
-    from dataclasses import dataclass, field
+@dataclass(frozen=True)
+class ConfigFile:
+    """The TOML file ``--config`` reads: a ``[slam]`` table of SlamConfig fields."""
 
+    slam: SlamConfig = field(default_factory=SlamConfig)
+
+
+def _load_config(path: Path) -> SlamConfig:
     from protocol.tomlconfig import load
-    from robot_agent.slam.config import SlamConfig
 
-    @dataclass(frozen=True)
-    class _File:
-        slam: SlamConfig = field(default_factory=SlamConfig)
-
-    return load(_File, path).slam
+    return load(ConfigFile, path).slam

@@ -94,3 +94,18 @@ def test_odometry_flag_uses_the_log_odometry(
     assert summary["odometry"] is True and "ate_rms_m" not in summary
     assert summary["final_pose"][0] == pytest.approx(runs[-1][1][0], abs=0.05)
     assert math.isfinite(summary["distance_m"])
+
+
+def test_config_file_sets_slam_parameters_and_bad_keys_are_named(
+    recorded: tuple[Path, int], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log, _ = recorded
+    cfg = tmp_path / "slam.toml"
+    cfg.write_text("[slam]\nresolution = 0.1\nlevels = 2\n")
+    out = tmp_path / "o"
+    assert main(["slam", str(log), "--out", str(out), "--config", str(cfg), "--quiet"]) == 0
+    assert read_map(out / "map.yaml").resolution == pytest.approx(0.1)
+    capsys.readouterr()
+    cfg.write_text("[slam]\nresolutoin = 0.1\n")
+    assert main(["slam", str(log), "--out", str(out), "--config", str(cfg), "--quiet"]) == 2
+    assert "slam.toml: [slam]: unknown key(s) ['resolutoin']" in capsys.readouterr().err

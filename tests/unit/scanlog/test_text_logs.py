@@ -130,9 +130,10 @@ def test_breezyslam_reads_scans_and_integrates_odometry(tmp_path: Path) -> None:
     assert r1.angles[0] == pytest.approx(math.radians(-120)) and r1.angles[-1] == pytest.approx(
         math.radians(120)
     )
-    assert r1.odometry is not None and r1.odometry[0] == pytest.approx(math.pi * 0.077)
+    # BreezySLAM's rover: forward = r (a_l + a_r), turn = r (a_r - a_l) / half_axle
+    assert r1.odometry is not None and r1.odometry[0] == pytest.approx(2 * math.pi * 0.077)
     assert r2.odometry is not None and r2.odometry[2] == pytest.approx(
-        math.pi * 0.077 / (2 * 0.165)
+        math.pi * 0.077 / 0.165
     )  # only the right wheel moved: a left turn
     assert r1.times is not None and r1.times[-1] == pytest.approx(r1.t)
     assert r1.times[0] < r1.t - 0.06
