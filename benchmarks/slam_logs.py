@@ -98,13 +98,14 @@ def row(name: str, s: dict[str, Any]) -> str:
     ate = f"{s['ate_rms_m']:.3f}" if "ate_rms_m" in s else "-"
     return (
         f"{name:<34} {s['scans']:>5} {cell('1'):>15} {cell('5'):>15} {cell('20'):>15} "
-        f"{ate:>7} {s['time_ms_median']:>6.2f} {s['time_ms_p95']:>6.2f} {s['recovered']:>5}"
+        f"{ate:>7} {s['time_ms_median']:>6.2f} {s['time_ms_p95']:>6.2f} "
+        f"{s['cpu_ms_median']:>7.2f} {s['recovered']:>5}"
     )
 
 
 HEADER = (
     f"{'case':<34} {'scans':>5} {'RPE 1':>15} {'RPE 5':>15} {'RPE 20':>15} "
-    f"{'ATE m':>7} {'ms med':>6} {'ms p95':>6} {'recov':>5}"
+    f"{'ATE m':>7} {'ms med':>6} {'ms p95':>6} {'cpu med':>7} {'recov':>5}"
 )
 
 
