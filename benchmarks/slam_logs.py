@@ -82,8 +82,9 @@ def run(
     slam = HectorSlam(cfg)
     with Progress(len(records), name) as bar:
         result = replay(records, slam, odometry=odometry, on_scan=lambda r: bar.update(1))
+    slug = "".join(ch if ch.isalnum() or ch in ".-" else "-" for ch in name.lower()).strip("-")
     summary = (
-        write_outputs(out / name, result, {"case": name}) if out is not None else result.summary()
+        write_outputs(out / slug, result, {"case": name}) if out is not None else result.summary()
     )
     return summary
 
