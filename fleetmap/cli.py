@@ -23,6 +23,7 @@ __all__ = ["COMMANDS", "main"]
 # name -> (module, one-line help). Modules define add_arguments(parser) and run(args) -> int.
 COMMANDS: dict[str, tuple[str, str]] = {
     "keys": ("fleetmap.keys_cmd", "print the key expressions, encodings and QoS of every stream"),
+    "lidar": ("robot_agent.cli.lidar", "ask an RPLIDAR for info/health/modes, or stream scans"),
 }
 
 

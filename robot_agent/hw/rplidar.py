@@ -76,7 +76,9 @@ class RPLidar:
         force_scan: bool = False,
         watchdog_s: float = 0.8,
         exclusive: bool = True,
+        listener: Callable[[Revolution], None] | None = None,
     ) -> None:
+        self.listener = listener  # sees every revolution, in the reader thread: never block
         self.spec = model_spec(model)
         self.port = port
         self.bauds = [baud or self.spec.baud]
@@ -262,6 +264,8 @@ class RPLidar:
         with contextlib.suppress(LidarError, *_IO_ERRORS):
             goodbye.write(request(Command.STOP))
             if self._motor_method is not None:
+                # the device ignores requests within 1 ms of STOP (protocol manual)
+                self.clock.wait(threading.Event(), 0.003)
                 goodbye.motor(self._motor_method, on=False, pwm=self.pwm, rpm=self.rpm)
         link.close()
 
@@ -303,12 +307,15 @@ class RPLidar:
         if self._motor_method not in (MotorControl.RPM, None):
             link.motor(self._motor_method, True, self.pwm, self.rpm)
         tries = 0
+        force = self.force_scan and self.mode.answer_type == AnswerType.MEASUREMENT
         while True:
             try:
-                force = self.force_scan and self.mode.answer_type == AnswerType.MEASUREMENT
                 desc = link.start_scan(self.mode, force=force)
                 break
             except LidarError as e:
+                if force and isinstance(e, LidarNoAnswer):
+                    force = False  # FORCE_SCAN is gone from newer firmware: plain SCAN
+                    log.info("%s: FORCE_SCAN unanswered; using SCAN", self.port)
                 tries += 1
                 if tries >= 3:
                     raise
@@ -364,6 +371,11 @@ class RPLidar:
         self._state = "streaming"
         self.last_error = ""
         self._n["revolutions"] += 1
+        if self.listener is not None:
+            try:
+                self.listener(rev)
+            except Exception:
+                log.exception("%s: revolution listener failed", self.port)
         with self._cond:
             if self._latest is not None:
                 self._n["dropped_revolutions"] += 1

@@ -268,11 +268,10 @@ class DeviceModel:
     def _cmd_samplerate(self, t: float, payload: bytes) -> bool:
         if not self.profile.has_samplerate:
             return False
-        std = self._legacy_mode(AnswerType.MEASUREMENT)
-        exp = self._legacy_mode(AnswerType.CAPSULED)
-        rate = SampleRate(
-            int(std.us_per_sample if std else 476), int(exp.us_per_sample if exp else 0)
-        )
+        # a dense-only lidar has no legacy scans: it reports its first mode for both
+        std = self._legacy_mode(AnswerType.MEASUREMENT) or self.profile.modes[0]
+        exp = self._legacy_mode(AnswerType.CAPSULED) or self.profile.modes[0]
+        rate = SampleRate(int(std.us_per_sample), int(exp.us_per_sample))
         self._answer(t, AnswerType.SAMPLERATE, rate.encode())
         return True
 

@@ -21,6 +21,7 @@ class Faults:
     delete_rate: float = 0.0
     flip_rate: float = 0.0
     flip_mask: int = 0xFF  # bits that may flip (0x03: S/S̄ of standard nodes, ...)
+    flip_offsets: tuple[int, ...] = ()  # byte offsets within a packet that may flip (all)
     descriptor_type: int | None = None  # answer type sent instead of the mode's
     descriptor_length: int | None = None
     descriptor_send_mode: int | None = None

@@ -212,7 +212,12 @@ def _corrupt(packet: bytes, dev: DeviceModel) -> bytes:
     buf = bytearray(packet)
     if f.flip_rate:
         bits = [b for b in range(8) if f.flip_mask >> b & 1]
-        for i in np.flatnonzero(rng.random(len(buf)) < f.flip_rate).tolist():
+        hit = rng.random(len(buf)) < f.flip_rate
+        if f.flip_offsets:
+            allowed = np.zeros(len(buf), dtype=bool)
+            allowed[[o for o in f.flip_offsets if o < len(buf)]] = True
+            hit &= allowed
+        for i in np.flatnonzero(hit).tolist():
             buf[i] ^= 1 << int(bits[int(rng.integers(len(bits)))])
             dev.injected["flips"] = dev.injected.get("flips", 0) + 1
     if f.delete_rate:

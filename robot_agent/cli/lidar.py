@@ -1,0 +1,119 @@
+"""``fleetmap lidar PORT {info,health,modes,scan}``: ask an RPLIDAR what it is and what it sees.
+
+PORT is a device path (``/dev/rplidar``), a pyserial URL, or ``rplidaremu://?model=A1`` for
+the built-in emulator. ``scan --revolutions N --json`` prints one JSON line per revolution,
+``{"t": s, "angle": [rad...], "range": [m...], "quality": [...]}`` in the REP-103 frame.
+Exit codes: 0 ok, 1 the device did not answer or failed, 2 bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from typing import Any
+
+from robot_agent.hw.rplidar import RPLidar
+from robot_agent.hw.rplidar_link import LidarError
+from robot_agent.hw.rplidar_models import MODELS
+from robot_agent.hw.rplidar_protocol import HEALTH_NAMES
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("port", help="serial device, pyserial URL or rplidaremu://?model=A1")
+    p.add_argument("--model", default="A1", choices=sorted(MODELS), help="default: A1")
+    p.add_argument("--baud", type=int, help="default: the model's (A1 115200, S2 1000000...)")
+    p.add_argument("--autobaud", action="store_true", help="try 115200/256000/460800/1000000")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    # --json also after the action (``fleetmap lidar PORT scan --json``)
+    late = argparse.ArgumentParser(add_help=False)
+    late.add_argument("--json", action="store_true", default=argparse.SUPPRESS,
+                      help="machine-readable output")
+    sub = p.add_subparsers(dest="action", required=True)
+    sub.add_parser("info", parents=[late], help="model, firmware, hardware, serial number")
+    sub.add_parser("health", parents=[late], help="Good / Warning / Error and the error code")
+    sub.add_parser("modes", parents=[late], help="scan modes: format, rate, range, typical")
+    scan = sub.add_parser("scan", parents=[late], help="stream revolutions")
+    scan.add_argument("--revolutions", type=int, default=10, help="default: 10")
+    scan.add_argument("--mode", default="auto", help="auto, standard, express, dense or a name")
+    scan.add_argument("--timeout", type=float, default=10.0, help="give up after (s)")
+
+
+def _emit(args: argparse.Namespace, obj: dict[str, Any], text: str) -> None:
+    print(json.dumps(obj) if args.json else text)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.action == "scan" and args.revolutions < 1:
+        print("fleetmap lidar: --revolutions must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        lidar = RPLidar(args.port, model=args.model, baud=args.baud, autobaud=args.autobaud,
+                        scan_mode=getattr(args, "mode", "auto"))
+    except ValueError as e:
+        print(f"fleetmap lidar: {e}", file=sys.stderr)
+        return 2
+    try:
+        if args.action == "info":
+            i = lidar.query_info()
+            fw = f"{i.firmware[0]}.{i.firmware[1]:02d}"
+            _emit(args, {"model": i.model, "major": i.major, "minor": i.model & 0xF,
+                         "firmware": fw, "hardware": i.hardware, "serial": i.serial},
+                  f"model 0x{i.model:02X} (major {i.major}), firmware {fw}, hardware "
+                  f"{i.hardware}, serial {i.serial}")
+        elif args.action == "health":
+            h = lidar.query_health()
+            _emit(args, {"status": h.status, "name": HEALTH_NAMES.get(h.status, "Unknown"),
+                         "error_code": h.error_code},
+                  f"health {h.name}, error code 0x{h.error_code:04X}")
+            return 0 if h.status != 2 else 1
+        elif args.action == "modes":
+            modes, typical = lidar.query_modes()
+            for m in modes:
+                _emit(args, {"id": m.id, "name": m.name, "answer_type": m.answer_type,
+                             "us_per_sample": m.us_per_sample,
+                             "samples_per_second": round(m.samples_per_second, 1),
+                             "max_distance_m": m.max_distance_m, "typical": m.id == typical,
+                             "decodable": m.decodable},
+                      f"{m.id:>2} {m.name:<12} 0x{m.answer_type:02X} "
+                      f"{m.samples_per_second / 1000:5.1f} kS/s {m.max_distance_m:5.1f} m"
+                      f"{'  typical' if m.id == typical else ''}"
+                      f"{'' if m.decodable else '  (format not decoded)'}")
+        else:
+            return _scan(args, lidar)
+    except LidarError as e:
+        print(f"fleetmap lidar: {e}", file=sys.stderr)
+        return 1
+    except BrokenPipeError:  # `fleetmap lidar ... | head`: the reader left, that is fine
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    return 0
+
+
+def _scan(args: argparse.Namespace, lidar: RPLidar) -> int:
+    lidar.start()
+    got = 0
+    end = time.monotonic() + args.timeout
+    try:
+        while got < args.revolutions and time.monotonic() < end:
+            rev = lidar.read(timeout=min(0.5, max(0.0, end - time.monotonic())))
+            if rev is None:
+                continue
+            got += 1
+            _emit(args, {"t": rev.t_first, "angle": [round(a, 6) for a in rev.angles.tolist()],
+                         "range": [round(r, 4) for r in rev.ranges.tolist()],
+                         "quality": rev.quality.tolist()},
+                  f"t={rev.t_first:.3f} s  {len(rev)} points  range "
+                  f"{rev.ranges.min():.2f}..{rev.ranges.max():.2f} m")
+            sys.stdout.flush()
+    finally:
+        error, state = lidar.last_error, lidar.state
+        lidar.close()
+    if got < args.revolutions:
+        why = error or f"state {state}"
+        print(f"fleetmap lidar: {args.port}: {got} of {args.revolutions} revolutions in "
+              f"{args.timeout:g} s: {why}", file=sys.stderr)
+        return 1
+    return 0
