@@ -25,6 +25,7 @@ from typing import TypeVar
 
 import numpy as np
 
+from protocol.daemon import RateLimitedLog
 from robot_agent.hw.clock import Clock, SystemClock
 from robot_agent.hw.interfaces import Revolution
 from robot_agent.hw.rplidar_decode import CapsuleDecoder, DecodeStats, StandardNodeDecoder, make_decoder
@@ -54,7 +55,7 @@ __all__ = ["LidarError", "RPLidar", "ScanMode"]
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 SPIN_UP_S = 3.0
-BACKOFF = (0.1, 0.25, 0.5, 1.0)
+BACKOFF = (0.1, 0.2, 0.5)  # s between reconnect attempts; opening a missing path is cheap
 
 
 class RPLidar:
@@ -97,6 +98,7 @@ class RPLidar:
             mounting_yaw, inverted, min_range, max_range if max_range is not None else math.inf
         )
         self.clock: Clock = clock if clock is not None else SystemClock()
+        self._log = RateLimitedLog(log, interval=10.0, clock=self.clock.now)
         self.info: DeviceInfo | None = None
         self.health: DeviceHealth | None = None
         self.mode: ScanMode | None = None
@@ -226,7 +228,8 @@ class RPLidar:
         try:
             while not self._stop.is_set():
                 try:
-                    self._state = "connecting"
+                    if self._state not in ("disconnected", "error"):
+                        self._state = "connecting"  # retries keep showing why they retry
                     self._connect_and_stream()
                     attempt = 0
                 except LidarStopping:
@@ -254,7 +257,7 @@ class RPLidar:
             self._state = "disconnected"
         elif self._state != "error":
             self._state = "disconnected" if isinstance(e, LidarNoAnswer) else "error"
-        log.warning("%s: %s", self.port, e)
+        self._log(logging.WARNING, type(e).__name__, "%s: %s", self.port, e)
 
     def _close_link(self) -> None:
         link, self._link = self._link, None
@@ -319,8 +322,9 @@ class RPLidar:
                 tries += 1
                 if tries >= 3:
                     raise
-                log.warning("%s: %s; starting the scan again", self.port, e)
-                link.stop_scan()
+                self._log(logging.WARNING, "scan start", "%s: %s; starting the scan again",
+                          self.port, e)
+                link.stop_scan(settle=0.1 * tries)  # maybe it ignored a request too soon
         if self._motor_method is MotorControl.RPM:
             link.motor(MotorControl.RPM, True, self.pwm, self.rpm)
         if self._decoder is not None:
@@ -343,8 +347,10 @@ class RPLidar:
         started = self.clock.now()
         last_rev: float | None = None
         last_t = -math.inf
+        # wait for ~5 ms of line bytes per read: few wake-ups, little latency
+        chunk = max(decoder.packet_size * 2, int(baud / 10 * 0.005))
         while not self._stop.is_set():
-            data = link.read_chunk(decoder.packet_size * 4)
+            data = link.read_chunk(chunk)
             now = self.clock.now()
             if data:
                 samples = decoder.feed(data)
@@ -362,8 +368,8 @@ class RPLidar:
             if now - (last_rev if last_rev is not None else started) > limit:
                 self._n["stalls"] += 1
                 self._state = "stalled"
-                log.warning("%s: no revolution for %.1f s; restarting the scan", self.port,
-                            now - (last_rev or started))
+                self._log(logging.WARNING, "stall", "%s: no revolution for %.1f s; restarting "
+                          "the scan", self.port, now - (last_rev or started))
                 return last_rev is not None
         return True
 

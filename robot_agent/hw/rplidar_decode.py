@@ -28,6 +28,7 @@ U8 = NDArray[np.uint8]
 F64 = NDArray[np.float64]
 CAPSULE = 84
 NODE = 5
+SUSPECTS = 2  # standard nodes held back: dropped if a misalignment shows up right after
 
 
 @dataclass
@@ -87,7 +88,8 @@ class StandardNodeDecoder:
     stats: DecodeStats = field(default_factory=DecodeStats)
     _buf: bytearray = field(default_factory=bytearray)
     _aligned: bool = True
-    _held: NDArray[np.uint8] | None = None  # the last node, checked once its successor arrives
+    # the last nodes, emitted once their successors show they were aligned
+    _tail: NDArray[np.uint8] = field(default_factory=lambda: np.zeros((0, NODE), np.uint8))
     _prev_angle: float | None = None
     _gap: bool = False
 
@@ -97,7 +99,7 @@ class StandardNodeDecoder:
     def feed(self, data: bytes) -> Samples:
         self._buf += data
         arr = np.frombuffer(bytes(self._buf), dtype=np.uint8)
-        pos, blocks = 0, []
+        pos, blocks = 0, [self._tail]
         while arr.size - pos >= NODE:
             if not self._aligned:
                 found = self._hunt(arr, pos)
@@ -117,18 +119,23 @@ class StandardNodeDecoder:
                 pos += NODE * k
                 continue
             r = int(bad[0])
-            blocks.append(block[:r])
-            self.stats.invalid_nodes += 1
+            # a lost or extra byte inside the last nodes' distance field passes every check:
+            # the nodes just before a misalignment are suspects, drop them too
+            good = np.concatenate([*blocks, block[:r]])
+            suspects = min(SUSPECTS, good.shape[0])
+            blocks = [good[: good.shape[0] - suspects]]
+            self.stats.invalid_nodes += 1 + suspects
             self.stats.resyncs += 1
             self._aligned = False
             pos += NODE * r + 1
             self.stats.skipped_bytes += 1
-            self._gap = True
         del self._buf[:pos]
-        nodes = [b for b in blocks if b.size]
-        if not nodes:
+        nodes = np.concatenate(blocks)
+        if nodes.shape[0] <= SUSPECTS:
+            self._tail = nodes
             return Samples.empty()
-        return self._plausible(np.concatenate(nodes))
+        self._tail = nodes[-SUSPECTS:].copy()
+        return self._plausible(nodes)
 
     def _hunt(self, arr: U8, pos: int) -> int | None:
         """First offset >= pos where three consecutive nodes pass the bit checks."""
@@ -142,20 +149,17 @@ class StandardNodeDecoder:
         return pos + int(hits[0]) if hits.size else None
 
     def _plausible(self, nodes: U8) -> Samples:
-        """Reject nodes off the monotonic angle sequence; mark revolution starts."""
-        if self._held is not None:
-            nodes = np.concatenate([self._held[None, :], nodes])
-        self._held = nodes[-1].copy()
-        body = nodes[:-1]
-        if body.size == 0:
-            return Samples.empty()
+        """Reject nodes off the monotonic angle sequence; mark revolution starts. The last
+        SUSPECTS nodes only serve as successors (they are emitted by the next call)."""
+        body = nodes[:-SUSPECTS]
         ang_all = (
             ((nodes[:, 1].astype(np.int32) >> 1) | (nodes[:, 2].astype(np.int32) << 7)) / 64.0
         )
+        n = body.shape[0]
         prev = np.concatenate([[self._prev_angle if self._prev_angle is not None else np.nan],
-                               ang_all[:-2]])
-        ang = ang_all[:-1]
-        nxt = ang_all[1:]
+                               ang_all[: n - 1]])
+        ang = ang_all[:n]
+        nxt = ang_all[1 : n + 1]
         fwd = np.mod(ang - prev, 360.0)
         bwd = np.mod(nxt - ang, 360.0)
         lim = self.max_step_deg
@@ -199,6 +203,7 @@ class CapsuleDecoder:
     _pending: NDArray[np.uint8] | None = None  # last good capsule, waiting for its successor
     _prev_nominal: float | None = None
     _diff_ema: float | None = None
+    _seed: list[float] = field(default_factory=list)  # first steps, until the median is set
 
     packet_size = CAPSULE
 
@@ -295,19 +300,23 @@ class CapsuleDecoder:
         return Samples(angle, dist, quality, start, reset)
 
     def _speed_consistent(self, diff: F64, restart: NDArray[np.bool_]) -> NDArray[np.bool_]:
-        """Compare each step with a running estimate of the rotation step (0.5x..2x)."""
-        ok = np.ones(diff.size, dtype=bool)
+        """Compare each step with a running estimate of the rotation step (0.5x..2x). The
+        estimate starts as the median of the first plausible steps, so a glitch right at
+        the start of a stream cannot set it."""
         ema = self._diff_ema
-        for i, (d, r) in enumerate(zip(diff.tolist(), restart.tolist(), strict=True)):
-            if r:
-                ema = None  # the head may spin at another speed after a restart
-                continue
-            if ema is not None and not 0.5 * ema <= d <= 2.0 * ema:
+        if ema is None:
+            self._seed += diff[(diff > 0) & (diff <= self.max_diff_deg)].tolist()
+            if len(self._seed) < 3:
+                return np.zeros(diff.size, dtype=bool)
+            ema = float(np.median(self._seed))
+            self._seed.clear()
+        ok = np.ones(diff.size, dtype=bool)
+        for i, d in enumerate(diff.tolist()):
+            if not 0.5 * ema <= d <= 2.0 * ema:
                 ok[i] = False
-                ema = 0.9 * ema + 0.1 * min(max(d, 0.5 * ema), 2.0 * ema)  # adapt slowly
-                continue
-            if 0 < d <= self.max_diff_deg:
-                ema = d if ema is None else 0.8 * ema + 0.2 * d
+                ema = 0.95 * ema + 0.05 * min(max(d, 0.5 * ema), 2.0 * ema)  # adapt slowly
+            else:
+                ema = 0.8 * ema + 0.2 * d
         self._diff_ema = ema
         return ok
 

@@ -1,8 +1,9 @@
 """Requests and answers on an open RPLIDAR serial port, with timeouts everywhere.
 
-``RPLidarLink.open(port, baud)`` opens a device path or pyserial URL (``exclusive``, DTR
-cleared before the open as the SDK does); then ``stop()``, ``info()``, ``health()``,
-``sample_rate()``, ``scan_modes()``, ``reset()``, ``motor(...)`` and ``start_scan(mode)``.
+``RPLidarLink.open(port, baud)`` opens a device path or pyserial URL (``exclusive``; DTR
+asserted, i.e. an A1 motor off, until ``motor()`` clears it); then ``stop_scan()``,
+``info()``, ``health()``, ``sample_rate()``, ``scan_modes()``, ``reset()``, ``motor(...)``
+and ``start_scan(mode)``.
 Answers are found by hunting ``A5 5A`` (stale scan bytes and garbage before a descriptor
 are skipped and counted); descriptors are checked against what was asked. Every wait is
 bounded and aborts when the driver's stop event is set.
@@ -130,7 +131,9 @@ class RPLidarLink:
                 write_timeout=0.2,
                 exclusive=exclusive,
             )
-            ser.dtr = False  # applied by open(): the SDK clears DTR to let an A1 motor spin
+            # asserted DTR = motor off on the Slamtec adapter: the motor spins only once
+            # motor() clears it, and a failed connection leaves it off
+            ser.dtr = True
             ser.open()
         except (ValueError, *DISCONNECT_ERRORS) as e:
             raise LidarDisconnected(f"could not open {port} at {baud} baud: {e}") from e
@@ -253,8 +256,12 @@ class RPLidarLink:
         assert last is not None
         raise last
 
-    def stop_scan(self) -> None:
+    def stop_scan(self, settle: float = 0.0) -> None:
+        """STOP, then drain until quiet (and at least ``settle`` s: a device may ignore
+        requests sent too soon after STOP)."""
         self.write(request(Command.STOP))
+        if settle > 0:
+            self.clock.wait(self.stop, settle)
         self.drain()
 
     def info(self) -> DeviceInfo:

@@ -115,6 +115,7 @@ class EmulatedRPLidar:
     # ---- the host's side, used by the fake serial port ----------------------------------
     def attach(self, exclusive: bool) -> int:
         with self.lock:
+            self.device.advance(self.clock.now())  # scheduled re-plugs happen meanwhile
             if not self.plugged:
                 raise serial.SerialException(
                     errno.ENOENT, f"could not open port {self.url}: [Errno 2] No such device"
@@ -134,6 +135,7 @@ class EmulatedRPLidar:
                 self.ports.remove((generation, exclusive))
 
     def check(self, generation: int, what: str) -> None:
+        self.device.advance(self.clock.now())
         if not self.plugged or generation != self.generation:
             if what == "read":
                 raise serial.SerialException(DISCONNECTED)
@@ -193,7 +195,11 @@ class EmulatedRPLidar:
                     del self.rx[:size]
                     return out
                 nxt = self.device.next_event()
-                target = deadline if nxt is None else min(deadline, max(nxt, now + 1e-6))
+                # the missing bytes cannot arrive faster than the line carries them
+                soonest = now + (size - len(self.rx)) * self.device.line.byte_time
+                if not self.device.line.paced:
+                    soonest = now + 1e-6
+                target = deadline if nxt is None else min(deadline, max(nxt, soonest))
                 if self.virtual:
                     assert isinstance(self.clock, VirtualClock)
                     self.clock.advance_to(target)

@@ -227,11 +227,10 @@ def _corrupt(packet: bytes, dev: DeviceModel) -> bytes:
         )
         buf = bytearray(np.frombuffer(bytes(buf), dtype=np.uint8)[keep].tobytes())
     if f.insert_rate:
-        out = bytearray()
-        for b in buf:
-            if rng.random() < f.insert_rate:
-                out.append(int(rng.integers(256)))
-                dev.injected["insertions"] = dev.injected.get("insertions", 0) + 1
-            out.append(b)
-        buf = out
+        where = np.flatnonzero(rng.random(len(buf)) < f.insert_rate)
+        if where.size:
+            noise = rng.integers(0, 256, where.size, dtype=np.uint8)
+            arr = np.insert(np.frombuffer(bytes(buf), dtype=np.uint8), where, noise)
+            buf = bytearray(arr.tobytes())
+            dev.injected["insertions"] = dev.injected.get("insertions", 0) + int(where.size)
     return bytes(buf)

@@ -17,12 +17,13 @@ from robot_agent.hw.rplidar import RPLidar
 from tests.support import wait_until
 
 SCENE = SmoothScene()
+OPEN: list[Run] = []  # closed by the autouse fixture in conftest.py
 # format quantisation: 1 mm capsules (0.25 mm nodes) plus the angle's 1/128° rounding
 RANGE_TOL = 0.0006
 ANGLE_TOL = math.radians(1 / 128)
 
 
-@dataclass
+@dataclass(eq=False)
 class Run:
     emu: EmulatedRPLidar
     lidar: RPLidar
@@ -52,14 +53,21 @@ def start(
     virtual: bool = True,
     scene: Any = SCENE,
     driver: dict[str, Any] | None = None,
+    warm_up: float = 0.5,
     **profile: Any,
 ) -> Run:
+    """A driver on an emulator that was powered ``warm_up`` device seconds earlier."""
     clock = VirtualClock() if virtual else None
     emu = EmulatedRPLidar(model, scene, faults, clock=clock, **profile)
+    if clock is not None:
+        clock.advance(warm_up)
+        with emu.lock:
+            emu.device.advance(clock.now())
     run = Run(emu, None, clock)  # type: ignore[arg-type]
     opts = {"model": model, "scan_mode": mode, "clock": clock, "listener": run.add}
     opts.update(driver or {})
     run.lidar = RPLidar(emu.url, **opts)
+    OPEN.append(run)
     run.lidar.start()
     return run
 
@@ -99,3 +107,5 @@ def finish(run: Run) -> None:
         assert not dev.motor_on or not run.emu.plugged
         assert dev.scanner is None or not run.emu.plugged
     run.emu.close()
+    if run in OPEN:
+        OPEN.remove(run)

@@ -91,8 +91,8 @@ def test_standard_nodes_decode_in_any_chunking() -> None:
     data, truth = _standard_stream()
     dec = StandardNodeDecoder()
     out = Samples.concat([dec.feed(data[i : i + 7]) for i in range(0, len(data), 7)])
-    assert len(out) == truth.size - 1  # the last node waits for its successor
-    np.testing.assert_array_equal(out.angle, truth[:-1])
+    assert len(out) == truth.size - 2  # the last two nodes wait for their successors
+    np.testing.assert_array_equal(out.angle, truth[:-2])
     assert int(out.start.sum()) == int(np.sum(np.diff(truth) < 0)) + 1
     assert dec.stats.resyncs == 0
 
