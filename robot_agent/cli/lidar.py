@@ -29,8 +29,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="machine-readable output")
     # --json also after the action (``fleetmap lidar PORT scan --json``)
     late = argparse.ArgumentParser(add_help=False)
-    late.add_argument("--json", action="store_true", default=argparse.SUPPRESS,
-                      help="machine-readable output")
+    late.add_argument(
+        "--json", action="store_true", default=argparse.SUPPRESS, help="machine-readable output"
+    )
     sub = p.add_subparsers(dest="action", required=True)
     sub.add_parser("info", parents=[late], help="model, firmware, hardware, serial number")
     sub.add_parser("health", parents=[late], help="Good / Warning / Error and the error code")
@@ -41,50 +42,87 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     scan.add_argument("--timeout", type=float, default=10.0, help="give up after (s)")
 
 
+def _out(line: str) -> None:
+    """The command's results on stdout (this module is a CLI: its output is the product)."""
+    sys.stdout.write(line + "\n")
+
+
+def _err(line: str) -> None:
+    sys.stderr.write(line + "\n")
+
+
 def _emit(args: argparse.Namespace, obj: dict[str, Any], text: str) -> None:
-    print(json.dumps(obj) if args.json else text)
+    _out(json.dumps(obj) if args.json else text)
 
 
 def run(args: argparse.Namespace) -> int:
     if args.action == "scan" and args.revolutions < 1:
-        print("fleetmap lidar: --revolutions must be >= 1", file=sys.stderr)
+        _err("fleetmap lidar: --revolutions must be >= 1")
         return 2
     try:
-        lidar = RPLidar(args.port, model=args.model, baud=args.baud, autobaud=args.autobaud,
-                        scan_mode=getattr(args, "mode", "auto"))
+        lidar = RPLidar(
+            args.port,
+            model=args.model,
+            baud=args.baud,
+            autobaud=args.autobaud,
+            scan_mode=getattr(args, "mode", "auto"),
+        )
     except ValueError as e:
-        print(f"fleetmap lidar: {e}", file=sys.stderr)
+        _err(f"fleetmap lidar: {e}")
         return 2
     try:
         if args.action == "info":
             i = lidar.query_info()
             fw = f"{i.firmware[0]}.{i.firmware[1]:02d}"
-            _emit(args, {"model": i.model, "major": i.major, "minor": i.model & 0xF,
-                         "firmware": fw, "hardware": i.hardware, "serial": i.serial},
-                  f"model 0x{i.model:02X} (major {i.major}), firmware {fw}, hardware "
-                  f"{i.hardware}, serial {i.serial}")
+            _emit(
+                args,
+                {
+                    "model": i.model,
+                    "major": i.major,
+                    "minor": i.model & 0xF,
+                    "firmware": fw,
+                    "hardware": i.hardware,
+                    "serial": i.serial,
+                },
+                f"model 0x{i.model:02X} (major {i.major}), firmware {fw}, hardware "
+                f"{i.hardware}, serial {i.serial}",
+            )
         elif args.action == "health":
             h = lidar.query_health()
-            _emit(args, {"status": h.status, "name": HEALTH_NAMES.get(h.status, "Unknown"),
-                         "error_code": h.error_code},
-                  f"health {h.name}, error code 0x{h.error_code:04X}")
+            _emit(
+                args,
+                {
+                    "status": h.status,
+                    "name": HEALTH_NAMES.get(h.status, "Unknown"),
+                    "error_code": h.error_code,
+                },
+                f"health {h.name}, error code 0x{h.error_code:04X}",
+            )
             return 0 if h.status != 2 else 1
         elif args.action == "modes":
             modes, typical = lidar.query_modes()
             for m in modes:
-                _emit(args, {"id": m.id, "name": m.name, "answer_type": m.answer_type,
-                             "us_per_sample": m.us_per_sample,
-                             "samples_per_second": round(m.samples_per_second, 1),
-                             "max_distance_m": m.max_distance_m, "typical": m.id == typical,
-                             "decodable": m.decodable},
-                      f"{m.id:>2} {m.name:<12} 0x{m.answer_type:02X} "
-                      f"{m.samples_per_second / 1000:5.1f} kS/s {m.max_distance_m:5.1f} m"
-                      f"{'  typical' if m.id == typical else ''}"
-                      f"{'' if m.decodable else '  (format not decoded)'}")
+                _emit(
+                    args,
+                    {
+                        "id": m.id,
+                        "name": m.name,
+                        "answer_type": m.answer_type,
+                        "us_per_sample": m.us_per_sample,
+                        "samples_per_second": round(m.samples_per_second, 1),
+                        "max_distance_m": m.max_distance_m,
+                        "typical": m.id == typical,
+                        "decodable": m.decodable,
+                    },
+                    f"{m.id:>2} {m.name:<12} 0x{m.answer_type:02X} "
+                    f"{m.samples_per_second / 1000:5.1f} kS/s {m.max_distance_m:5.1f} m"
+                    f"{'  typical' if m.id == typical else ''}"
+                    f"{'' if m.decodable else '  (format not decoded)'}",
+                )
         else:
             return _scan(args, lidar)
     except LidarError as e:
-        print(f"fleetmap lidar: {e}", file=sys.stderr)
+        _err(f"fleetmap lidar: {e}")
         return 1
     except BrokenPipeError:  # `fleetmap lidar ... | head`: the reader left, that is fine
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
@@ -102,18 +140,27 @@ def _scan(args: argparse.Namespace, lidar: RPLidar) -> int:
             if rev is None:
                 continue
             got += 1
-            _emit(args, {"t": rev.t_first, "angle": [round(a, 6) for a in rev.angles.tolist()],
-                         "range": [round(r, 4) for r in rev.ranges.tolist()],
-                         "quality": rev.quality.tolist()},
-                  f"t={rev.t_first:.3f} s  {len(rev)} points  range "
-                  f"{rev.ranges.min():.2f}..{rev.ranges.max():.2f} m")
+            _emit(
+                args,
+                {
+                    "t": rev.t_first,
+                    "angle": [round(a, 6) for a in rev.angles.tolist()],
+                    "range": [round(r, 4) for r in rev.ranges.tolist()],
+                    "quality": rev.quality.tolist(),
+                },
+                f"t={rev.t_first:.3f} s  {len(rev)} points  range "
+                f"{rev.ranges.min():.2f}..{rev.ranges.max():.2f} m",
+            )
             sys.stdout.flush()
     finally:
         error, state = lidar.last_error, lidar.state
         lidar.close()
     if got < args.revolutions:
         why = error or f"state {state}"
-        print(f"fleetmap lidar: {args.port}: {got} of {args.revolutions} revolutions in "
-              f"{args.timeout:g} s: {why}", file=sys.stderr)
+        print(
+            f"fleetmap lidar: {args.port}: {got} of {args.revolutions} revolutions in "
+            f"{args.timeout:g} s: {why}",
+            file=sys.stderr,
+        )
         return 1
     return 0

@@ -28,7 +28,12 @@ import numpy as np
 from protocol.daemon import RateLimitedLog
 from robot_agent.hw.clock import Clock, SystemClock
 from robot_agent.hw.interfaces import Revolution
-from robot_agent.hw.rplidar_decode import CapsuleDecoder, DecodeStats, StandardNodeDecoder, make_decoder
+from robot_agent.hw.rplidar_decode import (
+    CapsuleDecoder,
+    DecodeStats,
+    StandardNodeDecoder,
+    make_decoder,
+)
 from robot_agent.hw.rplidar_link import (
     LidarDisconnected,
     LidarError,
@@ -55,6 +60,7 @@ __all__ = ["LidarError", "RPLidar", "ScanMode"]
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 SPIN_UP_S = 3.0
+BATCH_S = 0.02  # the reader takes the port's bytes in batches of about this much time
 BACKOFF = (0.1, 0.2, 0.5)  # s between reconnect attempts; opening a missing path is cheap
 
 
@@ -116,23 +122,33 @@ class RPLidar:
         self._decoder: StandardNodeDecoder | CapsuleDecoder | None = None
         self._assembler = RevolutionAssembler(self.mounting)
         self._n: dict[str, int] = dict.fromkeys(
-            ("revolutions", "dropped_revolutions", "reconnects", "restarts", "stalls",
-             "health_resets", "health_warnings", "connect_failures"), 0)
+            (
+                "revolutions",
+                "dropped_revolutions",
+                "reconnects",
+                "restarts",
+                "stalls",
+                "health_resets",
+                "health_warnings",
+                "connect_failures",
+            ),
+            0,
+        )
 
     # ---- LidarDriver --------------------------------------------------------------------
     def start(self) -> None:
         if self._thread is not None:
             return
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name=f"rplidar {self.port}",
-                                        daemon=True)
+        self._thread = threading.Thread(target=self._run, name=f"rplidar {self.port}", daemon=True)
         self._thread.start()
 
     def read(self, timeout: float) -> Revolution | None:
         with self._cond:
             if self._latest is None:
-                self._cond.wait_for(lambda: self._latest is not None or self._stop.is_set(),
-                                    timeout)
+                self._cond.wait_for(
+                    lambda: self._latest is not None or self._stop.is_set(), timeout
+                )
             rev, self._latest = self._latest, None
             return rev
 
@@ -208,12 +224,15 @@ class RPLidar:
     def _open_session(self, stop: threading.Event) -> Session:
         errors = []
         for baud in self.bauds:
-            link = RPLidarLink.open(self.port, baud, self.clock, stop, stats=self._link_stats,
-                                    exclusive=self.exclusive)
+            link = RPLidarLink.open(
+                self.port, baud, self.clock, stop, stats=self._link_stats, exclusive=self.exclusive
+            )
             try:
                 link.stop_scan()
                 if len(self.bauds) > 1:
-                    link.query(Command.GET_INFO, timeout=0.3, retries=1)  # GET_INFO answers at this baud?
+                    link.query(
+                        Command.GET_INFO, timeout=0.3, retries=1
+                    )  # GET_INFO answers at this baud?
                 return Session(link, baud)
             except LidarNoAnswer as e:
                 errors.append(f"{baud}: {e}")
@@ -322,16 +341,20 @@ class RPLidar:
                 tries += 1
                 if tries >= 3:
                     raise
-                self._log(logging.WARNING, "scan start", "%s: %s; starting the scan again",
-                          self.port, e)
+                self._log(
+                    logging.WARNING, "scan start", "%s: %s; starting the scan again", self.port, e
+                )
                 link.stop_scan(settle=0.1 * tries)  # maybe it ignored a request too soon
         if self._motor_method is MotorControl.RPM:
             link.motor(MotorControl.RPM, True, self.pwm, self.rpm)
         if self._decoder is not None:
             _add_stats(self._decode_totals, self._decoder.stats)
         step = 360.0 * 20.0 * self.mode.us_per_sample * 1e-6  # angle per sample at 20 Hz
-        self._decoder = make_decoder(desc.answer_type, max_step_deg=max(4.0, 4 * step),
-                                     max_diff_deg=min(120.0, max(20.0, 2 * 40 * step)))
+        self._decoder = make_decoder(
+            desc.answer_type,
+            max_step_deg=max(4.0, 4 * step),
+            max_diff_deg=min(120.0, max(20.0, 2 * 40 * step)),
+        )
         self._assembler.restart()
         self._n["restarts"] += 1
 
@@ -341,22 +364,23 @@ class RPLidar:
         assert decoder is not None and self.mode is not None
         dt = self.mode.us_per_sample * 1e-6
         baud = link.ser.baudrate
-        lag = decoder.packet_size * 10.0 / baud
-        if isinstance(decoder, CapsuleDecoder):
-            lag += decoder.samples_per_packet * dt
+        byte_time = 10.0 / baud
+        # the newest decoded sample was measured before its packet crossed the line, and
+        # before the samples the decoder still holds back
+        lag = decoder.packet_size * byte_time + decoder.held_samples * dt
         started = self.clock.now()
         last_rev: float | None = None
         last_t = -math.inf
-        # wait for ~5 ms of line bytes per read: few wake-ups, little latency
-        chunk = max(decoder.packet_size * 2, int(baud / 10 * 0.005))
+        # ~20 ms of line bytes per read: few wake-ups, latency far below a revolution
+        chunk = max(decoder.packet_size * 2, int(baud / 10 * BATCH_S))
         while not self._stop.is_set():
-            data = link.read_chunk(chunk)
+            data = link.read_batch(chunk, BATCH_S)
             now = self.clock.now()
             if data:
                 samples = decoder.feed(data)
                 n = len(samples)
                 if n:
-                    t_end = now - lag
+                    t_end = now - lag - decoder.buffered_bytes * byte_time
                     times = t_end - dt * np.arange(n - 1, -1, -1, dtype=np.float64)
                     if times[0] <= last_t:
                         times += last_t + dt - times[0]
@@ -368,8 +392,13 @@ class RPLidar:
             if now - (last_rev if last_rev is not None else started) > limit:
                 self._n["stalls"] += 1
                 self._state = "stalled"
-                self._log(logging.WARNING, "stall", "%s: no revolution for %.1f s; restarting "
-                          "the scan", self.port, now - (last_rev or started))
+                self._log(
+                    logging.WARNING,
+                    "stall",
+                    "%s: no revolution for %.1f s; restarting the scan",
+                    self.port,
+                    now - (last_rev or started),
+                )
                 return last_rev is not None
         return True
 

@@ -77,7 +77,8 @@ class Samples:
 
 def _node_bits_ok(b0: U8, b1: U8, b2: U8) -> NDArray[np.bool_]:
     angle_q6 = (b1.astype(np.int32) >> 1) | (b2.astype(np.int32) << 7)
-    return (((b0 ^ (b0 >> 1)) & 1) == 1) & ((b1 & 1) == 1) & (angle_q6 < 23040)
+    ok: NDArray[np.bool_] = (((b0 ^ (b0 >> 1)) & 1) == 1) & ((b1 & 1) == 1) & (angle_q6 < 23040)
+    return ok
 
 
 @dataclass
@@ -95,6 +96,12 @@ class StandardNodeDecoder:
 
     packet_size = NODE
     samples_per_packet = 1
+    held_samples = SUSPECTS  # decoded samples lag the newest node by this many
+
+    @property
+    def buffered_bytes(self) -> int:
+        """Bytes of an incomplete packet, received after the newest complete one."""
+        return len(self._buf)
 
     def feed(self, data: bytes) -> Samples:
         self._buf += data
@@ -152,12 +159,11 @@ class StandardNodeDecoder:
         """Reject nodes off the monotonic angle sequence; mark revolution starts. The last
         SUSPECTS nodes only serve as successors (they are emitted by the next call)."""
         body = nodes[:-SUSPECTS]
-        ang_all = (
-            ((nodes[:, 1].astype(np.int32) >> 1) | (nodes[:, 2].astype(np.int32) << 7)) / 64.0
-        )
+        ang_all = ((nodes[:, 1].astype(np.int32) >> 1) | (nodes[:, 2].astype(np.int32) << 7)) / 64.0
         n = body.shape[0]
-        prev = np.concatenate([[self._prev_angle if self._prev_angle is not None else np.nan],
-                               ang_all[: n - 1]])
+        prev = np.concatenate(
+            [[self._prev_angle if self._prev_angle is not None else np.nan], ang_all[: n - 1]]
+        )
         ang = ang_all[:n]
         nxt = ang_all[1 : n + 1]
         fwd = np.mod(ang - prev, 360.0)
@@ -174,8 +180,9 @@ class StandardNodeDecoder:
         body, ang, prev = body[keep], ang[keep], prev[keep]
         if ang.size == 0:
             return Samples.empty()
-        prev_kept = np.concatenate([[self._prev_angle if self._prev_angle is not None else
-                                     np.nan], ang[:-1]])
+        prev_kept = np.concatenate(
+            [[self._prev_angle if self._prev_angle is not None else np.nan], ang[:-1]]
+        )
         start = ((body[:, 0] & 1) == 1) | (ang < prev_kept - 180.0)
         self._prev_angle = float(ang[-1])
         dist = (body[:, 3].astype(np.float64) + 256.0 * body[:, 4]) / 4.0
@@ -186,7 +193,9 @@ class StandardNodeDecoder:
 def _capsules_ok(block: U8) -> NDArray[np.bool_]:
     sync = ((block[:, 0] >> 4) == 0xA) & ((block[:, 1] >> 4) == 0x5)
     check = (block[:, 0] & 0xF) | ((block[:, 1] & 0xF) << 4)
-    return sync & (np.bitwise_xor.reduce(block[:, 2:], axis=1) == check)
+    xor = np.bitwise_xor.reduce(block[:, 2:], axis=1)
+    ok: NDArray[np.bool_] = sync & (xor == check)
+    return ok
 
 
 @dataclass
@@ -206,6 +215,16 @@ class CapsuleDecoder:
     _seed: list[float] = field(default_factory=list)  # first steps, until the median is set
 
     packet_size = CAPSULE
+
+    @property
+    def buffered_bytes(self) -> int:
+        """Bytes of an incomplete packet, received after the newest complete one."""
+        return len(self._buf)
+
+    @property
+    def held_samples(self) -> int:
+        """A capsule's samples come out when the next capsule arrives."""
+        return self.samples_per_packet
 
     @property
     def samples_per_packet(self) -> int:
@@ -250,7 +269,7 @@ class CapsuleDecoder:
         n = a.size - CAPSULE + 1
         if n <= 0:
             return None
-        cand = np.flatnonzero(((a[: n] >> 4) == 0xA) & ((a[1 : n + 1] >> 4) == 0x5))
+        cand = np.flatnonzero(((a[:n] >> 4) == 0xA) & ((a[1 : n + 1] >> 4) == 0x5))
         if cand.size == 0:
             return None
         px = np.concatenate([[0], np.bitwise_xor.accumulate(a)]).astype(np.uint8)
@@ -334,9 +353,9 @@ def _express_cabins(caps: U8) -> tuple[F64, F64]:
     return dist.astype(np.float64), offset.astype(np.float64)
 
 
-def make_decoder(answer_type: int, max_step_deg: float = 12.0, max_diff_deg: float = 90.0) -> (
-    StandardNodeDecoder | CapsuleDecoder
-):
+def make_decoder(
+    answer_type: int, max_step_deg: float = 12.0, max_diff_deg: float = 90.0
+) -> StandardNodeDecoder | CapsuleDecoder:
     if answer_type == AnswerType.MEASUREMENT:
         return StandardNodeDecoder(max_step_deg=max_step_deg)
     if answer_type in (AnswerType.CAPSULED, AnswerType.DENSE_CAPSULED):

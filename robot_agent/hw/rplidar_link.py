@@ -102,7 +102,7 @@ class LinkStats:
 
 @dataclass
 class RPLidarLink:
-    ser: serial.SerialBase
+    ser: serial.Serial
     port: str
     clock: Clock
     stop: threading.Event
@@ -168,6 +168,23 @@ class RPLidarLink:
         self.stats.bytes += len(data)
         return data
 
+    def read_batch(self, target: int, max_wait: float) -> bytes:
+        """Sleep until about ``target`` bytes should be waiting (at most ``max_wait`` s),
+        then take what is there (waiting up to the port timeout for one byte). One wake-up
+        per batch instead of one per USB frame: the reader thread costs little CPU."""
+        if self._pending:
+            return self.read_chunk()
+        try:
+            n = self.ser.in_waiting
+            if n < target:
+                byte_time = 10.0 / max(int(self.ser.baudrate), 1)
+                self.clock.wait(self.stop, min(max_wait, (target - n) * byte_time))
+            data = bytes(self.ser.read(max(self.ser.in_waiting, 1)))
+        except DISCONNECT_ERRORS as e:
+            raise LidarDisconnected(f"{self.port}: read failed: {e}") from e
+        self.stats.bytes += len(data)
+        return data
+
     def drain(self, quiet: float = 0.03, limit: float = 0.5) -> int:
         """Read and discard until the line is quiet for ``quiet`` s (at most ``limit`` s):
         bytes still in flight after STOP, a reset banner, a stale stream."""
@@ -225,8 +242,9 @@ class RPLidarLink:
                 del buf[:-1]
 
     # ---- requests -----------------------------------------------------------------------
-    def query(self, cmd: int, payload: bytes = b"", timeout: float = 0.5, retries: int = 2
-              ) -> bytes:
+    def query(
+        self, cmd: int, payload: bytes = b"", timeout: float = 0.5, retries: int = 2
+    ) -> bytes:
         """Send a request with a single answer; retry (after a drain) when none comes."""
         answer_type, length, _ = EXPECTED_ANSWER[cmd]
         packet = request(cmd, payload)
@@ -280,8 +298,11 @@ class RPLidarLink:
         return parse_conf_answer(key, raw)
 
     def acc_board_flag(self) -> int:
-        return int(struct.unpack("<I", self.query(Command.GET_ACC_BOARD_FLAG, b"\0" * 4,
-                                                  timeout=0.3, retries=0))[0])
+        return int(
+            struct.unpack(
+                "<I", self.query(Command.GET_ACC_BOARD_FLAG, b"\0" * 4, timeout=0.3, retries=0)
+            )[0]
+        )
 
     def reset(self, wait: float = 2.0) -> None:
         """RESET, then wait for the banner and for the device to answer GET_INFO again."""
@@ -294,9 +315,9 @@ class RPLidarLink:
                 self.query(Command.GET_INFO, timeout=0.2, retries=0)
                 self.drain(quiet=0.02, limit=0.2)
                 return
-            except LidarNoAnswer:
+            except LidarNoAnswer as e:
                 if self.clock.now() > deadline:
-                    raise LidarNoAnswer(f"{self.port}: no answer within {wait:g} s of RESET")
+                    raise LidarNoAnswer(f"{self.port}: no answer within {wait:g} s of RESET") from e
 
     def motor(self, method: MotorControl, on: bool, pwm: int = 600, rpm: int = 600) -> None:
         if method is MotorControl.DTR:
@@ -365,6 +386,10 @@ class RPLidarLink:
             self.stats.descriptor_errors += 1
             raise LidarError(f"{self.port}: scan answer ({desc.describe()}) {problem}")
         if desc.answer_type != mode.answer_type:
-            log.info("%s: mode %s answered with type 0x%02X; decoding that", self.port,
-                     mode.name, desc.answer_type)
+            log.info(
+                "%s: mode %s answered with type 0x%02X; decoding that",
+                self.port,
+                mode.name,
+                desc.answer_type,
+            )
         return desc

@@ -46,6 +46,4 @@ def model_spec(name: str) -> ModelSpec:
     try:
         return MODELS[name.upper()]
     except KeyError:
-        raise ValueError(
-            f"unknown RPLIDAR model {name!r}; known: {', '.join(MODELS)}"
-        ) from None
+        raise ValueError(f"unknown RPLIDAR model {name!r}; known: {', '.join(MODELS)}") from None

@@ -147,9 +147,7 @@ class Descriptor:
 def encode_descriptor(length: int, send_mode: int, answer_type: int) -> bytes:
     if not 0 <= length < 1 << 30 or not 0 <= send_mode < 4:
         raise ValueError(f"descriptor length {length} / mode {send_mode} out of range")
-    return bytes((SYNC, ANSWER_SYNC2)) + struct.pack(
-        "<IB", length | (send_mode << 30), answer_type
-    )
+    return bytes((SYNC, ANSWER_SYNC2)) + struct.pack("<IB", length | (send_mode << 30), answer_type)
 
 
 def parse_descriptor(data: bytes) -> Descriptor:
@@ -190,9 +188,9 @@ class DeviceInfo:
         serial = bytes.fromhex(self.serial)
         if len(serial) != 16:
             raise ValueError("serial must be 16 bytes (32 hex digits)")
-        return struct.pack("<BBBB", self.model, self.firmware[1], self.firmware[0], self.hardware) + (
-            serial
-        )
+        return struct.pack(
+            "<BBBB", self.model, self.firmware[1], self.firmware[0], self.hardware
+        ) + (serial)
 
 
 HEALTH_NAMES = {0: "Good", 1: "Warning", 2: "Error"}
@@ -240,5 +238,7 @@ def parse_conf_answer(key: int, data: bytes) -> bytes:
         raise ProtocolViolation(f"lidar conf answer is {len(data)} bytes, expected >= 4")
     (echo,) = struct.unpack_from("<I", data)
     if echo != key:
-        raise ProtocolViolation(f"lidar conf answer echoes key 0x{echo:X} at offset 0, asked 0x{key:X}")
+        raise ProtocolViolation(
+            f"lidar conf answer echoes key 0x{echo:X} at offset 0, asked 0x{key:X}"
+        )
     return data[4:]

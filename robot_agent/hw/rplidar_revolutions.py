@@ -10,6 +10,7 @@ Pure numpy.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -57,7 +58,7 @@ class RevolutionAssembler:
             return out
         cuts = np.flatnonzero(samples.start | samples.reset)
         edges = [0, *cuts.tolist(), len(samples)]
-        for a, b in zip(edges[:-1], edges[1:], strict=True):
+        for a, b in itertools.pairwise(edges):
             if a == b:
                 continue
             if a in cuts:

@@ -57,8 +57,10 @@ def choose_mode(modes: list[ScanMode], typical: int, wanted: str) -> ScanMode:
         return best
     kind = _KIND.get(wanted.lower())
     for m in usable:
-        if (kind is not None and m.answer_type == kind) or m.name.lower() == wanted.lower() or (
-            wanted.isdigit() and m.id == int(wanted) and kind is None
+        if (
+            (kind is not None and m.answer_type == kind)
+            or m.name.lower() == wanted.lower()
+            or (wanted.isdigit() and m.id == int(wanted) and kind is None)
         ):
             return m
     raise LidarError(f"scan mode {wanted!r} is not available; the device offers {names}")

@@ -1,6 +1,6 @@
 """The driver on a real RPLIDAR. Skipped unless FLEETMAP_LIDAR_PORT names it, e.g.
 
-    FLEETMAP_LIDAR_PORT=/dev/rplidar FLEETMAP_LIDAR_MODEL=A1 .venv/bin/pytest -m hardware
+FLEETMAP_LIDAR_PORT=/dev/rplidar FLEETMAP_LIDAR_MODEL=A1 .venv/bin/pytest -m hardware
 """
 
 from __future__ import annotations

@@ -21,13 +21,13 @@ from tests.unit.hw.harness import SCENE, bogus, well_formed
 
 
 class PtyRun:
-    def __init__(self, tmp: Path, model: str = "A1", mode: str = "express",
-                 faults: Faults | None = None) -> None:
+    def __init__(
+        self, tmp: Path, model: str = "A1", mode: str = "express", faults: Faults | None = None
+    ) -> None:
         self.emu = EmulatedRPLidar(model, SCENE, faults)
         self.link = PtyLink(self.emu, str(tmp / "rplidar"))
         self.revs: list[Revolution] = []
-        self.lidar = RPLidar(self.link.path, model=model, scan_mode=mode,
-                             listener=self.revs.append)
+        self.lidar = RPLidar(self.link.path, model=model, scan_mode=mode, listener=self.revs.append)
 
     def wait(self, n: int, after: float = -math.inf, timeout: float = 15.0) -> bool:
         return wait_until(lambda: sum(r.t_first >= after for r in self.revs) >= n, timeout)

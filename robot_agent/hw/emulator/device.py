@@ -168,8 +168,10 @@ class DeviceModel:
         elif not on:
             self._motor_since = None
         if self.scanner is not None:
-            spin = self.faults.spin_up_s if self.faults.spin_up_s is not None else (
-                self.profile.spin_up_s
+            spin = (
+                self.faults.spin_up_s
+                if self.faults.spin_up_s is not None
+                else (self.profile.spin_up_s)
             )
             ready = None if self._motor_since is None else self._motor_since + spin
             self.scanner.set_motion(t, self.rotation_hz, ready)
@@ -279,9 +281,11 @@ class DeviceModel:
         if not self.profile.has_conf or len(payload) < 4:
             return False
         (key,) = struct.unpack_from("<I", payload)
-        mode = self.profile.mode(struct.unpack_from("<H", payload, 4)[0]) if len(
-            payload
-        ) >= 6 else None
+        mode = (
+            self.profile.mode(struct.unpack_from("<H", payload, 4)[0])
+            if len(payload) >= 6
+            else None
+        )
         data = b""
         if key == ConfKey.SCAN_MODE_COUNT:
             data = struct.pack("<H", len(self.profile.modes))
@@ -357,7 +361,7 @@ class DeviceModel:
         if self.state is DeviceState.PROTECTION_STOP or self.state is DeviceState.BOOTING:
             return False
         answer_type, size = mode.answer_type, _PACKET.get(mode.answer_type, 84)
-        send_mode = SendMode.MULTIPLE
+        send_mode: int = SendMode.MULTIPLE
         if self._descriptor_faults > 0 and (
             self.faults.descriptor_type is not None
             or self.faults.descriptor_length is not None
@@ -366,12 +370,15 @@ class DeviceModel:
             self._descriptor_faults -= 1
             if self.faults.descriptor_type is not None:
                 answer_type = self.faults.descriptor_type
-                mode = ModeSpec(mode.id, mode.name, answer_type, mode.us_per_sample,
-                                mode.max_distance_m)
+                mode = ModeSpec(
+                    mode.id, mode.name, answer_type, mode.us_per_sample, mode.max_distance_m
+                )
             size = self.faults.descriptor_length or _PACKET.get(answer_type, size)
-            send_mode = self.faults.descriptor_send_mode if (
-                self.faults.descriptor_send_mode is not None
-            ) else send_mode
+            send_mode = (
+                self.faults.descriptor_send_mode
+                if (self.faults.descriptor_send_mode is not None)
+                else send_mode
+            )
         if self.faults.garbage_before_descriptor:
             self.line.send(t, self._garbage(self.faults.garbage_before_descriptor))
         descriptor = encode_descriptor(size, send_mode, answer_type)
@@ -433,7 +440,7 @@ class DeviceModel:
         return min(times) if times else None
 
 
-_PACKET = {
+_PACKET: dict[int, int] = {
     AnswerType.MEASUREMENT: 5,
     AnswerType.CAPSULED: 84,
     AnswerType.DENSE_CAPSULED: 84,

@@ -32,8 +32,9 @@ def encode_nodes(
     return out.tobytes()
 
 
-def _capsule_header(start_q6: NDArray[np.int64], s_bit: NDArray[np.bool_], body: NDArray[np.uint8]
-                    ) -> NDArray[np.uint8]:
+def _capsule_header(
+    start_q6: NDArray[np.int64], s_bit: NDArray[np.bool_], body: NDArray[np.uint8]
+) -> NDArray[np.uint8]:
     k = start_q6.size
     caps = np.empty((k, 84), dtype=np.uint8)
     word = (start_q6 & 0x7FFF) | (s_bit.astype(np.int64) << 15)
@@ -67,15 +68,15 @@ def encode_express(
     return _capsule_header(start_q6, s_bit, cab.reshape(k, 80)).tobytes()
 
 
-def encode_dense(start_q6: NDArray[np.int64], s_bit: NDArray[np.bool_], dist_mm: NDArray[np.int64]
-                 ) -> bytes:
+def encode_dense(
+    start_q6: NDArray[np.int64], s_bit: NDArray[np.bool_], dist_mm: NDArray[np.int64]
+) -> bytes:
     """Dense capsules: ``dist_mm`` is (k, 40), u16 little-endian each."""
     body = dist_mm.astype("<u2").view(np.uint8).reshape(start_q6.size, 80)
     return _capsule_header(start_q6, s_bit, body).tobytes()
 
 
-def framed_empty_packets(start_q6: NDArray[np.int64], s_bit: NDArray[np.bool_], size: int
-                         ) -> bytes:
+def framed_empty_packets(start_q6: NDArray[np.int64], s_bit: NDArray[np.bool_], size: int) -> bytes:
     """Correctly framed packets of a format whose content the emulator does not model (ultra
     capsules 0x84/0x86): sync nibbles, start angle and XOR right, every measurement 0."""
     k = start_q6.size

@@ -55,9 +55,11 @@ class DeviceProfile:
 
 
 def _banner(fw: tuple[int, int], model: int) -> bytes:
-    return (
-        b"RP LIDAR System.\r\nFirmware Ver %d.%02d - rc0, HW Ver %d\r\nModel: %d\r\n"
-        % (fw[0], fw[1], 7, model)
+    return b"RP LIDAR System.\r\nFirmware Ver %d.%02d - rc0, HW Ver %d\r\nModel: %d\r\n" % (
+        fw[0],
+        fw[1],
+        7,
+        model,
     )
 
 
@@ -71,36 +73,84 @@ def _a_modes(max_m: float, boost_us: float) -> tuple[ModeSpec, ...]:
 
 PROFILES: dict[str, DeviceProfile] = {
     "A1": DeviceProfile(
-        "A1", 0x18, (1, 29), 7, 115200, MotorControl.DTR, _a_modes(12.0, 125.0), 2,
-        rotation_hz=5.5, banner=_banner((1, 29), 24),
+        "A1",
+        0x18,
+        (1, 29),
+        7,
+        115200,
+        MotorControl.DTR,
+        _a_modes(12.0, 125.0),
+        2,
+        rotation_hz=5.5,
+        banner=_banner((1, 29), 24),
     ),
     "A2": DeviceProfile(
-        "A2", 0x28, (1, 27), 5, 115200, MotorControl.PWM, _a_modes(12.0, 125.0), 2,
-        acc_board_flag=1, banner=_banner((1, 27), 40),
+        "A2",
+        0x28,
+        (1, 27),
+        5,
+        115200,
+        MotorControl.PWM,
+        _a_modes(12.0, 125.0),
+        2,
+        acc_board_flag=1,
+        banner=_banner((1, 27), 40),
     ),
     "A3": DeviceProfile(
-        "A3", 0x31, (1, 29), 6, 256000, MotorControl.PWM,
-        (*_a_modes(25.0, 62.5)[:2],
-         ModeSpec(2, "Boost", AnswerType.ULTRA_CAPSULED, 62.5, 25.0),
-         ModeSpec(3, "Sensitivity", AnswerType.ULTRA_CAPSULED, 62.5, 25.0),
-         ModeSpec(4, "Stability", AnswerType.ULTRA_CAPSULED, 100.0, 25.0)),
-        3, acc_board_flag=1, banner=_banner((1, 29), 49),
+        "A3",
+        0x31,
+        (1, 29),
+        6,
+        256000,
+        MotorControl.PWM,
+        (
+            *_a_modes(25.0, 62.5)[:2],
+            ModeSpec(2, "Boost", AnswerType.ULTRA_CAPSULED, 62.5, 25.0),
+            ModeSpec(3, "Sensitivity", AnswerType.ULTRA_CAPSULED, 62.5, 25.0),
+            ModeSpec(4, "Stability", AnswerType.ULTRA_CAPSULED, 100.0, 25.0),
+        ),
+        3,
+        acc_board_flag=1,
+        banner=_banner((1, 29), 49),
     ),
     "C1": DeviceProfile(
-        "C1", 0x41, (1, 2), 18, 460800, MotorControl.RPM,
-        (ModeSpec(0, "Standard", AnswerType.DENSE_CAPSULED, 200.0, 12.0),), 0,
-        acc_board_flag=0, force_scan=False,
+        "C1",
+        0x41,
+        (1, 2),
+        18,
+        460800,
+        MotorControl.RPM,
+        (ModeSpec(0, "Standard", AnswerType.DENSE_CAPSULED, 200.0, 12.0),),
+        0,
+        acc_board_flag=0,
+        force_scan=False,
     ),
     "S1": DeviceProfile(
-        "S1", 0x61, (1, 2), 18, 256000, MotorControl.RPM,
-        (ModeSpec(0, "Standard", AnswerType.DENSE_CAPSULED, 108.0, 40.0),), 0,
-        force_scan=False, reset_s=1.0,
+        "S1",
+        0x61,
+        (1, 2),
+        18,
+        256000,
+        MotorControl.RPM,
+        (ModeSpec(0, "Standard", AnswerType.DENSE_CAPSULED, 108.0, 40.0),),
+        0,
+        force_scan=False,
+        reset_s=1.0,
     ),
     "S2": DeviceProfile(
-        "S2", 0x71, (1, 2), 18, 1000000, MotorControl.RPM,
-        (ModeSpec(0, "Standard", AnswerType.DENSE_CAPSULED, 31.25, 30.0),
-         ModeSpec(1, "DenseBoost", AnswerType.DENSE_CAPSULED, 31.25, 30.0)), 1,
-        force_scan=False, reset_s=1.0,
+        "S2",
+        0x71,
+        (1, 2),
+        18,
+        1000000,
+        MotorControl.RPM,
+        (
+            ModeSpec(0, "Standard", AnswerType.DENSE_CAPSULED, 31.25, 30.0),
+            ModeSpec(1, "DenseBoost", AnswerType.DENSE_CAPSULED, 31.25, 30.0),
+        ),
+        1,
+        force_scan=False,
+        reset_s=1.0,
     ),
 }
 

@@ -11,16 +11,19 @@ After the emulator is unplugged, calls fail as a vanished USB adapter does on Li
 from __future__ import annotations
 
 import threading
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from serial.serialutil import PortNotOpenError, SerialBase, SerialException
 
 from robot_agent.hw.emulator.emulated import EmulatedRPLidar, resolve_url
 
+if TYPE_CHECKING:
+    from _typeshed import ReadableBuffer
+
 __all__ = ["Serial"]
 
 
-class Serial(SerialBase):  # type: ignore[misc]
+class Serial(SerialBase):
     BAUDRATES = (9600, 19200, 38400, 57600, 115200, 230400, 256000, 460800, 921600, 1000000)
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
@@ -32,10 +35,10 @@ class Serial(SerialBase):  # type: ignore[misc]
     def open(self) -> None:
         if self.is_open:
             raise SerialException("Port is already open.")
-        if self._port is None:
+        if self.port is None:
             raise SerialException("Port must be configured before it can be used.")
-        emu = resolve_url(self._port)
-        self._generation = emu.attach(bool(self._exclusive))
+        emu = resolve_url(str(self.port))
+        self._generation = emu.attach(bool(self.exclusive))
         self._emu = emu
         self.is_open = True
         self._reconfigure_port()
@@ -44,7 +47,7 @@ class Serial(SerialBase):  # type: ignore[misc]
 
     def close(self) -> None:
         if self._emu is not None:
-            self._emu.detach(self._generation, bool(self._exclusive))
+            self._emu.detach(self._generation, bool(self.exclusive))
         self._emu = None
         self.is_open = False
 
@@ -55,11 +58,11 @@ class Serial(SerialBase):  # type: ignore[misc]
 
     def _reconfigure_port(self, force_update: bool = False) -> None:
         if self._emu is not None:
-            self._emu.host_baud(self._baudrate)
+            self._emu.host_baud(int(self.baudrate))
 
     def _update_dtr_state(self) -> None:
         if self._emu is not None and self.is_open:
-            self._emu.host_dtr(self._generation, bool(self._dtr_state))
+            self._emu.host_dtr(self._generation, bool(self.dtr))
 
     def _update_rts_state(self) -> None:
         """RTS is not wired on the lidar's adapter."""
@@ -74,12 +77,12 @@ class Serial(SerialBase):  # type: ignore[misc]
     def read(self, size: int = 1) -> bytes:
         emu = self._device()
         self._cancel.clear()
-        return emu.host_read(self._generation, size, self._timeout, self._cancel)
+        return emu.host_read(self._generation, size, self.timeout, self._cancel)
 
     def cancel_read(self) -> None:
         self._cancel.set()
 
-    def write(self, data: bytes) -> int:
+    def write(self, data: ReadableBuffer, /) -> int:
         emu = self._device()
         payload = bytes(data)
         emu.host_write(self._generation, payload)

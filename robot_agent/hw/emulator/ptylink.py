@@ -23,6 +23,8 @@ if TYPE_CHECKING:
 
 __all__ = ["PtyLink"]
 
+USB_FRAME_S = 0.001
+
 
 class PtyLink:
     def __init__(self, emu: EmulatedRPLidar, symlink: str | None = None) -> None:
@@ -42,8 +44,13 @@ class PtyLink:
     def path(self) -> str:
         return self.symlink or self.slave_path
 
-    def _plug(self) -> None:
+    def _plug(self, avoid: str = "") -> None:
         master, slave = pty.openpty()
+        if avoid and os.ttyname(slave) == avoid:  # renumber, as a re-plugged USB adapter does
+            spare = (master, slave)
+            master, slave = pty.openpty()
+            for fd in spare:
+                os.close(fd)
         tty.setraw(master)
         tty.setraw(slave)
         os.set_blocking(master, False)
@@ -68,7 +75,8 @@ class PtyLink:
             with self.emu.lock:
                 now = self.emu.clock.now()
                 nxt = self.emu.device.next_event()
-            wait = 0.005 if nxt is None else min(max(nxt - now, 0.0), 0.005)
+            # deliver at most every USB_FRAME_S, in batches, as a USB serial adapter does
+            wait = 0.005 if nxt is None else min(max(nxt - now, USB_FRAME_S), 0.005)
             try:
                 readable, _, _ = select.select([master], [], [], wait)
                 if readable:
@@ -115,7 +123,7 @@ class PtyLink:
     def replug(self) -> None:
         """Plug the device back in: it boots, under a new pty path (the symlink follows)."""
         self.emu.replug()
-        self._plug()
+        self._plug(avoid=self.slave_path)
 
     def speed(self) -> int | None:
         """The input speed the host set on the slave (termios constant decoded), if any."""

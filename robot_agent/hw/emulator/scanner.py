@@ -31,14 +31,14 @@ __all__ = ["Scanner", "TruthChunk"]
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 BATCH_S = 0.01  # the longest span of samples evaluated with one scene call
-_SAMPLES = {
+_SAMPLES: dict[int, int] = {
     AnswerType.MEASUREMENT: 1,
     AnswerType.CAPSULED: 32,
     AnswerType.DENSE_CAPSULED: 40,
     AnswerType.ULTRA_CAPSULED: 96,
     AnswerType.ULTRA_DENSE_CAPSULED: 64,
 }
-_SIZE = {AnswerType.ULTRA_CAPSULED: 132, AnswerType.ULTRA_DENSE_CAPSULED: 170}
+_SIZE: dict[int, int] = {AnswerType.ULTRA_CAPSULED: 132, AnswerType.ULTRA_DENSE_CAPSULED: 170}
 
 TruthChunk = tuple[F64, F64, F64]  # sample times, true raw angles (deg), distances (m)
 
@@ -136,9 +136,7 @@ class Scanner:
         if self.kind == AnswerType.CAPSULED:
             d_nom = self._distances(nominal, t_mid)
             off_deg = np.degrees(np.arctan(0.025 / np.maximum(d_nom, 0.1)))
-            offset = np.where(d_nom > 0, np.clip(np.round(off_deg * 8), 0, 63), 0).astype(
-                np.int64
-            )
+            offset = np.where(d_nom > 0, np.clip(np.round(off_deg * 8), 0, 63), 0).astype(np.int64)
         true = np.mod(nominal - offset / 8.0, 360.0)
         dist = self._distances(true, t_mid)
         dist = self._zero_revolutions(np.mod(nominal, 360.0).ravel(), dist.ravel()).reshape(
@@ -167,8 +165,9 @@ class Scanner:
         raw = self.angle_at(ts)
         q6 = np.round(raw * 64).astype(np.int64) % 23040
         angle = q6 / 64.0
-        prev = np.concatenate([[self.prev_angle if self.prev_angle is not None else angle[0]],
-                               angle[:-1]])
+        prev = np.concatenate(
+            [[self.prev_angle if self.prev_angle is not None else angle[0]], angle[:-1]]
+        )
         start = angle < prev
         if self.first:
             start[0] = self.first = False
@@ -222,9 +221,7 @@ def _corrupt(packet: bytes, dev: DeviceModel) -> bytes:
             dev.injected["flips"] = dev.injected.get("flips", 0) + 1
     if f.delete_rate:
         keep = rng.random(len(buf)) >= f.delete_rate
-        dev.injected["deletions"] = dev.injected.get("deletions", 0) + int(
-            np.count_nonzero(~keep)
-        )
+        dev.injected["deletions"] = dev.injected.get("deletions", 0) + int(np.count_nonzero(~keep))
         buf = bytearray(np.frombuffer(bytes(buf), dtype=np.uint8)[keep].tobytes())
     if f.insert_rate:
         where = np.flatnonzero(rng.random(len(buf)) < f.insert_rate)

@@ -18,8 +18,14 @@ from robot_agent.hw.emulator import EmulatedRPLidar, Faults
 def test_info_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["lidar", "rplidaremu://?model=A1", "info", "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
-    assert info == {"model": 0x18, "major": 1, "minor": 8, "firmware": "1.29", "hardware": 7,
-                    "serial": "000102030405060708090A0B0C0D0E0F"}
+    assert info == {
+        "model": 0x18,
+        "major": 1,
+        "minor": 8,
+        "firmware": "1.29",
+        "hardware": 7,
+        "serial": "000102030405060708090A0B0C0D0E0F",
+    }
 
 
 def test_health_text_and_a_protection_stop(capsys: pytest.CaptureFixture[str]) -> None:
@@ -28,15 +34,20 @@ def test_health_text_and_a_protection_stop(capsys: pytest.CaptureFixture[str]) -
     faults = Faults(health_status=2, health_code=0x1234)
     with EmulatedRPLidar("A1", faults=faults) as emu:
         assert main(["lidar", emu.url, "--json", "health"]) == 1
-    assert json.loads(capsys.readouterr().out) == {"status": 2, "name": "Error",
-                                                   "error_code": 0x1234}
+    assert json.loads(capsys.readouterr().out) == {
+        "status": 2,
+        "name": "Error",
+        "error_code": 0x1234,
+    }
 
 
 def test_modes_json_of_an_s2(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["lidar", "rplidaremu://?model=S2", "--model", "S2", "modes", "--json"]) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     assert [(r["name"], r["answer_type"], r["typical"]) for r in rows] == [
-        ("Standard", 0x85, False), ("DenseBoost", 0x85, True)]
+        ("Standard", 0x85, False),
+        ("DenseBoost", 0x85, True),
+    ]
     assert rows[1]["samples_per_second"] == 32000.0
 
 
@@ -49,8 +60,21 @@ def test_modes_text_marks_formats_that_are_not_decoded(
 
 
 def test_scan_json_lines_in_rep103(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["lidar", "rplidaremu://?model=C1&scene=smooth", "--model", "C1",
-                 "scan", "--revolutions", "2", "--json"]) == 0
+    assert (
+        main(
+            [
+                "lidar",
+                "rplidaremu://?model=C1&scene=smooth",
+                "--model",
+                "C1",
+                "scan",
+                "--revolutions",
+                "2",
+                "--json",
+            ]
+        )
+        == 0
+    )
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 2
     for line in lines:
@@ -73,8 +97,9 @@ def test_a_device_that_does_not_answer(capsys: pytest.CaptureFixture[str]) -> No
 
 
 def test_a_missing_port(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["lidar", "/dev/does-not-exist", "scan", "--revolutions", "1",
-                 "--timeout", "1"]) == 1
+    assert (
+        main(["lidar", "/dev/does-not-exist", "scan", "--revolutions", "1", "--timeout", "1"]) == 1
+    )
     err = capsys.readouterr().err
     assert "could not open /dev/does-not-exist" in err and "0 of 1 revolutions" in err
 
@@ -87,9 +112,21 @@ def test_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
 
 def test_fresh_process_knows_the_emulator_url() -> None:
     out = subprocess.run(
-        [sys.executable, "-m", "fleetmap.cli", "lidar", "rplidaremu://?model=A2", "--model",
-         "A2", "info", "--json"],
-        capture_output=True, text=True, timeout=60, check=False,
+        [
+            sys.executable,
+            "-m",
+            "fleetmap.cli",
+            "lidar",
+            "rplidaremu://?model=A2",
+            "--model",
+            "A2",
+            "info",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
     )
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["major"] == 2

@@ -63,8 +63,9 @@ def test_3_inserted_and_deleted_bytes(model: str, mode: str) -> None:
 
 
 def test_4_bit_flips_in_flags_and_check_bit_of_standard_nodes() -> None:
-    run = start("A1", "standard", Faults(flip_rate=2e-3, flip_mask=0x03, flip_offsets=(0, 1),
-                                         seed=4))
+    run = start(
+        "A1", "standard", Faults(flip_rate=2e-3, flip_mask=0x03, flip_offsets=(0, 1), seed=4)
+    )
     streams_cleanly(run, 15)
     assert run.lidar.counters["invalid_nodes"] >= 3
     finish(run)
@@ -217,8 +218,9 @@ def test_12_slow_consumer_gets_the_newest_revolution() -> None:
 
 @pytest.mark.parametrize("model", ["A1", "S2"])
 def test_13_capsule_anomalies(model: str) -> None:
-    faults = Faults(capsule_s_every=97, angle_jump_every=37, angle_back_every=41,
-                    duplicate_every=29)
+    faults = Faults(
+        capsule_s_every=97, angle_jump_every=37, angle_back_every=41, duplicate_every=29
+    )
     run = start(model, "express" if model == "A1" else "auto", faults)
     streams_cleanly(run, 10)
     assert run.lidar.counters["capsule_anomalies"] >= 5

@@ -42,8 +42,9 @@ def test_round_trip_within_quantisation(model: str, mode: str, answer_type: int)
     finish(run)
 
 
-def test_timestamps_follow_the_device_clock() -> None:
-    run = start("A1", "express")
+@pytest.mark.parametrize(("model", "mode"), [("A1", "express"), ("A1", "standard"), ("S1", "auto")])
+def test_timestamps_follow_the_device_clock(model: str, mode: str) -> None:
+    run = start(model, mode)
     assert run.wait(4)
     rev = run.after(-math.inf)[2]
     scanner = run.emu.device.scanner
@@ -54,15 +55,17 @@ def test_timestamps_follow_the_device_clock() -> None:
     near = np.abs(t - rev.t_first) < 0.05
     match = np.argmin(np.abs(a[near] - raw))
     assert abs(t[near][match] - rev.t_first) < 0.003  # within the sample spacing + link time
-    assert abs((rev.t_last - rev.t_first) - 1 / 5.5) < 0.01
+    hz = run.emu.device.rotation_hz
+    assert abs((rev.t_last - rev.t_first) - 1 / hz) < 0.01
     finish(run)
 
 
 def test_rep103_counter_clockwise_with_mounting_yaw_and_inversion() -> None:
     room = RoomScene(gap=None)
     plain = start("A1", "standard", scene=room)
-    yawed = start("A1", "standard", scene=room,
-                  driver={"mounting_yaw": math.pi / 2, "min_range": 0.5})
+    yawed = start(
+        "A1", "standard", scene=room, driver={"mounting_yaw": math.pi / 2, "min_range": 0.5}
+    )
     flipped = start("A1", "standard", scene=room, driver={"inverted": True})
     for run in (plain, yawed, flipped):
         assert run.wait(3)
@@ -70,23 +73,28 @@ def test_rep103_counter_clockwise_with_mounting_yaw_and_inversion() -> None:
     # x forward / y left in the lidar frame: the room wall left of the lidar (y = 3)
     x, y = p.ranges * np.cos(p.angles), p.ranges * np.sin(p.angles)
     lx, ly, _ = room.pose
-    on_wall = np.isclose(y + ly, room.height, atol=0.01) | np.isclose(y + ly, 0, atol=0.01) | (
-        np.isclose(x + lx, room.width, atol=0.01) | np.isclose(x + lx, 0, atol=0.01)
+    on_wall = (
+        np.isclose(y + ly, room.height, atol=0.01)
+        | np.isclose(y + ly, 0, atol=0.01)
+        | (np.isclose(x + lx, room.width, atol=0.01) | np.isclose(x + lx, 0, atol=0.01))
     )
     x0, y0, x1, y1 = room.box
-    in_box = (x + lx >= x0 - 0.01) & (x + lx <= x1 + 0.01) & (y + ly >= y0 - 0.01) & (
-        y + ly <= y1 + 0.01
+    in_box = (
+        (x + lx >= x0 - 0.01)
+        & (x + lx <= x1 + 0.01)
+        & (y + ly >= y0 - 0.01)
+        & (y + ly <= y1 + 0.01)
     )
     assert np.mean(on_wall | in_box) > 0.999
     left = np.abs(p.angles - math.pi / 2) < 0.01
     assert np.allclose(p.ranges[left], room.height - ly, atol=0.01)
     y_rev = yawed.after(-math.inf)[1]
-    assert np.allclose(y_rev.ranges[np.abs(y_rev.angles - math.pi) < 0.01], room.height - ly,
-                       atol=0.01)
+    assert np.allclose(
+        y_rev.ranges[np.abs(y_rev.angles - math.pi) < 0.01], room.height - ly, atol=0.01
+    )
     assert y_rev.ranges.min() >= 0.5
     f = flipped.after(-math.inf)[1]
-    assert np.allclose(f.ranges[np.abs(f.angles + math.pi / 2) < 0.01], room.height - ly,
-                       atol=0.01)
+    assert np.allclose(f.ranges[np.abs(f.angles + math.pi / 2) < 0.01], room.height - ly, atol=0.01)
     for run in (plain, yawed, flipped):
         finish(run)
 
