@@ -157,10 +157,9 @@ def _scan(args: argparse.Namespace, lidar: RPLidar) -> int:
         lidar.close()
     if got < args.revolutions:
         why = error or f"state {state}"
-        print(
+        _err(
             f"fleetmap lidar: {args.port}: {got} of {args.revolutions} revolutions in "
-            f"{args.timeout:g} s: {why}",
-            file=sys.stderr,
+            f"{args.timeout:g} s: {why}"
         )
         return 1
     return 0
