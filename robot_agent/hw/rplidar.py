@@ -12,6 +12,9 @@ revolution wins: ``read()`` returns it, older unread ones are dropped and counte
     lidar.start()
     rev = lidar.read(timeout=1.0)   # Revolution in REP-103, or None
     lidar.close()
+
+States: idle, connecting, starting, streaming, stalled, disconnected (retrying), error
+(retrying: e.g. a persistent health error; ``last_error`` says why), closed.
 """
 
 from __future__ import annotations
@@ -22,8 +25,6 @@ import math
 import threading
 from collections.abc import Callable, Mapping
 from typing import TypeVar
-
-import numpy as np
 
 from protocol.daemon import RateLimitedLog
 from robot_agent.hw.clock import Clock, SystemClock
@@ -40,31 +41,42 @@ from robot_agent.hw.rplidar_link import (
     LidarNoAnswer,
     LidarStopping,
     LinkStats,
-    RPLidarLink,
-    ScanMode,
 )
 from robot_agent.hw.rplidar_models import AUTO_BAUDS, MotorControl, model_spec
-from robot_agent.hw.rplidar_protocol import (
-    AnswerType,
-    Command,
-    DeviceHealth,
-    DeviceInfo,
-    SampleRate,
-    request,
-)
-from robot_agent.hw.rplidar_revolutions import Mounting, RevolutionAssembler
-from robot_agent.hw.rplidar_session import Session, choose_mode
+from robot_agent.hw.rplidar_modes import ScanMode, choose_mode, query_scan_modes
+from robot_agent.hw.rplidar_protocol import DeviceHealth, DeviceInfo, SampleRate
+from robot_agent.hw.rplidar_revolutions import Mounting, RevolutionAssembler, SampleStamper
+from robot_agent.hw.rplidar_session import LidarHealthError, Session, open_session
 
 __all__ = ["LidarError", "RPLidar", "ScanMode"]
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
-SPIN_UP_S = 3.0
+SPIN_UP_S = 3.0  # the first revolution may take this long after a scan start (+1 s)
 BATCH_S = 0.02  # the reader takes the port's bytes in batches of about this much time
 BACKOFF = (0.1, 0.2, 0.5)  # s between reconnect attempts; opening a missing path is cheap
+COUNTERS = (
+    "revolutions",
+    "dropped_revolutions",
+    "reconnects",
+    "restarts",
+    "stalls",
+    "health_resets",
+    "health_warnings",
+    "connect_failures",
+)
 
 
 class RPLidar:
+    """``port``: a device path (best a stable one: /dev/rplidar, /dev/serial/by-id/...), a
+    pyserial URL, or an emulator's ``rplidaremu://`` URL. ``model``: A1, A2, A2M7, A3, C1,
+    S1, S2 (the baud follows; ``autobaud`` also tries 115200/256000/460800/1000000).
+    ``scan_mode``: auto (the typical mode if decodable, else the fastest decodable one),
+    standard, express, dense, or a mode name/id. ``mounting_yaw`` (rad, counter-clockwise)
+    and ``inverted`` place the lidar's 0° mark on the robot; ranges outside
+    [``min_range``, ``max_range``] are dropped. ``motor``: auto, dtr, pwm, rpm or none.
+    ``listener`` sees every revolution in the reader thread (it must not block)."""
+
     def __init__(
         self,
         port: str,
@@ -85,61 +97,72 @@ class RPLidar:
         exclusive: bool = True,
         listener: Callable[[Revolution], None] | None = None,
     ) -> None:
-        self.listener = listener  # sees every revolution, in the reader thread: never block
         self.spec = model_spec(model)
+        _check(bool(port), "port", port, "must not be empty")
+        _check(baud is None or baud > 0, "baud", baud, "must be > 0")
+        _check(
+            motor in ("auto", "dtr", "pwm", "rpm", "none"),
+            "motor",
+            motor,
+            "must be auto, dtr, pwm, rpm or none",
+        )
+        _check(min_range >= 0, "min_range", min_range, "must be >= 0 m")
+        _check(
+            max_range is None or max_range > min_range,
+            "max_range",
+            max_range,
+            "must be > min_range",
+        )
+        _check(
+            motor_pwm is None or 0 < motor_pwm <= 1023, "motor_pwm", motor_pwm, "must be 1..1023"
+        )
+        _check(
+            motor_rpm is None or 0 < motor_rpm <= 3000, "motor_rpm", motor_rpm, "must be 1..3000"
+        )
+        _check(watchdog_s > 0, "watchdog_s", watchdog_s, "must be > 0 s")
+        _check(math.isfinite(mounting_yaw), "mounting_yaw", mounting_yaw, "must be finite")
         self.port = port
         self.bauds = [baud or self.spec.baud]
         if autobaud:
             self.bauds += [b for b in AUTO_BAUDS if b not in self.bauds]
         self.scan_mode = scan_mode
-        if motor not in ("auto", "dtr", "pwm", "rpm", "none"):
-            raise ValueError(f"motor must be auto, dtr, pwm, rpm or none, not {motor!r}")
         self.motor_choice = motor
         self.pwm = motor_pwm if motor_pwm is not None else self.spec.default_pwm
         self.rpm = motor_rpm if motor_rpm is not None else self.spec.default_rpm
         self.force_scan = force_scan
         self.watchdog_s = watchdog_s
         self.exclusive = exclusive
+        self.listener = listener
         self.mounting = Mounting(
             mounting_yaw, inverted, min_range, max_range if max_range is not None else math.inf
         )
         self.clock: Clock = clock if clock is not None else SystemClock()
-        self._log = RateLimitedLog(log, interval=10.0, clock=self.clock.now)
         self.info: DeviceInfo | None = None
         self.health: DeviceHealth | None = None
         self.mode: ScanMode | None = None
         self.modes: list[ScanMode] = []
+        self._modes_of = ""  # serial number of the unit whose modes are cached
         self.last_error = ""
+        self._log = RateLimitedLog(log, interval=10.0, clock=self.clock.now)
         self._state = "idle"
         self._stop = threading.Event()
         self._cond = threading.Condition()
         self._latest: Revolution | None = None
         self._thread: threading.Thread | None = None
-        self._link: RPLidarLink | None = None
-        self._motor_method: MotorControl | None = None
+        self._session: Session | None = None
+        self._motor: MotorControl | None = None
         self._link_stats = LinkStats()
         self._decode_totals = DecodeStats()
         self._decoder: StandardNodeDecoder | CapsuleDecoder | None = None
         self._assembler = RevolutionAssembler(self.mounting)
-        self._n: dict[str, int] = dict.fromkeys(
-            (
-                "revolutions",
-                "dropped_revolutions",
-                "reconnects",
-                "restarts",
-                "stalls",
-                "health_resets",
-                "health_warnings",
-                "connect_failures",
-            ),
-            0,
-        )
+        self._n: dict[str, int] = dict.fromkeys(COUNTERS, 0)
 
     # ---- LidarDriver --------------------------------------------------------------------
     def start(self) -> None:
         if self._thread is not None:
             return
         self._stop.clear()
+        self._state = "connecting"
         self._thread = threading.Thread(target=self._run, name=f"rplidar {self.port}", daemon=True)
         self._thread.start()
 
@@ -155,10 +178,10 @@ class RPLidar:
     def close(self) -> None:
         """Stop the reader (it sends STOP and turns the motor off) within 200 ms."""
         self._stop.set()
-        link = self._link
-        if link is not None:
+        session = self._session
+        if session is not None:
             with contextlib.suppress(Exception):
-                link.ser.cancel_read()
+                session.link.ser.cancel_read()
         with self._cond:
             self._cond.notify_all()
         if self._thread is not None:
@@ -179,6 +202,12 @@ class RPLidar:
         return self._state
 
     @property
+    def baud(self) -> int | None:
+        """The serial speed of the current connection (None while not connected)."""
+        session = self._session
+        return session.baud if session is not None else None
+
+    @property
     def counters(self) -> Mapping[str, int]:
         d = self._decode_totals
         cur = self._decoder.stats if self._decoder is not None else DecodeStats()
@@ -197,7 +226,7 @@ class RPLidar:
             "descriptor_errors": s.descriptor_errors,
         }
 
-    # ---- one-shot commands (the port must not be streaming) -----------------------------
+    # ---- one-shot commands (while not streaming) ----------------------------------------
     def query_info(self) -> DeviceInfo:
         return self._oneshot(lambda s: s.link.info())
 
@@ -208,145 +237,86 @@ class RPLidar:
         return self._oneshot(lambda s: s.link.sample_rate())
 
     def query_modes(self) -> tuple[list[ScanMode], int]:
-        return self._oneshot(lambda s: s.link.scan_modes(s.link.info(), self.spec.max_range_m))
+        """The device's scan modes and the id of its typical one."""
+        return self._oneshot(
+            lambda s: query_scan_modes(s.link, s.link.info(), self.spec.max_range_m)
+        )
 
     def _oneshot(self, fn: Callable[[Session], T]) -> T:
         if self._thread is not None:
             raise LidarError(f"{self.port}: streaming; one-shot commands need an idle driver")
-        stop = threading.Event()
-        session = self._open_session(stop)
+        session = self._open(threading.Event())
         try:
             return fn(session)
         finally:
             session.link.close()
 
-    # ---- the reader thread --------------------------------------------------------------
-    def _open_session(self, stop: threading.Event) -> Session:
-        errors = []
-        for baud in self.bauds:
-            link = RPLidarLink.open(
-                self.port, baud, self.clock, stop, stats=self._link_stats, exclusive=self.exclusive
-            )
-            try:
-                link.stop_scan()
-                if len(self.bauds) > 1:
-                    link.query(
-                        Command.GET_INFO, timeout=0.3, retries=1
-                    )  # GET_INFO answers at this baud?
-                return Session(link, baud)
-            except LidarNoAnswer as e:
-                errors.append(f"{baud}: {e}")
-                link.close()
-            except BaseException:
-                link.close()
-                raise
-        raise LidarNoAnswer(f"{self.port}: no answer at " + "; ".join(errors))
+    def _open(self, stop: threading.Event) -> Session:
+        return open_session(
+            self.port, self.bauds, self.clock, stop, self._link_stats, self.exclusive
+        )
 
+    # ---- the reader thread --------------------------------------------------------------
     def _run(self) -> None:
         attempt = 0
         try:
             while not self._stop.is_set():
                 try:
-                    if self._state not in ("disconnected", "error"):
-                        self._state = "connecting"  # retries keep showing why they retry
                     self._connect_and_stream()
                     attempt = 0
                 except LidarStopping:
                     break
-                except (LidarError, *_IO_ERRORS) as e:
+                except (LidarError, OSError) as e:
                     self._n["connect_failures"] += 1
                     self._note_error(e)
                 except Exception as e:  # a bug must not kill the robot's lidar for good
                     log.exception("%s: unexpected error in the reader", self.port)
                     self.last_error = f"internal error: {e!r}"
                     self._state = "error"
-                self._close_link()
+                self._goodbye()
                 if self._stop.is_set():
                     break
                 self._n["reconnects"] += 1
-                delay = BACKOFF[min(attempt, len(BACKOFF) - 1)]
+                self.clock.wait(self._stop, BACKOFF[min(attempt, len(BACKOFF) - 1)])
                 attempt += 1
-                self.clock.wait(self._stop, delay)
         finally:
-            self._close_link()
+            self._goodbye()
 
     def _note_error(self, e: BaseException) -> None:
         self.last_error = str(e)
-        if isinstance(e, LidarDisconnected | OSError):
+        if isinstance(e, LidarHealthError):
+            self._state = "error"
+        elif isinstance(e, LidarDisconnected | LidarNoAnswer | OSError):
             self._state = "disconnected"
-        elif self._state != "error":
-            self._state = "disconnected" if isinstance(e, LidarNoAnswer) else "error"
+        else:
+            self._state = "error"
         self._log(logging.WARNING, type(e).__name__, "%s: %s", self.port, e)
 
-    def _close_link(self) -> None:
-        link, self._link = self._link, None
-        if link is None:
-            return
-        goodbye = RPLidarLink(link.ser, link.port, link.clock, threading.Event(), link.stats)
-        with contextlib.suppress(LidarError, *_IO_ERRORS):
-            goodbye.write(request(Command.STOP))
-            if self._motor_method is not None:
-                # the device ignores requests within 1 ms of STOP (protocol manual)
-                self.clock.wait(threading.Event(), 0.003)
-                goodbye.motor(self._motor_method, on=False, pwm=self.pwm, rpm=self.rpm)
-        link.close()
+    def _goodbye(self) -> None:
+        session, self._session = self._session, None
+        if session is not None:
+            session.goodbye(self._motor, self.pwm, self.rpm)
 
     def _connect_and_stream(self) -> None:
-        session = self._open_session(self._stop)
-        self._link = link = session.link
-        self.info = info = link.info()
-        self._check_health(link)
-        if not self.modes:
-            self.modes, typical = link.scan_modes(info, self.spec.max_range_m)
+        self._session = session = self._open(self._stop)
+        self.info = info = session.link.info()
+        self.health, was_reset = session.check_health()
+        self._n["health_warnings"] += self.health.status == 1
+        self._n["health_resets"] += was_reset
+        if not self.modes or self._modes_of != info.serial:  # another unit on this port
+            self.modes, typical = query_scan_modes(session.link, info, self.spec.max_range_m)
             self.mode = choose_mode(self.modes, typical, self.scan_mode)
-        self._motor_method = session.motor_method(self.spec, self.motor_choice)
+            self._modes_of = info.serial
+        self._motor = session.motor_method(self.spec, self.motor_choice)
         while not self._stop.is_set():
-            self._start_stream(link)
-            if not self._stream(link):
+            self._start_stream(session)
+            if not self._stream(session):
                 raise LidarNoAnswer(f"{self.port}: no data after restarting the scan")
 
-    def _check_health(self, link: RPLidarLink) -> None:
-        self.health = health = link.health()
-        if health.status == 1:
-            self._n["health_warnings"] += 1
-            log.warning("%s: health Warning, code 0x%04X", self.port, health.error_code)
-        if health.status == 2:
-            self._n["health_resets"] += 1
-            log.warning("%s: health Error 0x%04X: resetting once", self.port, health.error_code)
-            link.reset()
-            self.health = health = link.health()
-            if health.status == 2:
-                self._state = "error"
-                raise LidarError(
-                    f"{self.port}: health Error (protection stop) code 0x{health.error_code:04X}"
-                    " persists after RESET: hardware fault, check the motor and power supply"
-                )
-
-    def _start_stream(self, link: RPLidarLink) -> None:
+    def _start_stream(self, session: Session) -> None:
         assert self.mode is not None
         self._state = "starting"
-        link.stop_scan()
-        if self._motor_method not in (MotorControl.RPM, None):
-            link.motor(self._motor_method, True, self.pwm, self.rpm)
-        tries = 0
-        force = self.force_scan and self.mode.answer_type == AnswerType.MEASUREMENT
-        while True:
-            try:
-                desc = link.start_scan(self.mode, force=force)
-                break
-            except LidarError as e:
-                if force and isinstance(e, LidarNoAnswer):
-                    force = False  # FORCE_SCAN is gone from newer firmware: plain SCAN
-                    log.info("%s: FORCE_SCAN unanswered; using SCAN", self.port)
-                tries += 1
-                if tries >= 3:
-                    raise
-                self._log(
-                    logging.WARNING, "scan start", "%s: %s; starting the scan again", self.port, e
-                )
-                link.stop_scan(settle=0.1 * tries)  # maybe it ignored a request too soon
-        if self._motor_method is MotorControl.RPM:
-            link.motor(MotorControl.RPM, True, self.pwm, self.rpm)
+        desc = session.start_scan(self.mode, self.force_scan, self._motor, self.pwm, self.rpm)
         if self._decoder is not None:
             _add_stats(self._decode_totals, self._decoder.stats)
         step = 360.0 * 20.0 * self.mode.us_per_sample * 1e-6  # angle per sample at 20 Hz
@@ -358,38 +328,32 @@ class RPLidar:
         self._assembler.restart()
         self._n["restarts"] += 1
 
-    def _stream(self, link: RPLidarLink) -> bool:
-        """Decode until stop (True) or a stall the watchdog gives up on (False)."""
-        decoder = self._decoder
-        assert decoder is not None and self.mode is not None
-        dt = self.mode.us_per_sample * 1e-6
-        baud = link.ser.baudrate
+    def _stream(self, session: Session) -> bool:
+        """Decode until stop (True) or until the watchdog sees no revolution for too long:
+        True when the stream had worked (restart the scan), False when it never did."""
+        decoder, mode, link = self._decoder, self.mode, session.link
+        assert decoder is not None and mode is not None
+        dt = mode.us_per_sample * 1e-6
+        baud = int(link.ser.baudrate)
         byte_time = 10.0 / baud
-        # the newest decoded sample was measured before its packet crossed the line, and
-        # before the samples the decoder still holds back
-        lag = decoder.packet_size * byte_time + decoder.held_samples * dt
+        stamper = SampleStamper(
+            dt, byte_time, decoder.packet_size * byte_time + decoder.held_samples * dt
+        )
         started = self.clock.now()
         last_rev: float | None = None
-        last_t = -math.inf
-        # ~20 ms of line bytes per read: few wake-ups, latency far below a revolution
         chunk = max(decoder.packet_size * 2, int(baud / 10 * BATCH_S))
         while not self._stop.is_set():
             data = link.read_batch(chunk, BATCH_S)
             now = self.clock.now()
-            if data:
-                samples = decoder.feed(data)
-                n = len(samples)
-                if n:
-                    t_end = now - lag - decoder.buffered_bytes * byte_time
-                    times = t_end - dt * np.arange(n - 1, -1, -1, dtype=np.float64)
-                    if times[0] <= last_t:
-                        times += last_t + dt - times[0]
-                    last_t = float(times[-1])
-                    for rev in self._assembler.push(samples, times):
-                        last_rev = now
-                        self._publish(rev)
+            samples = decoder.feed(data) if data else None
+            if samples is not None and len(samples):
+                times = stamper.stamp(now, len(samples), decoder.buffered_bytes)
+                for rev in self._assembler.push(samples, times):
+                    last_rev = now
+                    self._publish(rev)
             limit = self.watchdog_s if last_rev is not None else SPIN_UP_S + 1.0
-            if now - (last_rev if last_rev is not None else started) > limit:
+            quiet = now - (last_rev if last_rev is not None else started)
+            if quiet > limit:
                 self._n["stalls"] += 1
                 self._state = "stalled"
                 self._log(
@@ -397,7 +361,7 @@ class RPLidar:
                     "stall",
                     "%s: no revolution for %.1f s; restarting the scan",
                     self.port,
-                    now - (last_rev or started),
+                    quiet,
                 )
                 return last_rev is not None
         return True
@@ -418,7 +382,9 @@ class RPLidar:
             self._cond.notify_all()
 
 
-_IO_ERRORS = (OSError,)
+def _check(ok: bool, name: str, value: object, rule: str) -> None:
+    if not ok:
+        raise ValueError(f"RPLidar {name}={value!r}: {rule}")
 
 
 def _add_stats(total: DecodeStats, s: DecodeStats) -> None:

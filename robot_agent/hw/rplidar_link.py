@@ -17,6 +17,7 @@ import struct
 import termios
 import threading
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import serial
 
@@ -29,7 +30,6 @@ from robot_agent.hw.rplidar_protocol import (
     UNSUPPORTED_STREAM_SIZE,
     AnswerType,
     Command,
-    ConfKey,
     Descriptor,
     DeviceHealth,
     DeviceInfo,
@@ -51,8 +51,10 @@ __all__ = [
     "LidarNoAnswer",
     "LidarStopping",
     "RPLidarLink",
-    "ScanMode",
 ]
+
+if TYPE_CHECKING:
+    from robot_agent.hw.rplidar_modes import ScanMode
 
 log = logging.getLogger(__name__)
 DISCONNECT_ERRORS = (serial.SerialException, OSError, termios.error)
@@ -73,23 +75,6 @@ class LidarDisconnected(LidarError):
 
 class LidarStopping(Exception):
     """The driver is closing: abandon whatever is in progress."""
-
-
-@dataclass(frozen=True)
-class ScanMode:
-    id: int
-    name: str
-    answer_type: int
-    us_per_sample: float
-    max_distance_m: float
-
-    @property
-    def decodable(self) -> bool:
-        return self.answer_type in STREAM_PACKET_SIZE
-
-    @property
-    def samples_per_second(self) -> float:
-        return 1e6 / self.us_per_sample if self.us_per_sample > 0 else 0.0
 
 
 @dataclass
@@ -329,37 +314,6 @@ class RPLidarLink:
             self.write(request(Command.SET_MOTOR_PWM, struct.pack("<H", pwm if on else 0)))
         else:
             self.write(request(Command.MOTOR_SPEED_CTRL, struct.pack("<H", rpm if on else 0)))
-
-    def scan_modes(self, info: DeviceInfo, max_range_m: float) -> tuple[list[ScanMode], int]:
-        """The device's scan modes and the typical one's id, as the SDK finds them: conf
-        (new designs or fw >= 1.24), else GET_SAMPLERATE (fw >= 1.17), else legacy."""
-        if info.major >= 4 or info.firmware >= (1, 24):
-            try:
-                return self._conf_modes()
-            except (LidarNoAnswer, ProtocolViolation, struct.error) as e:
-                log.info("%s: GET_LIDAR_CONF unusable (%s); asking the sample rate", self.port, e)
-        if info.firmware >= (1, 17):
-            try:
-                rate = self.sample_rate()
-                return [
-                    ScanMode(0, "Standard", AnswerType.MEASUREMENT, rate.standard_us, max_range_m),
-                    ScanMode(0, "Express", AnswerType.CAPSULED, rate.express_us, max_range_m),
-                ], 0
-            except LidarNoAnswer:
-                log.info("%s: GET_SAMPLERATE unanswered; legacy standard scan only", self.port)
-        return [ScanMode(0, "Standard", AnswerType.MEASUREMENT, 476.0, max_range_m)], 0
-
-    def _conf_modes(self) -> tuple[list[ScanMode], int]:
-        (count,) = struct.unpack("<H", self.conf(ConfKey.SCAN_MODE_COUNT)[:2])
-        (typical,) = struct.unpack("<H", self.conf(ConfKey.SCAN_MODE_TYPICAL)[:2])
-        modes = []
-        for i in range(count):
-            (us_q8,) = struct.unpack("<I", self.conf(ConfKey.SCAN_MODE_US_PER_SAMPLE, i)[:4])
-            (dist_q8,) = struct.unpack("<I", self.conf(ConfKey.SCAN_MODE_MAX_DISTANCE, i)[:4])
-            ans = self.conf(ConfKey.SCAN_MODE_ANS_TYPE, i)[0]
-            name = self.conf(ConfKey.SCAN_MODE_NAME, i).split(b"\0")[0].decode("ascii", "replace")
-            modes.append(ScanMode(i, name, ans, us_q8 / 256.0, dist_q8 / 256.0))
-        return modes, typical
 
     def start_scan(self, mode: ScanMode, force: bool = False, timeout: float = 1.0) -> Descriptor:
         """Start streaming ``mode``; returns the checked descriptor (dispatch on its type)."""

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from robot_agent.hw.interfaces import Revolution
 from robot_agent.hw.rplidar_decode import Samples
 
-__all__ = ["Mounting", "RevolutionAssembler"]
+__all__ = ["Mounting", "RevolutionAssembler", "SampleStamper"]
 
 F64 = NDArray[np.float64]
 
@@ -104,3 +104,24 @@ class RevolutionAssembler:
 
 def _slice(s: Samples, a: int, b: int) -> Samples:
     return Samples(s.angle[a:b], s.dist[a:b], s.quality[a:b], s.start[a:b], s.reset[a:b])
+
+
+@dataclass
+class SampleStamper:
+    """Times of decoded samples, from when their bytes were read. The newest decoded sample
+    was measured ``lag`` before the newest complete packet had crossed the line (its own
+    transmission plus the samples the decoder holds back), and bytes of an incomplete packet
+    arrived after it; samples are ``dt`` apart and times never run backwards."""
+
+    dt: float  # s per sample
+    byte_time: float  # s per byte on the line (10 bits)
+    lag: float
+    _last: float = -math.inf
+
+    def stamp(self, now: float, n: int, buffered_bytes: int) -> F64:
+        t_end = now - self.lag - buffered_bytes * self.byte_time
+        times = t_end - self.dt * np.arange(n - 1, -1, -1, dtype=np.float64)
+        if times[0] <= self._last:
+            times += self._last + self.dt - times[0]
+        self._last = float(times[-1])
+        return times

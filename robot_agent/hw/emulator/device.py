@@ -23,6 +23,7 @@ from enum import Enum
 import numpy as np
 from numpy.typing import NDArray
 
+from robot_agent.hw.emulator import answers
 from robot_agent.hw.emulator.faults import Faults
 from robot_agent.hw.emulator.line import Line
 from robot_agent.hw.emulator.profiles import DeviceProfile, ModeSpec
@@ -31,10 +32,7 @@ from robot_agent.hw.rplidar_models import MotorControl
 from robot_agent.hw.rplidar_protocol import (
     AnswerType,
     Command,
-    ConfKey,
     DeviceHealth,
-    DeviceInfo,
-    SampleRate,
     SendMode,
     encode_descriptor,
 )
@@ -118,7 +116,7 @@ class DeviceModel:
     def _start_stale(self, t: float) -> None:
         self.dtr = False
         self._update_motor(t)
-        mode = self._scan_mode(self.profile.typical_mode)
+        mode = answers.express_mode(self.profile, self.profile.typical_mode)
         if mode is not None:
             self._start_scan(t, mode, force=False)
 
@@ -258,9 +256,7 @@ class DeviceModel:
         return True
 
     def _cmd_info(self, t: float, payload: bytes) -> bool:
-        p = self.profile
-        info = DeviceInfo(p.model_byte, p.firmware, p.hardware, p.serial.hex().upper())
-        self._answer(t, AnswerType.DEVINFO, info.encode())
+        self._answer(t, AnswerType.DEVINFO, answers.device_info(self.profile))
         return True
 
     def _cmd_health(self, t: float, payload: bytes) -> bool:
@@ -270,36 +266,14 @@ class DeviceModel:
     def _cmd_samplerate(self, t: float, payload: bytes) -> bool:
         if not self.profile.has_samplerate:
             return False
-        # a dense-only lidar has no legacy scans: it reports its first mode for both
-        std = self._legacy_mode(AnswerType.MEASUREMENT) or self.profile.modes[0]
-        exp = self._legacy_mode(AnswerType.CAPSULED) or self.profile.modes[0]
-        rate = SampleRate(int(std.us_per_sample), int(exp.us_per_sample))
-        self._answer(t, AnswerType.SAMPLERATE, rate.encode())
+        self._answer(t, AnswerType.SAMPLERATE, answers.sample_rate(self.profile))
         return True
 
     def _cmd_conf(self, t: float, payload: bytes) -> bool:
-        if not self.profile.has_conf or len(payload) < 4:
+        data = answers.lidar_conf(self.profile, payload)
+        if data is None:
             return False
-        (key,) = struct.unpack_from("<I", payload)
-        mode = (
-            self.profile.mode(struct.unpack_from("<H", payload, 4)[0])
-            if len(payload) >= 6
-            else None
-        )
-        data = b""
-        if key == ConfKey.SCAN_MODE_COUNT:
-            data = struct.pack("<H", len(self.profile.modes))
-        elif key == ConfKey.SCAN_MODE_TYPICAL:
-            data = struct.pack("<H", self.profile.typical_mode)
-        elif mode is not None and key == ConfKey.SCAN_MODE_US_PER_SAMPLE:
-            data = struct.pack("<I", round(mode.us_per_sample * 256))
-        elif mode is not None and key == ConfKey.SCAN_MODE_MAX_DISTANCE:
-            data = struct.pack("<I", round(mode.max_distance_m * 256))
-        elif mode is not None and key == ConfKey.SCAN_MODE_ANS_TYPE:
-            data = bytes((mode.answer_type,))
-        elif mode is not None and key == ConfKey.SCAN_MODE_NAME:
-            data = mode.name.encode("ascii") + b"\0"
-        self._answer(t, AnswerType.LIDAR_CONF, struct.pack("<I", key) + data)
+        self._answer(t, AnswerType.LIDAR_CONF, data)
         return True
 
     def _cmd_acc_flag(self, t: float, payload: bytes) -> bool:
@@ -328,35 +302,20 @@ class DeviceModel:
         return True
 
     def _cmd_scan(self, t: float, payload: bytes) -> bool:
-        mode = self._legacy_mode(AnswerType.MEASUREMENT) or ModeSpec(
-            0, "Standard", AnswerType.MEASUREMENT, 476.0, 12.0
-        )
-        return self._start_scan(t, mode, force=False)
+        return self._start_scan(t, answers.standard_mode(self.profile), force=False)
 
     def _cmd_force_scan(self, t: float, payload: bytes) -> bool:
         if not self.profile.force_scan:
             return False
-        mode = self._legacy_mode(AnswerType.MEASUREMENT) or ModeSpec(
-            0, "Standard", AnswerType.MEASUREMENT, 476.0, 12.0
-        )
-        return self._start_scan(t, mode, force=True)
+        return self._start_scan(t, answers.standard_mode(self.profile), force=True)
 
     def _cmd_express(self, t: float, payload: bytes) -> bool:
         if not self.profile.has_samplerate or len(payload) != 5:
             return False
-        mode = self._scan_mode(payload[0])
+        mode = answers.express_mode(self.profile, payload[0])
         return mode is not None and self._start_scan(t, mode, force=False)
 
     # ---- scanning -----------------------------------------------------------------------
-    def _legacy_mode(self, answer_type: int) -> ModeSpec | None:
-        return next((m for m in self.profile.modes if m.answer_type == answer_type), None)
-
-    def _scan_mode(self, mode_id: int) -> ModeSpec | None:
-        if self.profile.has_conf:
-            return self.profile.mode(mode_id)
-        # before GET_LIDAR_CONF, EXPRESS_SCAN mode 0 is the legacy express scan
-        return self._legacy_mode(AnswerType.CAPSULED) if mode_id == 0 else None
-
     def _start_scan(self, t: float, mode: ModeSpec, force: bool) -> bool:
         if self.state is DeviceState.PROTECTION_STOP or self.state is DeviceState.BOOTING:
             return False

@@ -134,7 +134,7 @@ def test_6_undecodable_format_gives_a_clear_error_and_no_crash() -> None:
 def test_7_wrong_baud_is_found_by_autobaud() -> None:
     run = start("A1", "express", driver={"autobaud": True}, baud=256000)
     streams_cleanly(run)
-    assert run.lidar._link is not None and run.lidar._link.ser.baudrate == 256000
+    assert run.lidar.baud == 256000
     finish(run)
 
 
