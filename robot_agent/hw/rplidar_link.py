@@ -122,6 +122,7 @@ class RPLidarLink:
             ser.open()
         except (ValueError, *DISCONNECT_ERRORS) as e:
             raise LidarDisconnected(f"could not open {port} at {baud} baud: {e}") from e
+        _keep_modem_lines_on_close(ser)
         return cls(ser, port, clock, stop, stats or LinkStats())
 
     def close(self) -> None:
@@ -347,3 +348,18 @@ class RPLidarLink:
                 desc.answer_type,
             )
         return desc
+
+
+def _keep_modem_lines_on_close(ser: serial.Serial) -> None:
+    """Clear HUPCL on a real tty: the kernel would otherwise drop DTR when the port closes,
+    which on the Slamtec adapter starts an A1's motor again after the driver said stop."""
+    fileno = getattr(ser, "fileno", None)
+    if fileno is None:
+        return
+    try:
+        fd = fileno()
+        attrs = termios.tcgetattr(fd)
+        attrs[2] &= ~termios.HUPCL
+        termios.tcsetattr(fd, termios.TCSANOW, attrs)
+    except (OSError, termios.error, serial.SerialException, AttributeError) as e:
+        log.debug("%s: HUPCL left as is (%s)", ser.port, e)

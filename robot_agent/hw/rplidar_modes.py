@@ -84,9 +84,9 @@ def choose_mode(modes: list[ScanMode], typical: int, wanted: str) -> ScanMode:
     names = ", ".join(f"{m.id}:{m.name}(0x{m.answer_type:02X})" for m in modes)
     usable = [m for m in modes if m.decodable]
     if wanted == "auto":
-        best = next((m for m in usable if m.id == typical and m.answer_type != 0x81), None)
-        if best is None and usable:
-            best = min(usable, key=lambda m: m.us_per_sample)
+        # (before GET_LIDAR_CONF, SCAN and EXPRESS_SCAN mode 0 both have id 0: the faster)
+        typical_ones = [m for m in usable if m.id == typical] or usable
+        best = min(typical_ones, key=lambda m: m.us_per_sample) if typical_ones else None
         if best is None:
             raise LidarError(f"no scan mode this driver decodes among {names}")
         return best
