@@ -1,6 +1,14 @@
 """A byte-exact RPLIDAR emulator: device model, scenes, faults, fake serial port and pty.
 
-Importing this package registers the ``rplidaremu://`` pyserial URL handler.
+    emu = EmulatedRPLidar("A1", scene)          # real time; clock=VirtualClock() for tests
+    lidar = RPLidar(emu.url, model="A1")        # the real driver, through serial_for_url
+    link = emu.pty("/tmp/rplidar")              # or the same device on a pseudo-terminal
+
+The scene contract: ``scene(angles, t) -> distances``; ``angles`` a float64 array of
+REP-103 angles (rad, counter-clockwise, lidar frame, x = the device's 0° mark), ``t`` a
+float (s, emulator clock: the middle sample of a span of at most 10 ms), distances in
+metres (0, inf or nan = no return). Importing this package registers the ``rplidaremu://``
+pyserial URL handler.
 """
 
 from __future__ import annotations

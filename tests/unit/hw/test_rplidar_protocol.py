@@ -141,3 +141,25 @@ def test_dense_capsules_and_checksum_rejection() -> None:
     assert dec.stats.checksum_failures == 1
     assert len(out) == (19 - 2) * 40  # capsules 6 and 7 are lost, the last one waits
     assert np.all(np.isin(out.dist, dist[0]))
+
+
+@pytest.mark.parametrize("fault", ["insert", "delete"])
+def test_capsules_resync_losing_at_most_two(fault: str) -> None:
+    start, _ = _capsules(30, 32)
+    dist = np.tile(np.arange(32) * 10 + 300, (30, 1)).astype(np.int64)
+    clean = encode_express(start, np.zeros(30, dtype=bool), dist, np.zeros((30, 32), np.int64))
+    data = bytearray(clean)
+    if fault == "insert":
+        data.insert(84 * 12 + 40, 0xA5)
+    else:
+        del data[84 * 12 + 40]
+
+    def decode(b: bytes) -> tuple[Samples, CapsuleDecoder]:
+        dec = CapsuleDecoder(AnswerType.CAPSULED)
+        return Samples.concat([dec.feed(b[i : i + 100]) for i in range(0, len(b), 100)]), dec
+
+    reference, _ = decode(clean)
+    out, dec = decode(bytes(data))
+    assert len(reference) - 2 * 32 <= len(out) < len(reference)
+    assert dec.stats.resyncs == 1
+    assert np.all(np.isin(out.dist, dist[0]))
