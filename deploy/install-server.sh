@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# install-server.sh: install fleetmap's merge server (the fleet's zenoh router) on a laptop
+# or server (Debian, Ubuntu, Raspberry Pi OS).
+#
+#   sudo deploy/install-server.sh                      # from a checkout on the server
+#   sudo deploy/install-server.sh --certs fleet-certs/merge-server --start
+#   deploy/install-server.sh --dry-run                 # what it would do, as any user
+#
+# Does, each step only when needed (safe to re-run; re-running upgrades fleetmap):
+#   1. checks Python >= 3.11 with venv;
+#   2. creates the system user fleetmap;
+#   3. creates the venv /opt/fleetmap/venv (--prefix) and pip-installs fleetmap into it;
+#   4. copies deploy/config/server*.toml and the router and client zenoh configs into
+#      /etc/fleetmap, never overwriting local changes (a changed shipped version lands as
+#      FILE.new); the router's users.txt and TLS key are made readable by fleetmap only;
+#   5. installs merge-server.service, enables it (and starts it with --start).
+set -euo pipefail
+PROG=install-server.sh
+# shellcheck source=deploy/install-lib.sh
+. "$(dirname "${BASH_SOURCE[0]}")/install-lib.sh"
+
+usage() {
+    sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'
+    common_usage
+}
+
+parse_common "$@"
+for arg in ${REST[@]+"${REST[@]}"}; do
+    case "$arg" in
+        -h|--help) usage; exit 0 ;;
+        *) usage >&2; die "unknown argument: $arg" ;;
+    esac
+done
+
+header server
+check_python
+ensure_user
+ensure_venv
+pip_install ""
+install_configs 'server*.toml' router-lan.json5 router-tls.json5 client-lan.json5 client-tls.json5
+install_certs
+step "secrets readable by $SERVICE_USER only"
+secrets_readable /etc/fleetmap/zenoh/users.txt /etc/fleetmap/tls/key.pem
+
+install_unit merge-server.service
+
+say "done. Next:"
+say "  - access control for your fleet (robot ids), in the router config you use:"
+say "      $VENV/bin/fleetmap acl --auth tls --robots r1,r2 --config /etc/fleetmap/zenoh/router-tls.json5"
+say "    or, on a trusted LAN without TLS (also creates the users' passwords):"
+say "      $VENV/bin/fleetmap acl --auth usrpwd --robots r1,r2 \\"
+say "          --config /etc/fleetmap/zenoh/router-lan.json5 --users /etc/fleetmap/zenoh/users.txt"
+say "    and re-run this script so users.txt is readable by the service"
+say "  - edit /etc/fleetmap/server.toml ([zenoh] config_file = one of the router configs)"
+say "  - sudo systemctl start merge-server; journalctl -u merge-server -f"
