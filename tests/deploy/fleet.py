@@ -67,7 +67,8 @@ class SecureFleet:
         replies = list(
             session.get(KEYS.key("global.map"), timeout=5.0, priority=zenoh.Priority.BACKGROUND)
         )
-        assert [r.ok.payload.to_bytes() for r in replies if r.ok is not None] == [FLUSH_REPLY]
+        got = [r.ok.payload.to_bytes() if r.ok is not None else r.err for r in replies]
+        assert got == [FLUSH_REPLY], got
 
     def close(self) -> None:
         for s in reversed(self.opened):

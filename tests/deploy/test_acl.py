@@ -52,14 +52,20 @@ def snapshot_of(rid: str) -> MapSnapshot:
     return enc.snapshot(1.0)
 
 
-def serve_maps(*agents: AgentTransport) -> bool:
-    """One pass of what the agents' map threads do: answer pending map queries."""
-    answered = False
-    for a in agents:
-        for q in a.pending_map_queries():
-            a.answer_map_query(q, snapshot_of(a.robot_id))
-            answered = True
-    return answered
+class MapServers:
+    """What the agents' map threads do: answer pending map queries with a real snapshot."""
+
+    def __init__(self, *agents: AgentTransport) -> None:
+        self.agents = agents
+        self.answered: set[str] = set()
+
+    def __call__(self) -> bool:
+        """Answer what is pending; True once every agent has answered (for wait_until)."""
+        for a in self.agents:
+            for q in a.pending_map_queries():
+                a.answer_map_query(q, snapshot_of(a.robot_id))
+                self.answered.add(a.robot_id)
+        return self.answered == {a.robot_id for a in self.agents}
 
 
 def test_only_the_server_and_operators_can_drive_a_robot(fleet: SecureFleet) -> None:
@@ -133,7 +139,7 @@ def test_a_robot_cannot_publish_serve_or_announce_as_another(fleet: SecureFleet)
     assert not any("9.0" in v or "spoof" in v or "DELETE" in kind for _, kind, v in seen), seen
 
     replies = server.get(KEYS.wildcard("robot.map"), timeout=5.0)
-    assert wait_until(lambda: serve_maps(r1, r2))
+    assert wait_until(MapServers(r1, r2))
     payloads = [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
     sources = sorted(MapSnapshot.decode(p).source for p in payloads if p != b"spoof snapshot")
     assert sources == ["r1", "r2"]
@@ -188,7 +194,7 @@ def test_the_viewer_reads_maps_status_and_presence(fleet: SecureFleet) -> None:
     assert wait_until(status_arrived)
 
     replies = viewer.get(KEYS.wildcard("robot.map"), timeout=5.0)
-    assert wait_until(lambda: serve_maps(r1))
+    assert wait_until(MapServers(r1))
     snaps = [MapSnapshot.decode(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
     assert [s.source for s in snaps] == ["r1"]
 
@@ -207,12 +213,16 @@ def test_the_viewer_cannot_put_serve_or_command(fleet: SecureFleet) -> None:
     viewer.put(KEYS.key("robot.status", "r1"), b"viewer spoof")
     viewer.put(KEYS.key("global.map_delta"), b"viewer spoof")
     viewer.delete(KEYS.key("robot.pose", "r1"))
-    viewer.declare_queryable(KEYS.key("global.map"), lambda q: q.reply(q.key_expr, b"x"))
+    r1_map = KEYS.key("robot.map", "r1")
+    viewer.declare_queryable(r1_map, lambda q: q.reply(r1_map, b"viewer spoof"))
     estop = KEYS.key("robot.cmd", "r1", verb="estop")
     denied = list(viewer.get(estop, timeout=1.0))
-    fleet.flush(viewer)  # asserts the router's global map is the only one: no viewer queryable
+    fleet.flush(viewer)
     assert [r for r in denied if r.ok is not None] == []
     assert r1.pending_commands() == []
+    maps = fleet.router.get(r1_map, timeout=5.0)
+    assert wait_until(MapServers(r1))
+    assert [MapSnapshot.decode(r.ok.payload.to_bytes()).source for r in maps if r.ok] == ["r1"]
 
     # positive control: the operator's command reaches r1 and its reply comes back
     replies = operator.get(estop, timeout=5.0)
