@@ -115,10 +115,12 @@ check_python() {
     say "    $("$PYTHON" -V 2>&1)"
 }
 
-ensure_user() {  # groups...
-    step "system user $SERVICE_USER${1:+ (groups: $*)}"
+ensure_user() {  # "group group ..." (may be empty)
+    local groups
+    read -r -a groups <<<"$1"
+    step "system user $SERVICE_USER${1:+ (groups: $1)}"
     if [ "$LIVE" = 0 ]; then
-        skip "create system user $SERVICE_USER and add it to ${*:-no extra group} ($why)"
+        skip "create system user $SERVICE_USER and add it to ${1:-no extra group} ($why)"
         return
     fi
     if getent passwd "$SERVICE_USER" >/dev/null; then
@@ -128,7 +130,7 @@ ensure_user() {  # groups...
             --shell /usr/sbin/nologin --comment "fleetmap daemons" "$SERVICE_USER"
     fi
     local g
-    for g in "$@"; do
+    for g in ${groups[@]+"${groups[@]}"}; do
         if ! getent group "$g" >/dev/null; then
             say "    note: group $g does not exist on this system; not added"
         elif id -nG "$SERVICE_USER" 2>/dev/null | tr ' ' '\n' | grep -qx "$g"; then
@@ -165,7 +167,7 @@ ensure_venv() {
 
 pip_install() {  # extras (comma-separated, may be empty)
     local spec="$FROM"
-    [ -z "$1" ] || spec="$FROM[$1]"
+    [ -z "$1" ] || spec="${FROM}[$1]"
     step "install fleetmap into $VENV from $FROM${1:+ (extras: $1)}"
     run "$(at "$VENV")/bin/python" -m pip install --upgrade --no-input \
         ${PIP_ARGS[@]+"${PIP_ARGS[@]}"} "$spec"

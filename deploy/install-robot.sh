@@ -41,7 +41,7 @@ done
 
 header robot
 check_python
-ensure_user dialout gpio
+ensure_user "dialout gpio"
 ensure_venv
 pip_install "$EXTRAS"
 install_configs 'robot*.toml' robot-lan.json5 robot-tls.json5

@@ -34,7 +34,7 @@ done
 
 header server
 check_python
-ensure_user
+ensure_user ""
 ensure_venv
 pip_install ""
 install_configs 'server*.toml' router-lan.json5 router-tls.json5 client-lan.json5 client-tls.json5

@@ -230,3 +230,18 @@ def snapshot(root: Path, skip: Path | None = None) -> dict[str, tuple[int, bytes
         if p.is_file() and not p.is_symlink():
             out[str(p.relative_to(root))] = (p.stat().st_mode, p.read_bytes())
     return out
+
+
+@pytest.mark.skipif(shutil.which("shellcheck") is None, reason="shellcheck not installed")
+def test_scripts_pass_shellcheck() -> None:
+    scripts = sorted((ROOT / "deploy").rglob("*.sh"))
+    assert len(scripts) == 4
+    done = subprocess.run(
+        ["shellcheck", "-x", *map(str, scripts)],
+        capture_output=True,
+        text=True,
+        check=False,
+        cwd=ROOT,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr

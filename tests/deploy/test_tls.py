@@ -167,7 +167,35 @@ def test_no_cert_a_rogue_cert_or_plain_tcp_cannot_connect(
 ) -> None:
     rogue = tmp_path / "rogue"  # another CA minting the same names
     assert make_certs(rogue, "--robots", "r1", "--host", "localhost").returncode == 0
+    selfsigned = tmp_path / "selfsigned"
+    selfsigned.mkdir()
+    subprocess.run(
+        [
+            "openssl",
+            "req",
+            "-x509",
+            "-newkey",
+            "ec",
+            "-pkeyopt",
+            "ec_paramgen_curve:P-256",
+            "-nodes",
+            "-subj",
+            "/CN=r1",
+            "-days",
+            "30",
+            "-keyout",
+            str(selfsigned / "key.pem"),
+            "-out",
+            str(selfsigned / "cert.pem"),
+        ],
+        capture_output=True,
+        check=True,
+    )
     attempts = {
+        "self-signed certificate with CN=r1": {
+            "transport/link/tls/connect_certificate": str(selfsigned / "cert.pem"),
+            "transport/link/tls/connect_private_key": str(selfsigned / "key.pem"),
+        },
         "no client certificate": {
             "transport/link/tls/enable_mtls": False,
             "transport/link/tls/connect_certificate": None,
@@ -231,3 +259,31 @@ def test_the_acl_sees_certificate_common_names(fleet: SecureFleet) -> None:
     assert wait_until(lambda: (c := r1.latest_command()) is not None and cmds.append(c) is None)
     assert [c.source for c in cmds] == ["operator"]
     assert r1.snapshot_counters()["cmd_vel_received"] == 1
+
+
+def test_rsa_keys_work_too(tmp_path: Path) -> None:
+    certs = tmp_path / "rsa"
+    done = make_certs(certs, "--key", "rsa", "--robots", "r1", "--host", "localhost")
+    assert done.returncode == 0, done.stderr
+    assert (
+        "Private-Key: (2048 bit"
+        in subprocess.run(
+            ["openssl", "pkey", "-in", str(certs / "r1" / "key.pem"), "-noout", "-text"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+    )
+    f = open_fleet(
+        tmp_path,
+        "tls",
+        tls_paths(certs / "merge-server", "listen"),
+        lambda who: tls_paths(certs / who, "connect"),
+        scheme="tls",
+        host="localhost",
+    )
+    try:
+        f.flush(f.client("r1"))
+        assert any(link.auth_identifier == "r1" for link in f.router.info.links())
+    finally:
+        f.close()
