@@ -37,12 +37,17 @@ def settings(unit: Path) -> dict[str, list[str]]:
 
 
 def installed_copy(unit: Path, tmp: Path, binary: Path | None) -> Path:
-    """The unit as install-*.sh writes it, with ExecStart's binary replaced by ``binary``
-    (a missing path when None)."""
+    """The unit as install-*.sh writes it, with the binaries of ExecStart/ExecStopPost
+    replaced by ``binary`` (a missing path when None)."""
     text = unit.read_text()
     target = binary if binary is not None else tmp / "missing" / "daemon"
-    text, n = re.subn(r"^ExecStart=(\S+)", f"ExecStart={target}", text, flags=re.M)
-    assert n == 1
+    text, n = re.subn(
+        r"^(ExecStart|ExecStopPost)=(-?)/opt/fleetmap/venv/bin/\S+",
+        rf"\g<1>=\g<2>{target}",
+        text,
+        flags=re.M,
+    )
+    assert n >= 1
     out = tmp / unit.name
     out.write_text(text)
     return out
@@ -83,6 +88,9 @@ def test_units_have_what_the_daemons_rely_on(name: str, daemon: str, config: str
         allowed = set(s["DeviceAllow"])
         assert {"char-ttyUSB rw", "char-gpiochip rw"} <= allowed
         assert "PrivateDevices" not in s  # it would hide the lidar and the GPIO chips
+        assert one["ExecStopPost"] == (
+            "-/opt/fleetmap/venv/bin/fleetmap motors --config /etc/fleetmap/robot.toml off"
+        )
     else:
         assert one["PrivateDevices"] == "yes"
 
