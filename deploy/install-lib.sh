@@ -26,7 +26,11 @@ die() { echo "$PROG: $*" >&2; exit 2; }
 say() { printf '%s\n' "$*"; }
 step() { printf '==> %s\n' "$*"; }
 skip() { printf '    skipped: %s\n' "$*"; }
-quoted() { local out="" a; for a in "$@"; do out+="$(printf '%q' "$a") "; done; printf '%s' "${out% }"; }
+quoted() {
+    local out="" a
+    for a in "$@"; do out+="$(printf '%q' "$a") "; done
+    printf '%s' "${out% }"
+}
 
 run() {
     if [ "$DRY_RUN" = 1 ]; then
@@ -41,8 +45,9 @@ common_usage() {
     cat <<'USAGE'
 Options:
   --prefix DIR             install root of the venv (default /opt/fleetmap; venv in DIR/venv)
-  --root DIR               install into DIR as if it were / (staging, image building, tests);
-                           skips useradd/usermod/udevadm/systemctl, which act on this system
+  --root DIR               install into DIR as if it were / (staging, tests); skips
+                           useradd/usermod/udevadm/systemctl, which act on this system.
+                           A venv is not relocatable: a staged one runs where it was made
   --dry-run                print every action without doing any of them
   --from PATH              source checkout or wheel to install (default: this checkout)
   --python PYTHON          interpreter for the venv (default python3; needs >= 3.11)
@@ -107,7 +112,8 @@ at() { printf '%s%s' "$ROOT" "$1"; }
 
 check_python() {
     step "check $PYTHON (fleetmap needs Python >= 3.11)"
-    command -v "$PYTHON" >/dev/null || die "$PYTHON not found (apt-get install python3 python3-venv)"
+    command -v "$PYTHON" >/dev/null \
+        || die "$PYTHON not found (apt-get install python3 python3-venv)"
     "$PYTHON" -c 'import sys; sys.exit(sys.version_info < (3, 11))' \
         || die "$PYTHON is $("$PYTHON" -V 2>&1); fleetmap needs Python >= 3.11"
     "$PYTHON" -c 'import venv, ensurepip' 2>/dev/null \
@@ -213,17 +219,24 @@ install_file() {
     run install -D -m "$mode" "$src" "$(at "$dest")"
 }
 
-install_configs() {  # glob under deploy/config (e.g. 'robot*.toml'), then zenoh json5 names
-    local pattern="$1"; shift
+# install_configs robot|server JSON5...: the example TOML configs of deploy/config (a server
+# gets server*.toml, a robot every other *.toml: robot.toml, sim.toml, ...), then the named
+# zenoh configs.
+install_configs() {
+    local kind="$1"; shift
     step "configuration in /etc/fleetmap (never overwrites local changes)"
     make_dir /etc/fleetmap 0755
-    local f found=0
-    for f in "$DEPLOY_DIR"/config/$pattern; do
+    local f name found=0
+    for f in "$DEPLOY_DIR"/config/*.toml; do
         [ -e "$f" ] || continue
+        name="$(basename "$f")"
+        case "$kind:$name" in server:server*|robot:*) ;; *) continue ;; esac
+        case "$kind:$name" in robot:server*) continue ;; esac
         found=1
-        install_config "$f" "/etc/fleetmap/$(basename "$f")" 0640 "$SERVICE_USER"
+        install_config "$f" "/etc/fleetmap/$name" 0640 "$SERVICE_USER"
     done
-    [ "$found" = 1 ] || say "    note: no deploy/config/$pattern shipped yet; write /etc/fleetmap/${pattern/\*/} yourself"
+    [ "$found" = 1 ] \
+        || say "    note: deploy/config has no $kind config yet; write /etc/fleetmap/$kind.toml"
     make_dir /etc/fleetmap/zenoh 0750 "$SERVICE_USER"
     for f in "$@"; do
         install_config "$DEPLOY_DIR/zenoh/$f" "/etc/fleetmap/zenoh/$f" 0640 "$SERVICE_USER"
@@ -286,5 +299,7 @@ install_unit() {  # name
 
 header() {
     say "$PROG: fleetmap $1 install"
-    say "    prefix $PREFIX, root ${ROOT:-/}, from $FROM$([ "$DRY_RUN" = 1 ] && printf ', DRY RUN: nothing is changed')"
+    local dry=""
+    [ "$DRY_RUN" = 0 ] || dry=", DRY RUN: nothing is changed"
+    say "    prefix $PREFIX, root ${ROOT:-/}, from $FROM$dry"
 }

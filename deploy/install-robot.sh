@@ -9,8 +9,9 @@
 #   1. checks Python >= 3.11 with venv;
 #   2. creates the system user fleetmap, in the dialout (lidar) and gpio (motors) groups;
 #   3. creates the venv /opt/fleetmap/venv (--prefix) and pip-installs fleetmap[pi] into it;
-#   4. copies deploy/config/robot*.toml and the robot zenoh configs into /etc/fleetmap,
-#      never overwriting local changes (a changed shipped version lands as FILE.new);
+#   4. copies deploy/config/*.toml (all but server*.toml) and the robot zenoh configs into
+#      /etc/fleetmap, never overwriting local changes (a changed shipped version lands as
+#      FILE.new);
 #   5. installs the RPLIDAR udev rule (/dev/rplidar) and reloads udev;
 #   6. installs robot-agent.service, enables it (and starts it with --start).
 set -euo pipefail
@@ -20,7 +21,7 @@ PROG=install-robot.sh
 
 EXTRAS=pi
 usage() {
-    sed -n '2,17p' "$0" | sed 's/^# \{0,1\}//'
+    awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"
     common_usage
     cat <<'USAGE'
   --extras LIST            pip extras to install (default: pi = lgpio for the motors;
@@ -44,7 +45,7 @@ check_python
 ensure_user "dialout gpio"
 ensure_venv
 pip_install "$EXTRAS"
-install_configs 'robot*.toml' robot-lan.json5 robot-tls.json5
+install_configs robot robot-lan.json5 robot-tls.json5
 install_certs
 
 step "udev rule: RPLIDAR (CP210x 10c4:ea60) -> /dev/rplidar"

@@ -20,7 +20,7 @@ PROG=install-server.sh
 . "$(dirname "${BASH_SOURCE[0]}")/install-lib.sh"
 
 usage() {
-    sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'
+    awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"
     common_usage
 }
 
@@ -37,7 +37,7 @@ check_python
 ensure_user ""
 ensure_venv
 pip_install ""
-install_configs 'server*.toml' router-lan.json5 router-tls.json5 client-lan.json5 client-tls.json5
+install_configs server router-lan.json5 router-tls.json5 client-lan.json5 client-tls.json5
 install_certs
 step "secrets readable by $SERVICE_USER only"
 secrets_readable /etc/fleetmap/zenoh/users.txt /etc/fleetmap/tls/key.pem
@@ -46,7 +46,8 @@ install_unit merge-server.service
 
 say "done. Next:"
 say "  - access control for your fleet (robot ids), in the router config you use:"
-say "      $VENV/bin/fleetmap acl --auth tls --robots r1,r2 --config /etc/fleetmap/zenoh/router-tls.json5"
+say "      $VENV/bin/fleetmap acl --auth tls --robots r1,r2 \\"
+say "          --config /etc/fleetmap/zenoh/router-tls.json5"
 say "    or, on a trusted LAN without TLS (also creates the users' passwords):"
 say "      $VENV/bin/fleetmap acl --auth usrpwd --robots r1,r2 \\"
 say "          --config /etc/fleetmap/zenoh/router-lan.json5 --users /etc/fleetmap/zenoh/users.txt"

@@ -22,7 +22,7 @@
 set -euo pipefail
 
 usage() {
-    sed -n '2,25p' "$0" | sed 's/^# \{0,1\}//'
+    awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"
     cat <<'USAGE'
 Options:
   --out DIR            output directory (required)
@@ -72,7 +72,8 @@ NAME_RE='^[a-z0-9][a-z0-9_.-]{0,62}$'
 ROBOT_RE='^[a-z0-9][a-z0-9_-]{0,62}$'
 declare -A SEEN=()
 check_name() {  # role name regex
-    [[ "$2" =~ $3 ]] || die "invalid $1 name '$2': use 1-63 chars of a-z 0-9 _ - (and . for non-robots)"
+    [[ "$2" =~ $3 ]] \
+        || die "invalid $1 name '$2': use 1-63 chars of a-z 0-9 _ - (and . for non-robots)"
     [ -z "${SEEN[$2]:-}" ] || die "'$2' is listed twice (as ${SEEN[$2]} and as $1)"
     SEEN[$2]=$1
 }
@@ -147,11 +148,16 @@ issue() {  # name role
     if [ "$role" = server ]; then eku="serverAuth, clientAuth"; else eku="clientAuth"; fi
     spec="CN=$name role=$role san=$san eku=$eku"
     if [ -z "$reason" ]; then
-        if [ ! -f "$dir/cert.pem" ]; then reason="missing certificate"
-        elif ! openssl verify -CAfile "$CA_PEM" "$dir/cert.pem" >/dev/null 2>&1; then reason="not signed by this CA"
-        elif [ "$(cat "$dir/cert.spec" 2>/dev/null)" != "$spec" ]; then reason="subject or SANs changed"
-        elif ! openssl x509 -in "$dir/cert.pem" -noout -checkend $((30 * 86400)) >/dev/null; then reason="expires within 30 days"
-        elif printf '%s\n' "${RENEW[@]}" | grep -qxF -- "$name"; then reason="--renew"
+        if [ ! -f "$dir/cert.pem" ]; then
+            reason="missing certificate"
+        elif ! openssl verify -CAfile "$CA_PEM" "$dir/cert.pem" >/dev/null 2>&1; then
+            reason="not signed by this CA"
+        elif [ "$(cat "$dir/cert.spec" 2>/dev/null)" != "$spec" ]; then
+            reason="subject or SANs changed"
+        elif ! openssl x509 -in "$dir/cert.pem" -noout -checkend $((30 * 86400)) >/dev/null; then
+            reason="expires within 30 days"
+        elif printf '%s\n' ${RENEW[@]+"${RENEW[@]}"} | grep -qxF -- "$name"; then
+            reason="--renew"
         fi
     fi
     if [ -n "$reason" ]; then
@@ -163,7 +169,8 @@ subjectAltName = $san
 subjectKeyIdentifier = hash
 authorityKeyIdentifier = keyid, issuer
 EXT
-        openssl req -new -key "$dir/key.pem" -subj "/O=fleetmap/OU=$role/CN=$name" -out "$TMP/$name.csr"
+        openssl req -new -key "$dir/key.pem" -subj "/O=fleetmap/OU=$role/CN=$name" \
+            -out "$TMP/$name.csr"
         openssl x509 -req -in "$TMP/$name.csr" -CA "$CA_PEM" -CAkey "$CA_KEY" -sha256 \
             -days "$DAYS" -set_serial "0x$(openssl rand -hex 16)" \
             -extfile "$TMP/$name.ext" -out "$TMP/$name.pem" 2>/dev/null

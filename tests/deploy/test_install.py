@@ -3,8 +3,9 @@ temporary root (the steps that act on the live system are skipped there and say 
 
 The scripts run from a copy of the checkout (so pip builds there, not in the worktree) with
 a robot.toml / server.toml added to deploy/config/, as the daemons' issues will ship them.
-pip runs with --no-deps (no network, no numpy/OpenCV download); the installed venv's own
-`fleetmap` command is then run with the test environment's packages on PYTHONPATH.
+pip runs with --no-deps (no numpy/OpenCV download); the robot installs a wheel built once,
+the server a source checkout. The installed venv's own `fleetmap` command is then run with
+the test environment's packages on PYTHONPATH.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ def checkout(tmp: Path) -> Path:
     config.mkdir(exist_ok=True)
     (config / "robot.toml").write_text('# shipped robot config, v1\n[robot]\nid = "r1"\n')
     (config / "server.toml").write_text("# shipped server config, v1\n")
+    (config / "sim.toml").write_text("# a simulated robot\n")
     return src
 
 
@@ -121,11 +123,36 @@ def test_live_dry_run_plans_the_user_udev_and_systemd_steps(tmp_path: Path) -> N
     assert all(c.startswith("systemctl is-enabled") for c in calls), calls
 
 
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """fleetmap built once as a wheel (what a release or an offline wheelhouse carries)."""
+    tmp = tmp_path_factory.mktemp("wheel")
+    src = checkout(tmp)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "-q",
+            "-w",
+            str(tmp / "dist"),
+            str(src),
+        ],
+        capture_output=True,
+        check=True,
+        timeout=600,
+    )
+    (built,) = (tmp / "dist").glob("fleetmap-*.whl")
+    return built
+
+
 @pytest.mark.slow
-def test_robot_install_into_a_temporary_root_is_idempotent(tmp_path: Path) -> None:
+def test_robot_install_into_a_temporary_root_is_idempotent(tmp_path: Path, wheel: Path) -> None:
     src = checkout(tmp_path)
     root = tmp_path / "root"
-    first = staged(src, "robot", root, "--prefix", "/opt/fm")
+    first = staged(src, "robot", root, "--prefix", "/opt/fm", "--from", str(wheel))
     venv = root / "opt" / "fm" / "venv"
     assert (venv / "bin" / "robot-agent").exists() and (venv / "bin" / "fleetmap").exists()
     env = dict(os.environ, PYTHONPATH=sysconfig.get_paths()["purelib"])
@@ -159,12 +186,14 @@ def test_robot_install_into_a_temporary_root_is_idempotent(tmp_path: Path) -> No
     assert robot_toml.read_text().startswith("# shipped robot config, v1")
     assert robot_toml.stat().st_mode & 0o777 == 0o640
     assert (etc / "fleetmap" / "zenoh" / "robot-tls.json5").exists()
+    assert (etc / "fleetmap" / "sim.toml").exists()  # every robot config shipped
+    assert not (etc / "fleetmap" / "server.toml").exists()
     assert "skipped: create system user fleetmap" in first
 
     # the administrator edits robot.toml; a re-run changes nothing
     robot_toml.write_text('[robot]\nid = "kitchen-bot"\n')
     before = snapshot(root)
-    second = staged(src, "robot", root, "--prefix", "/opt/fm")
+    second = staged(src, "robot", root, "--prefix", "/opt/fm", "--from", str(wheel))
     assert "exists: /opt/fm/venv" in second
     assert "kept: /etc/fleetmap/robot.toml (local changes" in second
     assert "unchanged: /etc/systemd/system/robot-agent.service" in second
@@ -177,7 +206,7 @@ def test_robot_install_into_a_temporary_root_is_idempotent(tmp_path: Path) -> No
     (src / "deploy" / "config" / "robot.toml").write_text("# shipped robot config, v2\n")
     lan = src / "deploy" / "zenoh" / "robot-lan.json5"
     lan.write_text(lan.read_text().replace("lease: 3000", "lease: 4000"))
-    third = staged(src, "robot", root, "--prefix", "/opt/fm")
+    third = staged(src, "robot", root, "--prefix", "/opt/fm", "--from", str(wheel))
     assert robot_toml.read_text() == '[robot]\nid = "kitchen-bot"\n'
     assert (etc / "fleetmap" / "robot.toml.new").read_text() == "# shipped robot config, v2\n"
     assert "updating: /etc/fleetmap/zenoh/robot-lan.json5" in third
@@ -195,7 +224,7 @@ def test_server_install_with_certificates(tmp_path: Path) -> None:
     out = staged(src, "server", root, "--certs", str(bundle))
     etc = root / "etc" / "fleetmap"
     assert (root / "opt" / "fleetmap" / "venv" / "bin" / "merge-server").exists()
-    assert (etc / "server.toml").exists()
+    assert (etc / "server.toml").exists() and not (etc / "sim.toml").exists()
     for name in ("router-lan", "router-tls", "client-lan", "client-tls"):
         assert (etc / "zenoh" / f"{name}.json5").exists(), name
     assert (etc / "tls" / "key.pem").stat().st_mode & 0o777 == 0o640

@@ -263,7 +263,19 @@ def test_the_acl_sees_certificate_common_names(fleet: SecureFleet) -> None:
 
 def test_rsa_keys_work_too(tmp_path: Path) -> None:
     certs = tmp_path / "rsa"
-    done = make_certs(certs, "--key", "rsa", "--robots", "r1", "--host", "localhost")
+    done = make_certs(
+        certs,
+        "--key",
+        "rsa",
+        "--robots",
+        "r1",
+        "--host",
+        "localhost",
+        "--operators",
+        "",
+        "--viewers",
+        "",
+    )
     assert done.returncode == 0, done.stderr
     assert (
         "Private-Key: (2048 bit"
