@@ -10,9 +10,9 @@
 #   1. checks Python >= 3.11 with venv;
 #   2. creates the system user fleetmap;
 #   3. creates the venv /opt/fleetmap/venv (--prefix) and pip-installs fleetmap into it;
-#   4. copies deploy/config/server*.toml and the router and client zenoh configs into
-#      /etc/fleetmap, never overwriting local changes (a changed shipped version lands as
-#      FILE.new); the router's users.txt and TLS key are made readable by fleetmap only;
+#   4. copies deploy/config/server*.toml and the router, operator and viewer zenoh configs
+#      into /etc/fleetmap, never overwriting local changes (a changed shipped version lands
+#      as FILE.new); the router's users.txt and TLS key are made readable by fleetmap only;
 #   5. installs merge-server.service, enables it (and starts it with --start).
 set -euo pipefail
 PROG=install-server.sh
@@ -37,7 +37,8 @@ check_python
 ensure_user ""
 ensure_venv
 pip_install ""
-install_configs server router-lan.json5 router-tls.json5 client-lan.json5 client-tls.json5
+install_configs server router-lan.json5 router-tls.json5 \
+    operator-lan.json5 operator-tls.json5 viewer-lan.json5 viewer-tls.json5
 install_certs
 step "secrets readable by $SERVICE_USER only"
 secrets_readable /etc/fleetmap/zenoh/users.txt /etc/fleetmap/tls/key.pem

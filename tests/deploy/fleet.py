@@ -46,7 +46,7 @@ class SecureFleet:
     def client(self, who: str, *, robot: bool | None = None, **extra: Any) -> zenoh.Session:
         """Open a client session as identity ``who`` with the shipped client json5."""
         robot = who in ROBOTS if robot is None else robot
-        kind = "robot" if robot else "client"
+        kind = "robot" if robot else ("viewer" if who == "viewer" else "operator")
         name = "lan" if self.auth == "usrpwd" else "tls"
         overrides = {**FAST_FAIL, **self.client_overrides(who), **extra}
         settings = ZenohSettings(

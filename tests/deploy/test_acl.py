@@ -3,7 +3,7 @@
 Setup as deployed: the router is the shipped router-lan.json5 with the block that
 ``fleetmap acl --auth usrpwd --robots r1,r2`` writes, the merge server is the router session
 itself, robots run the real :class:`robot_agent.transport.AgentTransport` on the shipped
-robot-lan.json5, operators and viewers use client-lan.json5.
+robot-lan.json5, operators and viewers use operator-lan.json5 / viewer-lan.json5.
 
 A denied put returns normally and is dropped silently, so each "not delivered" is shown
 against a positive control in the same test: after the denied attempts, the sender is

@@ -104,7 +104,7 @@ def test_dry_run_prints_the_plan_and_changes_nothing(tmp_path: Path, kind: str) 
         assert f"{root}/etc/udev/rules.d/99-rplidar.rules" in out
         assert "dialout gpio" in out
     else:
-        assert "router-tls.json5" in out and "client-lan.json5" in out
+        assert "router-tls.json5" in out and "viewer-lan.json5" in out
     assert not root.exists()
     assert not log.exists(), log.read_text()
 
@@ -225,7 +225,7 @@ def test_server_install_with_certificates(tmp_path: Path) -> None:
     etc = root / "etc" / "fleetmap"
     assert (root / "opt" / "fleetmap" / "venv" / "bin" / "merge-server").exists()
     assert (etc / "server.toml").exists() and not (etc / "sim.toml").exists()
-    for name in ("router-lan", "router-tls", "client-lan", "client-tls"):
+    for name in ("router-lan", "router-tls", "operator-tls", "viewer-lan"):
         assert (etc / "zenoh" / f"{name}.json5").exists(), name
     assert (etc / "tls" / "key.pem").stat().st_mode & 0o777 == 0o640
     assert (etc / "tls" / "cert.pem").read_text() == "-----BEGIN cert.pem-----\n"

@@ -2,7 +2,8 @@
 
 The certificates come from the real script (openssl); the router runs the shipped
 router-tls.json5 with its ACL block from ``fleetmap acl --auth tls``; robots and tools use
-robot-tls.json5 / client-tls.json5 with the bundle paths a deployment would have.
+robot-tls.json5 / operator-tls.json5 / viewer-tls.json5 with the bundle paths a deployment
+would have.
 """
 
 from __future__ import annotations

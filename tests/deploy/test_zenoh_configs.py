@@ -23,7 +23,9 @@ def get(conf: zenoh.Config, key: str) -> object:
 
 def test_every_variant_is_shipped() -> None:
     assert [
-        f"{role}-{net}.json5" for role in ("client", "robot", "router") for net in ("lan", "tls")
+        f"{role}-{net}.json5"
+        for role in ("operator", "robot", "router", "viewer")
+        for net in ("lan", "tls")
     ] == CONFIGS
 
 
@@ -41,6 +43,7 @@ def test_common_settings(name: str) -> None:
     assert str(endpoints[0]).startswith("tcp/" if net == "lan" else "tls/")
     if role != "router":
         assert get(conf, "listen/endpoints") == []
+        assert str(endpoints[0]).endswith("/fleet-server.local:7447")
     if net == "tls":
         tls = get(conf, "transport/link/tls")
         assert isinstance(tls, dict) and tls["enable_mtls"] is True
@@ -82,7 +85,10 @@ def test_shipped_acl_blocks_are_what_the_generator_writes(
 
 
 def test_the_client_configs_leave_credentials_to_the_user(tmp_path: Path) -> None:
-    lan = zenoh.Config.from_file(str(ZENOH_DIR / "client-lan.json5"))
-    assert get(lan, "transport/auth/usrpwd/user") == "viewer"
+    for who in ("operator", "viewer"):
+        lan = zenoh.Config.from_file(str(ZENOH_DIR / f"{who}-lan.json5"))
+        assert get(lan, "transport/auth/usrpwd/user") == who
+        tls = zenoh.Config.from_file(str(ZENOH_DIR / f"{who}-tls.json5"))
+        assert get(tls, "transport/link/tls/connect_certificate") == f"{who}/cert.pem"
     robot = zenoh.Config.from_file(str(ZENOH_DIR / "robot-lan.json5"))
     assert get(robot, "transport/auth/usrpwd/user") is None  # robot.toml [zenoh.overrides]
