@@ -8,12 +8,17 @@ name (``auth="usrpwd"``). Roles, with ``P`` the key prefix (``fleet``):
 - **server** (the merge server when it runs as a client of a separate router): everything
   under ``P/**``, and the admin space.
 - **operator**: reads everything, publishes velocity commands (``P/robot/*/cmd_vel``),
-  calls robot commands (queries on ``P/robot/*/cmd/**``) and reads the router's admin space
-  (``@/*/router/**``: sessions, links, metrics; what ``zenoh network`` shows).
-- **viewer**: subscribes and reads maps (queries on ``P/robot/*/map`` and ``P/global/**``);
-  may not put, serve, reply or call a command.
+  calls commands (the key table's ``{verb}`` queryables: ``P/robot/*/cmd/*``,
+  ``P/global/cmd/*``) and reads the router's admin space (``@/*/router/**``: sessions,
+  links, metrics; what ``zenoh network`` shows).
+- **viewer**: subscribes to anything under ``P/**`` and queries the data queryables (the
+  maps: ``P/robot/*/map``, ``P/global/map``); may not put, serve, reply or call a command.
 - **robot <id>**: publishes, serves and declares liveliness only under ``P/robot/<id>/**``
-  (and never a velocity command or a command call, not even its own), reads ``P/global/**``.
+  (and never a velocity command, not even its own), subscribes to ``P/global/**`` and
+  queries the global data queryables; it cannot read other robots or call any command.
+
+Queryables come from protocol.keys.STREAMS, so a new command or data queryable in the key
+table lands on the right side after regenerating.
 
 Anything else, and any client whose identity is not listed, is denied
 (``default_permission: "deny"``). zenoh evaluates ingress rules on what a client sends to
@@ -34,7 +39,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from protocol.keys import DEFAULT_PREFIX, Keys, validate_prefix
+from protocol.keys import DEFAULT_PREFIX, STREAMS, Keys, validate_prefix
 
 __all__ = [
     "MESSAGES",
@@ -145,16 +150,21 @@ def access_control(
     keys = Keys(prefix)
     everything = keys.everything()
     drive = [keys.wildcard("robot.cmd_vel")]
-    commands = [f"{prefix}/robot/*/cmd/**"]
+    # queryables from the key table: commands (a {verb} in the key) vs data (maps, ...)
+    queryables = [s for s in STREAMS.values() if s.kind == "queryable"]
+    commands = [keys.wildcard(s.name) for s in queryables if "{verb}" in s.pattern]
+    data = [keys.wildcard(s.name) for s in queryables if "{verb}" not in s.pattern]
+    global_data = [k for k in data if not k.startswith(f"{prefix}/robot/")]
     glob = f"{prefix}/global/**"
     rules = [
         _rule("deliver", "allow", ["egress"], MESSAGES, [everything]),
         _rule("server-all", "allow", ["ingress"], MESSAGES, [everything]),
         _rule("read", "allow", ["ingress"], READ, [everything]),
-        _rule("read-maps", "allow", ["ingress"], ["query"], [keys.wildcard("robot.map"), glob]),
+        _rule("query-data", "allow", ["ingress"], ["query"], data),
         _rule("drive", "allow", ["ingress"], ["put", "delete"], drive),
         _rule("call-commands", "allow", ["ingress"], ["query"], commands),
-        _rule("robot-read-global", "allow", ["ingress"], [*READ, "query"], [glob]),
+        _rule("robot-read-global", "allow", ["ingress"], READ, [glob]),
+        _rule("robot-query-global", "allow", ["ingress"], ["query"], global_data),
         _rule("robots-never-drive", "deny", ["ingress"], ["put", "delete"], drive + commands),
         _rule("admin-read", "allow", ["ingress"], ["query"], list(ADMIN)),
         _rule("admin-replies", "allow", ["egress"], ["reply"], list(ADMIN)),
@@ -165,14 +175,14 @@ def access_control(
         "server": ["server-all", "deliver", "admin-read", "admin-replies"],
         "operator": [
             "read",
-            "read-maps",
+            "query-data",
             "drive",
             "call-commands",
             "deliver",
             "admin-read",
             "admin-replies",
         ],
-        "viewer": ["read", "read-maps", "deliver"],
+        "viewer": ["read", "query-data", "deliver"],
     }
     for name, role in ids.all():
         sid = f"{role}-{name}"
@@ -195,7 +205,8 @@ def access_control(
                     [keys.robot_all(name)],
                 )
             )
-            names = [own, "robot-read-global", "robots-never-drive", "deliver"]
+            names = [own, "robot-read-global", "robot-query-global", "robots-never-drive"]
+            names.append("deliver")
         else:
             names = role_rules[role]
         policies.append({"id": sid, "rules": names, "subjects": [sid]})

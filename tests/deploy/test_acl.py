@@ -268,3 +268,22 @@ def test_strangers_cannot_connect(
     with pytest.raises(SessionError):
         fleet.client("viewer", **extra)
     fleet.flush(fleet.client("viewer"))  # the same router accepts the real viewer
+
+
+def test_only_operators_call_the_servers_commands(fleet: SecureFleet) -> None:
+    calls: list[str] = []
+    save = KEYS.key("global.cmd", verb="save")
+
+    def on_command(q: zenoh.Query) -> None:
+        calls.append(str(q.key_expr))
+        q.reply(save, b'{"ok": true}')
+
+    fleet.router.declare_queryable(save, on_command)
+    for who in ("viewer", "r1"):
+        s = fleet.client(who)
+        assert [r.ok for r in s.get(save, timeout=1.0) if r.ok is not None] == []
+        fleet.flush(s)
+    assert calls == []
+    operator = fleet.client("operator")
+    replies = [r.ok.payload.to_bytes() for r in operator.get(save, timeout=5.0) if r.ok]
+    assert replies == [b'{"ok": true}'] and calls == [save]
