@@ -17,7 +17,7 @@ from protocol import tomlconfig
 from protocol.daemon import configure_logging, stop_on_signals
 from protocol.errors import ConfigError
 from protocol.keys import Keys
-from protocol.session import SessionError
+from protocol.session import SessionError, init_zenoh_logging
 from protocol.systemd import Notifier
 
 log = logging.getLogger("merge_server")
@@ -58,11 +58,12 @@ def main(argv: Sequence[str] | None = None, stop: threading.Event | None = None)
         sys.stderr.write(f"merge-server: {e}\n")
         return 2
     configure_logging(args.log_level)
+    init_zenoh_logging()
     log.info("merge-server %s starting; config %s", __version__, tomlconfig.dump(cfg))
     stop = stop or threading.Event()
     notifier = Notifier()
     try:
-        transport = ServerTransport.open(cfg.zenoh, Keys(cfg.server.prefix))
+        transport = ServerTransport.open(cfg.zenoh_settings, Keys(cfg.server.prefix))
     except (SessionError, ConfigError) as e:
         log.error("%s", e)
         return 1
@@ -74,7 +75,8 @@ def main(argv: Sequence[str] | None = None, stop: threading.Event | None = None)
         log.info("%s", server.restore())
         server.start_threads()
         notifier.ready("merging")
-        log.info("ready: %s", ", ".join(cfg.zenoh.listen or ()) or "joined the zenoh network")
+        listen = cfg.zenoh_settings.listen
+        log.info("ready: %s", ", ".join(listen or ()) or "zenoh endpoints from the json5 file")
         try:
             with stop_on_signals(stop):
                 server.run()

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from merge_server.merging.config import MergeConfig
 from protocol import tomlconfig
@@ -86,18 +86,19 @@ class PublishSection:
             raise ValueError("transform_hz and status_hz must be within (0, 50]")
 
 
-@dataclass(frozen=True)
-class ServerZenoh(ZenohSettings):
-    """``[zenoh]``: as :class:`ZenohSettings`, but the server is the router by default."""
-
-    mode: Literal["peer", "client", "router"] | None = "router"
-    listen: tuple[str, ...] | None = ("tcp/0.0.0.0:7447",)
+DEFAULT_LISTEN = ("tcp/0.0.0.0:7447",)
 
 
 @dataclass(frozen=True)
 class ServerConfig:
     server: ServerSection = field(default_factory=ServerSection)
-    zenoh: ServerZenoh = field(default_factory=ServerZenoh)
+    zenoh: ZenohSettings = field(default_factory=ZenohSettings)
+
+    @property
+    def zenoh_settings(self) -> ZenohSettings:
+        """Without a json5 file the server is the router, listening on tcp/0.0.0.0:7447."""
+        return self.zenoh.with_defaults(mode="router", listen=DEFAULT_LISTEN)
+
     merging: MergingSection = field(default_factory=MergingSection)
     publish: PublishSection = field(default_factory=PublishSection)
 

@@ -13,7 +13,7 @@ import json
 import logging
 import threading
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -29,6 +29,7 @@ __all__ = [
     "close_quietly",
     "declare_publisher",
     "finish_query",
+    "init_zenoh_logging",
     "open_session",
     "qos",
 ]
@@ -65,6 +66,27 @@ class ZenohSettings:
     shared_memory: bool | None = None
     overrides: Mapping[str, Any] = field(default_factory=dict)
 
+    def with_defaults(
+        self,
+        *,
+        mode: Literal["peer", "client", "router"] | None = None,
+        connect: tuple[str, ...] | None = None,
+        listen: tuple[str, ...] | None = None,
+        overrides: Mapping[str, Any] | None = None,
+    ) -> ZenohSettings:
+        """These settings with a daemon's defaults filled in where nothing was set: only
+        without a json5 ``config_file`` (then the file decides what the TOML leaves unset,
+        e.g. a TLS listen endpoint)."""
+        if self.config_file:
+            return self
+        return replace(
+            self,
+            mode=self.mode if self.mode is not None else mode,
+            connect=self.connect if self.connect is not None else connect,
+            listen=self.listen if self.listen is not None else listen,
+            overrides={**(overrides or {}), **self.overrides},
+        )
+
 
 def build_config(settings: ZenohSettings, *, source: str = "[zenoh]") -> zenoh.Config:
     """A :class:`zenoh.Config` from a json5 file plus overrides; ConfigError names the key."""
@@ -97,6 +119,12 @@ def build_config(settings: ZenohSettings, *, source: str = "[zenoh]") -> zenoh.C
         except zenoh.ZError as e:
             raise ConfigError(f"zenoh rejects {value!r}: {e}", path=source, key=key) from e
     return conf
+
+
+def init_zenoh_logging() -> None:
+    """Let ``RUST_LOG`` reach zenoh's own logging (the only way to see ACL denials)."""
+    with contextlib.suppress(Exception):
+        zenoh.try_init_log_from_env()  # type: ignore[no-untyped-call]
 
 
 def open_session(settings: ZenohSettings | zenoh.Config) -> zenoh.Session:

@@ -165,3 +165,27 @@ def test_mailbox_latest_wins_and_counts_drops() -> None:
     box.put(3)
     t.join(5.0)
     assert got == [3]
+
+
+def test_zenoh_defaults_apply_only_without_a_json5_file(tmp_path: Path) -> None:
+    from protocol.session import ZenohSettings, build_config
+
+    bare = ZenohSettings().with_defaults(
+        mode="router", listen=("tcp/127.0.0.1:7999",), overrides={"transport/link/tx/lease": 3000}
+    )
+    assert bare.mode == "router" and bare.listen == ("tcp/127.0.0.1:7999",)
+    assert bare.overrides["transport/link/tx/lease"] == 3000
+    mine = ZenohSettings(listen=("tcp/127.0.0.1:7001",)).with_defaults(
+        mode="router", listen=("tcp/0.0.0.0:7447",)
+    )
+    assert mine.listen == ("tcp/127.0.0.1:7001",)
+    f = tmp_path / "z.json5"
+    f.write_text('{mode: "router", listen: {endpoints: ["tcp/127.0.0.1:7002"]}}')
+    from_file = ZenohSettings(config_file=str(f)).with_defaults(
+        mode="client", listen=("tcp/0.0.0.0:7447",)
+    )
+    assert from_file.listen is None and from_file.mode is None
+    conf = build_config(from_file)
+    assert "7002" in conf.get_json("listen/endpoints")
+    with pytest.raises(ConfigError, match="mode"):
+        build_config(ZenohSettings(overrides={"mode": "banana"}))
