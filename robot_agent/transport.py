@@ -46,11 +46,12 @@ class CommandRequest:
 
     verb: str
     query: zenoh.Query
+    reply_key: str
 
-    def reply(self, ok: bool, message: str = "") -> None:
-        body = json.dumps({"ok": ok, "verb": self.verb, "message": message})
+    def reply(self, ok: bool, message: str = "", **fields: object) -> None:
+        body = json.dumps({"ok": ok, "verb": self.verb, "message": message, **fields})
         try:
-            self.query.reply(str(self.query.key_expr), body, encoding="application/json")
+            self.query.reply(self.reply_key, body, encoding="application/json")
         except zenoh.ZError as e:
             log.warning("could not answer %s command: %s", self.verb, e)
         finally:
@@ -185,19 +186,22 @@ class AgentTransport:
             finish_query(query)
 
     def pending_commands(self) -> list[CommandRequest]:
+        """Command queries for the main loop. The verb is the query's last chunk, so a
+        fleet-wide ``fleet/robot/*/cmd/estop`` reaches every robot; each answers on its own
+        key (an ACL drops replies on wildcard keys)."""
         out = []
         while (q := self._cmd_queries.try_recv()) is not None:
-            try:
-                stream, _ = self.keys.parse(str(q.key_expr))
-                verb = str(q.key_expr).rsplit("/", 1)[-1]
-                if stream != "robot.cmd" or verb not in COMMAND_VERBS:
-                    raise KeyExprError(f"unknown command {q.key_expr}")
-            except KeyExprError as e:
-                self._bad("command", e)
-                q.reply_err(f"unknown command; use one of {', '.join(COMMAND_VERBS)}")
-                finish_query(q)
+            verb = str(q.key_expr).rsplit("/", 1)[-1]
+            if verb not in COMMAND_VERBS:
+                self._bad("command", KeyExprError(f"unknown command {q.key_expr}"))
+                try:
+                    q.reply_err(f"unknown command; use one of {', '.join(COMMAND_VERBS)}")
+                except zenoh.ZError as e:
+                    log.warning("could not refuse a command: %s", e)
+                finally:
+                    finish_query(q)
                 continue
-            out.append(CommandRequest(verb, q))
+            out.append(CommandRequest(verb, q, self.keys.key("robot.cmd", self.robot_id, verb)))
         return out
 
     def snapshot_counters(self) -> dict[str, int]:
