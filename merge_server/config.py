@@ -21,7 +21,7 @@ __all__ = ["ServerConfig", "load_config"]
 
 @dataclass(frozen=True)
 class ServerSection:
-    """``[server]``"""
+    """[server]: identity of the fleet, where state lives, the loop rate."""
 
     prefix: str = DEFAULT_PREFIX
     reference: str = ""  # robot whose map frame is the fleet frame; "" = the first robot
@@ -53,7 +53,7 @@ class MergingSection:
     interval_s: float = 1.0  # at most one merge per interval
     min_new_cells: int = 200  # re-estimate a robot only after this many newly known cells
     snapshot_retry_s: float = 2.0
-    stale_after_s: float = 0.0  # 0: stale only when the liveliness token goes
+    # known initial poses: {r2 = [x, y, theta]} is r2's map frame in the reference's (m, rad)
     initial_poses: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     engine: MergeConfig = field(default_factory=MergeConfig)
 
@@ -70,7 +70,7 @@ class MergingSection:
 
 @dataclass(frozen=True)
 class PublishSection:
-    """``[publish]``"""
+    """[publish]: how the global map and the fleet's transforms and status go out."""
 
     compression: str = "zlib"
     level: int = 6

@@ -58,13 +58,13 @@ class ZenohSettings:
     override it. ``overrides`` are extra ``path = json value`` pairs for ``insert_json5``.
     """
 
-    config_file: str | None = None
-    mode: Literal["peer", "client", "router"] | None = None
-    connect: tuple[str, ...] | None = None
-    listen: tuple[str, ...] | None = None
-    multicast_scouting: bool | None = False
-    shared_memory: bool | None = None
-    overrides: Mapping[str, Any] = field(default_factory=dict)
+    config_file: str | None = None  # a zenoh json5 file, e.g. /etc/fleetmap/zenoh/robot-tls.json5
+    mode: Literal["peer", "client", "router"] | None = None  # robots: client; server: router
+    connect: tuple[str, ...] | None = None  # e.g. ["tls/laptop.local:7447"]
+    listen: tuple[str, ...] | None = None  # e.g. ["tcp/0.0.0.0:7447"] on the server
+    multicast_scouting: bool | None = False  # never auto-mesh robots on one Wi-Fi
+    shared_memory: bool | None = None  # unset: zenoh's default (on)
+    overrides: Mapping[str, Any] = field(default_factory=dict)  # {"zenoh/json5/path" = value}
 
     def with_defaults(
         self,
