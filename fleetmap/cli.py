@@ -23,6 +23,7 @@ __all__ = ["COMMANDS", "main"]
 # name -> (module, one-line help). Modules define add_arguments(parser) and run(args) -> int.
 COMMANDS: dict[str, tuple[str, str]] = {
     "keys": ("fleetmap.keys_cmd", "print the key expressions, encodings and QoS of every stream"),
+    "sim-log": ("robot_agent.cli.sim_log", "record a simulated robot's run through a map"),
 }
 
 

@@ -1,0 +1,60 @@
+"""Which parts of a world a robot's sensor has seen: the measure of an automatic route.
+
+A cell counts as *seen* once a beam from the robot passed through it (or ended in it)
+within ``sensor_range``. :attr:`CoverageMap.fraction` is the share of the world's known
+free space seen so far; the route explorer sends robots where much is still unseen.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from robot_agent.sim.raycast import RayCaster
+from robot_agent.sim.world import World
+
+__all__ = ["CoverageMap"]
+
+FloatArray = NDArray[np.float64]
+
+
+class CoverageMap:
+    def __init__(
+        self, world: World, caster: RayCaster, sensor_range: float = 4.0, beams: int = 180
+    ) -> None:
+        if not sensor_range > 0 or beams < 1:
+            raise ValueError("CoverageMap needs sensor_range > 0 and beams >= 1")
+        self.world = world
+        self.caster = caster
+        self.sensor_range = sensor_range
+        self.seen = np.zeros(world.shape, dtype=bool)
+        self._angles = np.linspace(-math.pi, math.pi, beams, endpoint=False)
+        self._n_free = max(int(world.free.sum()), 1)
+
+    def observe(self, x: FloatArray | float, y: FloatArray | float) -> None:
+        """Mark what beams from the given positions (one or many) see."""
+        xs = np.atleast_1d(np.asarray(x, dtype=np.float64))
+        ys = np.atleast_1d(np.asarray(y, dtype=np.float64))
+        n, b = xs.size, self._angles.size
+        ox, oy = np.repeat(xs, b), np.repeat(ys, b)
+        ang = np.tile(self._angles, n)
+        r = self.caster.cast(ox, oy, ang, self.sensor_range)
+        # a hit marks its wall cell too: nudge the end just past the boundary
+        reach = np.where(np.isfinite(r), r + 0.25 * self.world.resolution, self.sensor_range)
+        step = 0.5 * self.world.resolution
+        s = np.arange(0.0, self.sensor_range + step, step)
+        mask = s[None, :] <= reach[:, None]
+        px = ox[:, None] + np.cos(ang)[:, None] * s[None, :]
+        py = oy[:, None] + np.sin(ang)[:, None] * s[None, :]
+        row, col, inside = self.world.cell_index(px[mask], py[mask])
+        self.seen[row[inside], col[inside]] = True
+
+    @property
+    def fraction(self) -> float:
+        """Share of the known free space seen so far (0..1)."""
+        return float(np.count_nonzero(self.seen & self.world.free)) / self._n_free
+
+    def unseen_free(self) -> NDArray[np.bool_]:
+        return self.world.free & ~self.seen

@@ -1,0 +1,219 @@
+"""The simulation in real time, for the robot agent: a clock-paced thread, a lidar driver.
+
+:class:`RealtimeSimulation` steps a :class:`~robot_agent.sim.simulation.Simulation` so
+that simulation time follows a clock (``time.monotonic`` by default): ``sim_time = clock()
+- time_offset``. Everything the agent touches is thread-safe:
+
+* :meth:`RealtimeSimulation.set_wheel_rates` is what the ``sim`` motor backend calls;
+* :meth:`RealtimeSimulation.lidar` is a :class:`~robot_agent.hw.interfaces.LidarDriver`
+  delivering the simulated lidar's revolutions, with times on the clock;
+* :meth:`RealtimeSimulation.scene` feeds the byte-exact RPLIDAR emulator instead, so the
+  real serial driver runs on a simulated robot (times are on the same clock).
+
+:meth:`RealtimeSimulation.poll` does one pacing step; the thread calls it every ``tick``
+seconds, and tests can call it themselves with a fake clock.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Mapping
+
+import numpy as np
+from numpy.typing import NDArray
+
+from robot_agent.hw.interfaces import Revolution
+from robot_agent.sim.lidar import LidarScene
+from robot_agent.sim.simulation import Simulation
+
+__all__ = ["RealtimeSimulation", "SimLidarDriver"]
+
+log = logging.getLogger(__name__)
+
+
+class RealtimeSimulation:
+    """Runs ``sim`` against ``clock`` in a background thread (:meth:`start`/:meth:`stop`)."""
+
+    def __init__(
+        self,
+        sim: Simulation,
+        clock: Callable[[], float] = time.monotonic,
+        *,
+        tick: float = 0.02,
+        max_lag: float = 0.5,
+    ) -> None:
+        if not (tick > 0 and max_lag > 0):
+            raise ValueError("tick and max_lag must be > 0")
+        self.sim = sim
+        self.clock = clock
+        self.tick = tick
+        self.max_lag = max_lag
+        self.time_offset = clock() - sim.time
+        self.lock = threading.RLock()
+        self.lag_events = 0  # polls that found the simulation behind by more than max_lag
+        self.polls = 0
+        self._listeners: list[Callable[[list[Revolution]], None]] = []
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    # -- the agent's side -------------------------------------------------------------------
+
+    def set_wheel_rates(self, rates: NDArray[np.float64] | tuple[float, ...]) -> None:
+        """Wheel rate command in rad/s (the ``sim`` motor backend's target)."""
+        with self.lock:
+            self.sim.base.set_wheel_rates(rates)
+
+    def scene(self, *, noise: bool = True) -> LidarScene:
+        """A scene for the RPLIDAR emulator with times on this object's clock."""
+        return self.sim.scene(noise=noise, time_offset=self.time_offset)
+
+    def lidar(self, max_queue: int = 4) -> SimLidarDriver:
+        return SimLidarDriver(self, max_queue=max_queue)
+
+    def subscribe(self, listener: Callable[[list[Revolution]], None]) -> None:
+        """Call ``listener(revolutions)`` (clock times) after each poll that produced some;
+        it runs on the simulation thread and must not block."""
+        with self.lock:
+            self._listeners.append(listener)
+
+    def unsubscribe(self, listener: Callable[[list[Revolution]], None]) -> None:
+        with self.lock:
+            if listener in self._listeners:
+                self._listeners.remove(listener)
+
+    # -- pacing -----------------------------------------------------------------------------
+
+    def poll(self) -> int:
+        """Step the simulation up to the clock's present; returns revolutions produced."""
+        with self.lock:
+            behind = self.clock() - self.time_offset - self.sim.time
+            if behind > self.max_lag:
+                # this machine cannot keep up: let simulated time slip rather than
+                # stalling the agent with an ever longer catch-up step
+                self.lag_events += 1
+                if self.lag_events == 1 or self.lag_events % 100 == 0:
+                    log.warning(
+                        "simulation %.2f s behind the clock (%d times): slipping",
+                        behind,
+                        self.lag_events,
+                    )
+                self.time_offset += behind - self.max_lag
+                behind = self.max_lag
+            if behind > 0:
+                self.sim.step(behind)
+            revs = [_shifted(r, self.time_offset) for r in self.sim.revolutions()]
+            listeners = list(self._listeners)
+            self.polls += 1
+        if revs:
+            for listener in listeners:
+                listener(revs)
+        return len(revs)
+
+    def start(self) -> None:
+        with self.lock:
+            if self._thread is not None:
+                return
+            self._stop.clear()
+            self.time_offset = self.clock() - self.sim.time
+            self._thread = threading.Thread(target=self._run, name="sim-realtime", daemon=True)
+            self._thread.start()
+
+    def stop(self, timeout: float = 1.0) -> None:
+        self._stop.set()
+        thread = self._thread
+        if thread is not None:
+            thread.join(timeout)
+        self._thread = None
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def _run(self) -> None:
+        next_tick = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                self.poll()
+            except Exception:  # a bug in one step must not silently freeze the robot
+                log.exception("simulation step failed; stopping the base")
+                with self.lock:
+                    self.sim.base.stop()
+            next_tick += self.tick
+            wait = next_tick - time.monotonic()
+            if wait < 0:
+                next_tick = time.monotonic()
+                wait = 0.0
+            self._stop.wait(wait)
+
+
+def _shifted(rev: Revolution, offset: float) -> Revolution:
+    return Revolution(
+        angles=rev.angles,
+        ranges=rev.ranges,
+        quality=rev.quality,
+        times=rev.times + offset,
+        t_first=rev.t_first + offset,
+        t_last=rev.t_last + offset,
+    )
+
+
+class SimLidarDriver:
+    """A :class:`~robot_agent.hw.interfaces.LidarDriver` fed by a real-time simulation.
+
+    ``start()`` starts the simulation thread if it is not running; ``read()`` returns the
+    newest revolution (older unread ones are dropped and counted); ``close()`` detaches
+    (the simulation keeps running for the other users; its owner stops it)."""
+
+    def __init__(self, rt: RealtimeSimulation, max_queue: int = 4) -> None:
+        self._rt = rt
+        self._cond = threading.Condition()
+        self._queue: list[Revolution] = []
+        self._max_queue = max(1, max_queue)
+        self._state = "idle"
+        self._counters = {"revolutions": 0, "dropped": 0, "samples": 0}
+
+    def _on_revolutions(self, revs: list[Revolution]) -> None:
+        with self._cond:
+            for r in revs:
+                self._queue.append(r)
+                self._counters["revolutions"] += 1
+                self._counters["samples"] += len(r)
+            while len(self._queue) > self._max_queue:
+                self._queue.pop(0)
+                self._counters["dropped"] += 1
+            self._cond.notify_all()
+
+    def start(self) -> None:
+        if self._state == "streaming":
+            return
+        self._rt.subscribe(self._on_revolutions)
+        self._rt.start()
+        self._state = "streaming"
+
+    def read(self, timeout: float) -> Revolution | None:
+        with self._cond:
+            if not self._queue and self._state == "streaming":
+                self._cond.wait_for(lambda: bool(self._queue), timeout)
+            if not self._queue:
+                return None
+            newest = self._queue[-1]
+            self._counters["dropped"] += len(self._queue) - 1
+            self._queue.clear()
+            return newest
+
+    def close(self) -> None:
+        self._rt.unsubscribe(self._on_revolutions)
+        with self._cond:
+            self._state = "closed"
+            self._cond.notify_all()
+
+    @property
+    def state(self) -> str:
+        return self._state
+
+    @property
+    def counters(self) -> Mapping[str, int]:
+        with self._cond:
+            return dict(self._counters)

@@ -1,0 +1,193 @@
+"""Automatic routes through any world: where to go next, how to get there, and driving it.
+
+:class:`CoverageExplorer` picks the next goal the way a frontier explorer would, but with
+the world known: among open cells (free, with clearance) reachable from the robot, the one
+with the most *unseen* free space around it per metre of travel. Unseen means not yet
+passed by a beam of the robot's :class:`~robot_agent.sim.coverage.CoverageMap`. The best
+few candidates are planned with A*, so travel is measured along the path, not through
+walls. When everything has been seen the robot patrols: random far goals.
+
+:class:`Autopilot` strings it together (observe, pick a goal, plan, follow with the
+:class:`~robot_agent.sim.follower.PathFollower`, replan when stuck) and returns body
+:class:`Twist` commands, so nobody has to script a route by hand.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from robot_agent.drive.kinematics import Twist
+from robot_agent.sim.coverage import CoverageMap
+from robot_agent.sim.follower import FollowerLimits, PathFollower
+from robot_agent.sim.planner import GridPlanner, PlanningError
+from robot_agent.sim.raycast import RayCaster
+from robot_agent.sim.world import World
+
+__all__ = ["Autopilot", "CoverageExplorer", "RouteSpec"]
+
+log = logging.getLogger(__name__)
+
+Pose = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class RouteSpec:
+    """How automatic routes are made (speeds and turn rates are in ``limits``)."""
+
+    limits: FollowerLimits = field(default_factory=FollowerLimits)
+    sensor_range: float = 4.0  # m: what counts as "seen" for coverage
+    observe_period: float = 0.5  # s between coverage updates
+    gain_radius: float = 2.0  # m: unseen space counted around a candidate goal
+    min_gain: float = 1.0  # m^2 of unseen free space that makes a goal worth a trip
+    min_goal_distance: float = 1.0  # m
+    margin: float = 0.1  # m of clearance beyond the robot's radius
+    planning_cell: float = 0.1  # m
+    candidates: int = 4  # goals planned with A* per choice
+    stuck_time: float = 4.0  # s without progress before a replan
+    stuck_distance: float = 0.15  # m that count as progress
+
+
+class CoverageExplorer:
+    """Chooses goals that uncover the most unseen free space per metre of travel."""
+
+    def __init__(
+        self,
+        planner: GridPlanner,
+        coverage: CoverageMap,
+        rng: np.random.Generator,
+        spec: RouteSpec,
+    ) -> None:
+        self.planner = planner
+        self.coverage = coverage
+        self.rng = rng
+        self.spec = spec
+        self._gx, self._gy = planner.centres()
+        # the world cell under each planning cell's centre (works for rotated maps too)
+        self._wrow, self._wcol, self._inside = planner.world.cell_index(self._gx, self._gy)
+        self._cell_area = planner.cell * planner.cell
+        self.patrolling = False
+
+    def _gain(self) -> NDArray[np.float32]:
+        """Unseen free area (m^2) within ``gain_radius`` of every planning cell."""
+        unseen = self.coverage.unseen_free()[self._wrow, self._wcol] & self._inside
+        frac = unseen.astype(np.float32)
+        r = max(1, round(self.spec.gain_radius / self.planner.cell))
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        summed = cv2.filter2D(frac, -1, disc.astype(np.float32), borderType=cv2.BORDER_CONSTANT)
+        return np.asarray(summed * np.float32(self._cell_area), dtype=np.float32)
+
+    def next_path(self, pose: Pose) -> NDArray[np.float64] | None:
+        """Waypoints to the next goal, or None when the robot cannot plan from here."""
+        p, sp = self.planner, self.spec
+        x, y = pose[0], pose[1]
+        try:
+            start = p.snap(x, y, "robot")
+        except PlanningError as e:
+            log.debug("no plan from here: %s", e)
+            return None
+        reach = (p.labels == p.labels[start]) & p.open
+        dist = np.hypot(self._gx - x, self._gy - y)
+        ok = reach & (dist >= sp.min_goal_distance)
+        gain = self._gain()
+        worth = ok & (gain >= sp.min_gain)
+        self.patrolling = not worth.any()
+        if self.patrolling:
+            return self._patrol(pose, ok)
+        score = np.where(worth, gain / (dist + 2.0), -1.0)
+        score *= 1.0 + 0.05 * self.rng.random(score.shape)  # break ties, vary routes
+        order = np.argsort(score, axis=None)[::-1][: 64 * sp.candidates]
+        best: tuple[float, NDArray[np.float64]] | None = None
+        tried = 0
+        taken = np.zeros(score.shape, dtype=bool)
+        for flat in order:
+            r, c = divmod(int(flat), p.cols)
+            if taken[r, c]:
+                continue  # a neighbour of an already tried candidate
+            taken[max(0, r - 5) : r + 6, max(0, c - 5) : c + 6] = True
+            try:
+                path = p.plan((x, y), (float(self._gx[r, c]), float(self._gy[r, c])))
+            except PlanningError:
+                continue
+            value = float(gain[r, c]) / (p.path_length(path) + 2.0)
+            if best is None or value > best[0]:
+                best = (value, path)
+            tried += 1
+            if tried >= sp.candidates:
+                break
+        return best[1] if best is not None else None
+
+    def _patrol(self, pose: Pose, ok: NDArray[np.bool_]) -> NDArray[np.float64] | None:
+        rows, cols = np.nonzero(ok)
+        if rows.size == 0:
+            return None
+        for _ in range(8):
+            i = int(self.rng.integers(rows.size))
+            goal = (float(self._gx[rows[i], cols[i]]), float(self._gy[rows[i], cols[i]]))
+            try:
+                return self.planner.plan((pose[0], pose[1]), goal)
+            except PlanningError:
+                continue
+        return None
+
+
+class Autopilot:
+    """Drives a robot along automatic routes: ``command(pose, t, dt) -> Twist``."""
+
+    def __init__(
+        self,
+        world: World,
+        caster: RayCaster,
+        rng: np.random.Generator,
+        robot_radius: float,
+        spec: RouteSpec | None = None,
+    ) -> None:
+        self.spec = spec or RouteSpec()
+        sp = self.spec
+        self.planner = GridPlanner(world, robot_radius, margin=sp.margin, cell=sp.planning_cell)
+        self.coverage = CoverageMap(world, caster, sp.sensor_range)
+        self.explorer = CoverageExplorer(self.planner, self.coverage, rng, sp)
+        self.follower = PathFollower(sp.limits)
+        self.goals = 0  # paths started
+        self.replans = 0  # paths abandoned because the robot got stuck
+        self._next_observe = -math.inf
+        self._progress_t = 0.0
+        self._progress_xy = (math.nan, math.nan)
+        self._idle_until = -math.inf
+
+    @property
+    def path(self) -> NDArray[np.float64]:
+        return self.follower.path
+
+    def command(self, pose: Pose, t: float, dt: float, *, contact: bool = False) -> Twist:
+        """The body twist to drive for the next ``dt`` seconds (``t``: simulation time;
+        ``contact``: the base is touching a wall, so the route is re-planned from here)."""
+        x, y = pose[0], pose[1]
+        if t >= self._next_observe:
+            self.coverage.observe(x, y)
+            self._next_observe = t + self.spec.observe_period
+        if math.hypot(x - self._progress_xy[0], y - self._progress_xy[1]) >= (
+            self.spec.stuck_distance
+        ) or math.isnan(self._progress_xy[0]):
+            self._progress_xy, self._progress_t = (x, y), t
+        stuck = not self.follower.done and (contact or t - self._progress_t > self.spec.stuck_time)
+        if stuck:
+            self.replans += 1
+            log.debug("stuck at (%.2f, %.2f) (contact=%s): new route", x, y, contact)
+            self._progress_xy, self._progress_t = (x, y), t
+            self.follower.done = True
+            self.follower.reset_motion()
+        if self.follower.done and t >= self._idle_until:
+            path = self.explorer.next_path(pose)
+            if path is None:
+                self._idle_until = t + 1.0  # nowhere to go from here: try again soon
+            else:
+                self.follower.set_path(path)
+                self.goals += 1
+                self._progress_xy, self._progress_t = (x, y), t
+        return self.follower.command(pose, dt)

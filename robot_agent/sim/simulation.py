@@ -1,0 +1,214 @@
+"""One simulated robot in a world: base, lidar and automatic routes on a virtual clock.
+
+``Simulation(world, start_pose, seed)`` advances only when told to (``step(dt)``), so a
+run is as fast as the computer allows and exactly reproducible from its seed. The lidar's
+finished turns are collected with :meth:`Simulation.revolutions`; the ground truth is in
+:attr:`Simulation.truth`. For the robot agent, :mod:`robot_agent.sim.realtime` runs the
+same object against a real clock.
+
+Who drives the base: with ``control="autopilot"`` the built-in :class:`Autopilot` does
+(body twists -> inverse kinematics -> wheel rates, at ``control_period``); with
+``control="external"`` only :meth:`OmniBase.set_wheel_rates` does (the ``sim`` motor
+backend, i.e. the agent's real drive controller).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from typing import Literal
+
+import numpy as np
+
+from robot_agent.drive.kinematics import Twist
+from robot_agent.hw.interfaces import Revolution
+from robot_agent.sim.base import BaseSpec, OmniBase
+from robot_agent.sim.lidar import LidarScene, LidarSpec, SimulatedLidar, lidar_pose
+from robot_agent.sim.raycast import RayCaster
+from robot_agent.sim.routes import Autopilot, RouteSpec
+from robot_agent.sim.trajectory import PoseHistory
+from robot_agent.sim.world import World, WorldError
+
+__all__ = ["Simulation", "random_start_poses"]
+
+Pose = tuple[float, float, float]
+Control = Literal["autopilot", "external"]
+
+
+def random_start_poses(
+    world: World,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    clearance: float = 0.4,
+    min_separation: float = 1.5,
+    max_separation: float | None = None,
+    attempts: int = 2000,
+) -> list[Pose]:
+    """``n`` random poses in free space (random headings), pairwise at least
+    ``min_separation`` apart and, if given, each within ``max_separation`` of the first
+    (so a fleet's maps can overlap early)."""
+    poses: list[Pose] = []
+    for _ in range(attempts):
+        if len(poses) == n:
+            break
+        p = world.random_pose(rng, clearance)
+        if any(math.hypot(p[0] - q[0], p[1] - q[1]) < min_separation for q in poses):
+            continue
+        if (
+            poses
+            and max_separation is not None
+            and math.hypot(p[0] - poses[0][0], p[1] - poses[0][1]) > max_separation
+        ):
+            continue
+        poses.append(p)
+    if len(poses) < n:
+        raise WorldError(
+            f"{world.name}: could not place {n} robots {min_separation} m apart "
+            f"(placed {len(poses)})"
+        )
+    return poses
+
+
+class Simulation:
+    """A simulated robot. Deterministic given ``seed`` and the sequence of calls."""
+
+    def __init__(
+        self,
+        world: World,
+        start_pose: Pose | None = None,
+        seed: int = 0,
+        *,
+        lidar: LidarSpec | None = None,
+        base: BaseSpec | None = None,
+        route: RouteSpec | None = None,
+        control: Control = "autopilot",
+        control_period: float = 0.05,
+        t0: float = 0.0,
+        caster: RayCaster | None = None,
+        history_capacity: int | None = None,
+        with_lidar: bool = True,
+    ) -> None:
+        if control not in ("autopilot", "external"):
+            raise ValueError(f"control must be 'autopilot' or 'external', got {control!r}")
+        if not control_period > 0:
+            raise ValueError(f"control_period must be > 0, got {control_period}")
+        self.world = world
+        self.seed = seed
+        streams = np.random.SeedSequence(seed).spawn(5)
+        rng_start, rng_base, rng_lidar, rng_route, self._scene_seed = streams
+        self.base_spec = base or BaseSpec()
+        self.route_spec = route or RouteSpec()
+        self.lidar_spec = lidar or LidarSpec()
+        self.caster = caster or RayCaster(world)
+        if start_pose is None:
+            clearance = self.base_spec.radius + self.route_spec.margin + 0.15
+            start_pose = world.random_pose(np.random.default_rng(rng_start), clearance)
+        self.start_pose: Pose = (float(start_pose[0]), float(start_pose[1]), float(start_pose[2]))
+        self.base = OmniBase(
+            world,
+            self.start_pose,
+            self.base_spec,
+            np.random.default_rng(rng_base),
+            t0=t0,
+            history_capacity=history_capacity,
+        )
+        self.lidar: SimulatedLidar | None = None
+        if with_lidar:
+            self.lidar = SimulatedLidar(
+                self.lidar_spec, self.caster, self.base.truth, np.random.default_rng(rng_lidar), t0
+            )
+        self.autopilot = Autopilot(
+            world,
+            self.caster,
+            np.random.default_rng(rng_route),
+            self.base_spec.radius,
+            self.route_spec,
+        )
+        self.control: Control = control
+        self.control_period = control_period
+        self.last_command = Twist()
+        self._next_control = t0
+        self._pending: list[Revolution] = []
+
+    # -- state ------------------------------------------------------------------------------
+
+    @property
+    def time(self) -> float:
+        return self.base.time
+
+    @property
+    def pose(self) -> Pose:
+        """The true pose of the base (world frame)."""
+        return self.base.pose
+
+    @property
+    def truth(self) -> PoseHistory:
+        """Ground-truth poses of the base with times (world frame)."""
+        return self.base.truth
+
+    @property
+    def odometry(self) -> PoseHistory:
+        """Poses integrated from the commanded wheel rates (odometry frame: start = 0)."""
+        return self.base.odometry
+
+    def truth_at(self, t: float) -> Pose:
+        """True base pose at time ``t`` (interpolated)."""
+        x, y, th = self.base.truth.at(t)
+        return float(x), float(y), float(th)
+
+    def lidar_truth_at(self, t: float) -> Pose:
+        """True lidar pose at time ``t``: the base pose composed with the mount."""
+        x, y, th = self.base.truth.at(t)
+        lx, ly, lth = lidar_pose((x, y, th), self.lidar_spec.mount)
+        return float(lx), float(ly), float(lth)
+
+    def odometry_at(self, t: float) -> Pose:
+        """Odometry (from commanded wheel rates) at time ``t``."""
+        x, y, th = self.base.odometry.at(t)
+        return float(x), float(y), float(th)
+
+    @property
+    def coverage(self) -> float:
+        """Share of the world's free space the route's coverage sensor has seen."""
+        return self.autopilot.coverage.fraction
+
+    # -- running ----------------------------------------------------------------------------
+
+    def step(self, dt: float) -> None:
+        """Advance the virtual clock by ``dt`` seconds (any size; physics, control and
+        lidar keep their own rates inside)."""
+        if dt < 0 or not math.isfinite(dt):
+            raise ValueError(f"step needs a finite dt >= 0, got {dt}")
+        end = self.base.time + dt
+        while self.base.time < end - 1e-12:
+            if self.control == "autopilot" and self.base.time >= self._next_control - 1e-12:
+                self.last_command = self.autopilot.command(
+                    self.base.pose,
+                    self.base.time,
+                    self.control_period,
+                    contact=self.base.in_contact,
+                )
+                self.base.set_twist(self.last_command)
+                self._next_control += self.control_period
+            until = min(end, self._next_control) if self.control == "autopilot" else end
+            self.base.step(max(until - self.base.time, 0.0))
+        if self.lidar is not None:
+            self._pending.extend(self.lidar.poll(self.base.time))
+
+    def revolutions(self) -> list[Revolution]:
+        """The lidar turns finished since the last call, oldest first."""
+        out, self._pending = self._pending, []
+        return out
+
+    def run(self, duration: float, step: float = 0.5) -> Iterator[Revolution]:
+        """Step for ``duration`` seconds, yielding each finished turn."""
+        end = self.time + duration
+        while self.time < end - 1e-9:
+            self.step(min(step, end - self.time))
+            yield from self.revolutions()
+
+    def scene(self, *, noise: bool = True, time_offset: float = 0.0) -> LidarScene:
+        """This robot's lidar as a scene for the RPLIDAR emulator (see :class:`LidarScene`)."""
+        rng = np.random.default_rng(self._scene_seed) if noise else None
+        return LidarScene(self.lidar_spec, self.caster, self.base.truth, rng, time_offset)
