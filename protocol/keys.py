@@ -148,7 +148,7 @@ STREAMS: dict[str, Stream] = {
             "robot/{id}/alive",
             "liveliness",
             "robot",
-            JSON,
+            "",
             None,
             description="liveliness token: present while the robot agent runs",
         ),
@@ -206,7 +206,7 @@ STREAMS: dict[str, Stream] = {
             "global/alive",
             "liveliness",
             "server",
-            JSON,
+            "",
             None,
             description="liveliness token of the merge server",
         ),
@@ -273,6 +273,14 @@ class Keys:
     def wildcard(self, stream: str) -> str:
         """A key expression matching ``stream`` of every robot (``fleet/robot/*/pose``)."""
         rel = _stream(stream).pattern.replace("{id}", "*").replace("{verb}", "*")
+        return f"{self.prefix}/{rel}"
+
+    def pattern(self, stream: str, robot_id: str | None = None) -> str:
+        """Like :meth:`wildcard`, but for one robot when ``robot_id`` is given
+        (``fleet/robot/r1/cmd/*``: every command verb of r1)."""
+        spec = _stream(stream)
+        rid = validate_robot_id(robot_id) if robot_id is not None else "*"
+        rel = spec.pattern.replace("{id}", rid).replace("{verb}", "*")
         return f"{self.prefix}/{rel}"
 
     def robot_all(self, robot_id: str) -> str:
