@@ -106,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
         route = RouteSpec(limits=FollowerLimits(max_speed=args.speed, max_turn_rate=args.turn_rate))
         sim = Simulation(world, args.start, args.seed, route=route)
     except (DecodeError, WorldError, ValueError) as e:
-        print(f"fleetmap sim-log: {e}", file=sys.stderr)  # noqa: T201 (CLI output)
+        sys.stderr.write(f"fleetmap sim-log: {e}\n")
         return 2
     out: Path = args.out
     png = out.with_suffix(".png")
@@ -129,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
         image = draw_paths(world, [np.stack([x, y], axis=1)], seen=sim.autopilot.coverage.seen)
         write_png(png, image)
     except OSError as e:
-        print(f"fleetmap sim-log: cannot write {out}: {e}", file=sys.stderr)  # noqa: T201
+        sys.stderr.write(f"fleetmap sim-log: cannot write {out}: {e}\n")
         return 1
     summary = {
         "log": str(out),
@@ -142,5 +142,5 @@ def run(args: argparse.Namespace) -> int:
         "routes": sim.autopilot.goals,
         "start_pose": [round(v, 4) for v in sim.start_pose],
     }
-    print(json.dumps(summary))  # noqa: T201 (the summary line is the output)
+    sys.stdout.write(json.dumps(summary) + "\n")
     return 0

@@ -151,7 +151,7 @@ class OmniBase:
         if dt < 0 or not math.isfinite(dt):
             raise ValueError(f"step needs a finite dt >= 0, got {dt}")
         remaining = dt
-        while remaining > 1e-12:
+        while remaining > 1e-9:
             speed = max(max(map(abs, self._rates)), max(map(abs, self._commanded)))
             rim = speed * self.geometry.wheel_radius * 2.0 + 1e-9
             h = min(remaining, self.spec.max_substep, 0.5 * self.world.resolution / rim)

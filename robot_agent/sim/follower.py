@@ -110,12 +110,15 @@ class PathFollower:
                 break
             a, b = p[i], p[i + 1]
             ab = b - a
-            L2 = float(ab @ ab)
-            f = 0.0 if L2 == 0 else min(max(float((xy - a) @ ab) / L2, 0.0), 1.0)
+            seg = float(cum[i + 1] - cum[i])
+            if seg <= 0:
+                continue
+            # never behind the progress already made: clamp the projection, do not skip
+            lo = max(0.0, (self._progress - float(cum[i])) / seg)
+            f = min(max(float((xy - a) @ ab) / (seg * seg), lo), 1.0)
             d = float(np.hypot(*(a + f * ab - xy)))
-            s = float(cum[i]) + f * math.sqrt(L2)
-            if d < best_d and s >= self._progress:
-                best_s, best_d = s, d
+            if d < best_d:
+                best_s, best_d = float(cum[i]) + f * seg, d
         return best_s
 
     def command(self, pose: Pose, dt: float) -> Twist:

@@ -32,6 +32,7 @@ from robot_agent.sim.world import World, WorldError
 __all__ = ["Simulation", "random_start_poses"]
 
 Pose = tuple[float, float, float]
+_TIME_EPS = 1e-9  # s: times closer than this are the same instant
 Control = Literal["autopilot", "external"]
 
 
@@ -128,7 +129,8 @@ class Simulation:
         self.control: Control = control
         self.control_period = control_period
         self.last_command = Twist()
-        self._next_control = t0
+        self._t0 = t0
+        self._ticks = 0  # control ticks done; tick k is due at t0 + k * control_period
         self._pending: list[Revolution] = []
 
     # -- state ------------------------------------------------------------------------------
@@ -181,8 +183,10 @@ class Simulation:
         if dt < 0 or not math.isfinite(dt):
             raise ValueError(f"step needs a finite dt >= 0, got {dt}")
         end = self.base.time + dt
-        while self.base.time < end - 1e-12:
-            if self.control == "autopilot" and self.base.time >= self._next_control - 1e-12:
+        auto = self.control == "autopilot"
+        while self.base.time < end - _TIME_EPS:
+            due = self._t0 + self._ticks * self.control_period
+            if auto and self.base.time >= due - _TIME_EPS:
                 self.last_command = self.autopilot.command(
                     self.base.pose,
                     self.base.time,
@@ -190,9 +194,10 @@ class Simulation:
                     contact=self.base.in_contact,
                 )
                 self.base.set_twist(self.last_command)
-                self._next_control += self.control_period
-            until = min(end, self._next_control) if self.control == "autopilot" else end
-            self.base.step(max(until - self.base.time, 0.0))
+                self._ticks += 1
+                due = self._t0 + self._ticks * self.control_period
+            until = min(end, due) if auto else end
+            self.base.step(until - self.base.time)
         if self.lidar is not None:
             self._pending.extend(self.lidar.poll(self.base.time))
 
