@@ -1,7 +1,7 @@
 """``fleetmap sim-log``: record a simulated robot's run through any map_server map.
 
     fleetmap sim-log --world MAP.yaml --duration 180 --out run.npz [--seed 1]
-                     [--speed 0.5] [--turn-rate 1.5] [--start X,Y,THETA] [--quiet]
+                     [--speed 0.5] [--turn-rate 1.5] [--start=X,Y,THETA] [--quiet]
 
 The robot starts at a random free pose (or ``--start``) and drives an automatic coverage
 route with the A1 lidar model and wheel slip. Writes the log (see
@@ -64,7 +64,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--speed", type=_positive, default=0.5, help="max speed, m/s (0.5)")
     p.add_argument("--turn-rate", type=_positive, default=1.5, help="max turn rate, rad/s (1.5)")
-    p.add_argument("--start", type=_pose, help="start pose X,Y,THETA (default: random)")
+    p.add_argument(
+        "--start", type=_pose, help="start pose --start=X,Y,THETA (m, m, rad; default: random)"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

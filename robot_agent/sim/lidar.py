@@ -113,9 +113,9 @@ class _Beams:
         mirror = -1.0 if sp.inverted else 1.0
         r = self.caster.cast(lx, ly, lth + mirror * true_angles, sp.max_range)
         if rng is not None:
-            sigma = np.hypot(sp.range_sigma, sp.range_sigma_rel * r)
             finite = np.isfinite(r)
-            r = np.where(finite, r + rng.normal(0.0, 1.0, r.shape) * np.where(finite, sigma, 0), r)
+            sigma = np.hypot(sp.range_sigma, sp.range_sigma_rel * np.where(finite, r, 0.0))
+            r = np.where(finite, r + rng.normal(0.0, 1.0, r.shape) * sigma, r)
             if sp.quantum > 0:
                 r = np.round(r / sp.quantum) * sp.quantum
             if sp.dropout > 0:

@@ -87,6 +87,8 @@ class PoseHistory:
         after the last: extrapolated at the last velocity for up to ``max_extrapolation``
         seconds, then held."""
         tq = np.asarray(times, dtype=np.float64)
+        if tq.size == 0:
+            return tq.copy(), tq.copy(), tq.copy()
         with self._lock:
             n = self._n
             if not n:

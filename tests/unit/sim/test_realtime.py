@@ -1,0 +1,93 @@
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from robot_agent.drive.kinematics import KiwiGeometry, Twist
+from robot_agent.hw.interfaces import LidarDriver, WheelBase
+from robot_agent.hw.sim_motors import SimMotors
+from robot_agent.sim.realtime import RealtimeSimulation
+from robot_agent.sim.simulation import Simulation
+from tests.support import wait_until
+from tests.unit.drive.clock import FakeClock
+from tests.unit.sim.worlds import room
+
+
+def _sim(**kw: object) -> Simulation:
+    return Simulation(room(), (1.0, 2.0, 0.0), seed=0, control="external", **kw)  # type: ignore[arg-type]
+
+
+def test_simulation_time_follows_the_clock() -> None:
+    clock = FakeClock(500.0)
+    rt = RealtimeSimulation(_sim(), clock, max_lag=2.0)
+    assert rt.time_offset == 500.0
+    got = []
+    rt.subscribe(got.extend)
+    clock.advance(1.0)
+    n = rt.poll()
+    assert rt.sim.time == pytest.approx(1.0) and n == 5 and len(got) == 5
+    # revolution times are on the clock
+    assert 500.0 < got[0].t_first < got[0].t_last < 500.2
+    assert np.all((got[-1].times > 500.7) & (got[-1].times <= 501.0))
+    rt.poll()  # nothing new: the clock did not move
+    assert rt.sim.time == pytest.approx(1.0) and len(got) == 5
+
+
+def test_a_lagging_machine_slips_simulated_time_instead_of_stalling() -> None:
+    clock = FakeClock(0.0)
+    rt = RealtimeSimulation(_sim(with_lidar=False), clock, max_lag=0.5)
+    clock.advance(10.0)
+    rt.poll()
+    assert rt.lag_events == 1 and rt.sim.time == pytest.approx(0.5)
+    assert clock() - rt.time_offset == pytest.approx(rt.sim.time)
+    clock.advance(0.1)
+    rt.poll()
+    assert rt.lag_events == 1 and rt.sim.time == pytest.approx(0.6)
+
+
+def test_motor_commands_and_the_emulator_scene_share_the_clock() -> None:
+    clock = FakeClock(100.0)
+    rt = RealtimeSimulation(_sim(with_lidar=False), clock)
+    assert isinstance(rt, WheelBase)
+    motors = SimMotors(rt, n_wheels=3, max_wheel_rate=25.0)
+    rates = KiwiGeometry().inverse(Twist(0.25, 0.0, 0.0))
+    motors.set_duty(tuple(float(r) / 25.0 for r in rates))
+    for _ in range(20):
+        clock.advance(0.1)
+        rt.poll()
+    x, y, _ = rt.sim.pose
+    assert x == pytest.approx(1.0 + 0.25 * 2.0, abs=0.06) and y == pytest.approx(2.0, abs=0.05)
+    scene = rt.scene(noise=False)
+    # clock time 101.0 is simulation time 1.0: the beam starts where the robot was then
+    x1, y1, th1 = rt.sim.truth_at(1.0)
+    back = scene(np.array([math.pi]), 101.0)[0]
+    assert back == pytest.approx(float(rt.sim.caster.cast(x1, y1, th1 + math.pi, 12.0)))
+    assert back == pytest.approx(x1 - 0.05, abs=0.01) and x1 > 1.2
+    motors.close()
+
+
+def test_the_lidar_driver_streams_in_real_time_and_drops_old_turns() -> None:
+    rt = RealtimeSimulation(_sim(), tick=0.01)
+    lidar = rt.lidar(max_queue=2)
+    assert isinstance(lidar, LidarDriver) and lidar.state == "idle"
+    lidar.start()
+    try:
+        assert lidar.state == "streaming" and rt.running
+        first = lidar.read(timeout=2.0)
+        assert first is not None and len(first) > 300
+        now = time.monotonic()
+        assert now - 0.5 < first.t_last <= now  # stamped on time.monotonic
+        assert wait_until(lambda: lidar.counters["revolutions"] >= 5, timeout=5.0)
+        newest = lidar.read(timeout=1.0)
+        assert newest is not None and newest.t_first > first.t_last
+        assert lidar.counters["dropped"] >= 1  # turns nobody read in time
+    finally:
+        lidar.close()
+        rt.stop()
+    assert lidar.state == "closed" and not rt.running
+    t0 = time.monotonic()
+    assert lidar.read(timeout=1.0) is None
+    assert time.monotonic() - t0 < 0.5  # a closed driver does not wait
