@@ -37,14 +37,20 @@ class CoverageMap:
         """Mark what beams from the given positions (one or many) see."""
         xs = np.atleast_1d(np.asarray(x, dtype=np.float64))
         ys = np.atleast_1d(np.asarray(y, dtype=np.float64))
+        step = 0.5 * self.world.resolution
+        samples = np.arange(0.0, self.sensor_range + step, step)
+        # bounded memory: about a million sample points per batch of positions
+        per_batch = max(1, 1_000_000 // (self._angles.size * samples.size))
+        for i in range(0, xs.size, per_batch):
+            self._observe(xs[i : i + per_batch], ys[i : i + per_batch], samples)
+
+    def _observe(self, xs: FloatArray, ys: FloatArray, s: FloatArray) -> None:
         n, b = xs.size, self._angles.size
         ox, oy = np.repeat(xs, b), np.repeat(ys, b)
         ang = np.tile(self._angles, n)
         r = self.caster.cast(ox, oy, ang, self.sensor_range)
         # a hit marks its wall cell too: nudge the end just past the boundary
         reach = np.where(np.isfinite(r), r + 0.25 * self.world.resolution, self.sensor_range)
-        step = 0.5 * self.world.resolution
-        s = np.arange(0.0, self.sensor_range + step, step)
         mask = s[None, :] <= reach[:, None]
         px = ox[:, None] + np.cos(ang)[:, None] * s[None, :]
         py = oy[:, None] + np.sin(ang)[:, None] * s[None, :]

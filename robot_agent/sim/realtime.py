@@ -7,6 +7,8 @@ that simulation time follows a clock (``time.monotonic`` by default): ``sim_time
 * :meth:`RealtimeSimulation.set_wheel_rates` is what the ``sim`` motor backend calls;
 * :meth:`RealtimeSimulation.lidar` is a :class:`~robot_agent.hw.interfaces.LidarDriver`
   delivering the simulated lidar's revolutions, with times on the clock;
+* :meth:`RealtimeSimulation.route_command` gives automatic-route twists for the agent's
+  drive controller (when the simulation's ``control="external"``);
 * :meth:`RealtimeSimulation.scene` feeds the byte-exact RPLIDAR emulator instead, so the
   real serial driver runs on a simulated robot (times are on the same clock).
 
@@ -24,6 +26,7 @@ from collections.abc import Callable, Mapping
 import numpy as np
 from numpy.typing import NDArray
 
+from robot_agent.drive.kinematics import Twist
 from robot_agent.hw.interfaces import Revolution
 from robot_agent.sim.lidar import LidarScene
 from robot_agent.sim.simulation import Simulation
@@ -64,6 +67,16 @@ class RealtimeSimulation:
         """Wheel rate command in rad/s (the ``sim`` motor backend's target)."""
         with self.lock:
             self.sim.base.set_wheel_rates(rates)
+
+    def route_command(self, dt: float) -> Twist:
+        """The automatic route's next body twist, from the robot's true pose, for an agent
+        that drives the simulated robot through its own drive controller (``control=
+        "external"``); call it once per ``dt`` seconds of control."""
+        with self.lock:
+            sim = self.sim
+            if sim.control != "external":
+                raise ValueError("route_command() is for control='external'; the autopilot drives")
+            return sim.autopilot.command(sim.pose, sim.time, dt, contact=sim.base.in_contact)
 
     def scene(self, *, noise: bool = True) -> LidarScene:
         """A scene for the RPLIDAR emulator with times on this object's clock."""

@@ -91,3 +91,18 @@ def test_the_lidar_driver_streams_in_real_time_and_drops_old_turns() -> None:
     t0 = time.monotonic()
     assert lidar.read(timeout=1.0) is None
     assert time.monotonic() - t0 < 0.5  # a closed driver does not wait
+
+
+def test_route_commands_drive_an_externally_controlled_robot_around() -> None:
+    clock = FakeClock(0.0)
+    rt = RealtimeSimulation(_sim(with_lidar=False), clock)
+    geo = KiwiGeometry()
+    for _ in range(300):  # 15 s of control at 20 Hz
+        rt.set_wheel_rates(geo.inverse(rt.route_command(0.05)))
+        clock.advance(0.05)
+        rt.poll()
+    assert rt.sim.base.distance > 3.0 and rt.sim.autopilot.goals >= 1
+    assert rt.sim.base.contacts == 0
+    auto = RealtimeSimulation(Simulation(room(), (1.0, 2.0, 0.0), with_lidar=False), clock)
+    with pytest.raises(ValueError, match="external"):
+        auto.route_command(0.05)
