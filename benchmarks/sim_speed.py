@@ -186,12 +186,16 @@ def main() -> int:
             },
         }
     rc = results["raycast_willow"]
-    print("ray casting, willow_garage, 12 m:")
+    print("ray casting, willow_garage, 12 m (beams per CPU second; per wall second):")
     for k in ("1", "6", "200"):
         print(
-            f"  {k:>3} turn(s) per call   {rc[f'beams_per_s_{k}_turns_per_call']:>12,.0f} beams/s"
+            f"  {k:>3} turn(s) per call   {rc[f'beams_per_s_{k}_turns_per_call']:>12,.0f} beams/s "
+            f"({rc[f'beams_per_wall_s_{k}_turns_per_call']:,.0f})"
         )
-    print(f"  naive Python march    {rc['naive_beams_per_s']:>12,.0f} beams/s (baseline)")
+    print(
+        f"  naive Python march    {rc['naive_beams_per_s']:>12,.0f} beams/s "
+        f"({rc['naive_beams_per_wall_s']:,.0f}) (baseline)"
+    )
     print(
         f"  ratio vs naive        {rc['ratio_vs_naive_1_turn']:.0f}x (1 turn/call), "
         f"{rc['ratio_vs_naive_6_turns']:.0f}x (6 turns/call)"
