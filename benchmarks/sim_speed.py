@@ -131,7 +131,7 @@ def sim_speed(world: World, seconds: float, seeds: int, bar: Progress) -> dict[s
 
 
 def coverage(
-    world: World, seconds: float, seeds: int, out_dir: Path, bar: Progress
+    world: World, label: str, seconds: float, seeds: int, out_dir: Path, bar: Progress
 ) -> dict[str, Any]:
     caster = RayCaster(world)
     result: dict[str, Any] = {}
@@ -152,7 +152,7 @@ def coverage(
                 img = draw_paths(
                     world, [np.stack([x, y], axis=1)], seen=sim.autopilot.coverage.seen
                 )
-                write_png(out_dir / f"{world.name}_{name}_seed0.png", img)
+                write_png(out_dir / f"{label}_{name}_seed0.png", img)
             bar.update(1)
         result[name] = {
             "coverage_4m_median": statistics.median(near),
@@ -181,8 +181,8 @@ def main() -> int:
             "raycast_willow": raycast_numbers(willow, bar),
             "speed_willow": sim_speed(willow, args.speed_seconds, args.seeds, bar),
             "coverage_3min": {
-                w.name: coverage(w, args.coverage_seconds, args.seeds, args.out, bar)
-                for w in (willow, house)
+                label: coverage(w, label, args.coverage_seconds, args.seeds, args.out, bar)
+                for label, w in (("willow_garage", willow), ("aws_small_house", house))
             },
         }
     rc = results["raycast_willow"]

@@ -46,10 +46,17 @@ class RealtimeSimulation:
         *,
         tick: float = 0.02,
         max_lag: float = 0.5,
+        history_seconds: float = 60.0,
     ) -> None:
-        if not (tick > 0 and max_lag > 0):
-            raise ValueError("tick and max_lag must be > 0")
+        if not (tick > 0 and max_lag > 0 and history_seconds > 1.0):
+            raise ValueError("tick and max_lag must be > 0, history_seconds > 1")
         self.sim = sim
+        # a robot runs for days: keep only the recent ground truth (memory stays flat);
+        # physics records at most 1 / max_substep poses per second, twice that to be safe
+        keep = int(2 * history_seconds / sim.base_spec.max_substep)
+        for history in (sim.truth, sim.odometry):
+            if history.capacity is None or history.capacity > keep:
+                history.capacity = keep
         self.clock = clock
         self.tick = tick
         self.max_lag = max_lag

@@ -36,6 +36,17 @@ def test_simulation_time_follows_the_clock() -> None:
     assert rt.sim.time == pytest.approx(1.0) and len(got) == 5
 
 
+def test_memory_stays_flat_over_a_long_run() -> None:
+    clock = FakeClock(0.0)
+    rt = RealtimeSimulation(_sim(with_lidar=False), clock, history_seconds=5.0)
+    for _ in range(300):  # 30 s
+        clock.advance(0.1)
+        rt.poll()
+    t, _, _, _ = rt.sim.truth.arrays()
+    assert len(t) <= 2 * rt.sim.truth.capacity  # type: ignore[operator]
+    assert t[-1] == pytest.approx(30.0) and t[0] > 10.0
+
+
 def test_a_lagging_machine_slips_simulated_time_instead_of_stalling() -> None:
     clock = FakeClock(0.0)
     rt = RealtimeSimulation(_sim(with_lidar=False), clock, max_lag=0.5)
