@@ -1,1 +1,41 @@
-"""sim package."""
+"""The simulator: a robot with an RPLIDAR A1 and a kiwi base in any map_server map.
+
+Modules (one concept each):
+
+* ``world``       walls / free space / clearance of a map (:class:`World`)
+* ``raycast``     vectorised exact ray casting (:class:`RayCaster`)
+* ``trajectory``  timed poses, interpolated (:class:`PoseHistory`)
+* ``lidar``       the A1 model (:class:`SimulatedLidar`, :class:`LidarSpec`) and the scene
+                  adapter for the byte-exact emulator (:class:`LidarScene`)
+* ``base``        the omni base with slip and walls (:class:`OmniBase`, :class:`BaseSpec`)
+* ``planner``, ``follower``, ``coverage``, ``routes``  automatic routes (:class:`Autopilot`)
+* ``simulation``  all of it on a virtual clock (:class:`Simulation`)
+* ``realtime``    the same against a real clock for the agent (:class:`RealtimeSimulation`,
+                  whose ``lidar()`` is a LidarDriver and ``set_wheel_rates`` the motors' target)
+* ``recording``, ``render``  what ``fleetmap sim-log`` writes
+"""
+
+from robot_agent.sim.base import BaseSpec, OmniBase
+from robot_agent.sim.lidar import LidarScene, LidarSpec, SimulatedLidar
+from robot_agent.sim.raycast import RayCaster
+from robot_agent.sim.realtime import RealtimeSimulation, SimLidarDriver
+from robot_agent.sim.routes import Autopilot, RouteSpec
+from robot_agent.sim.simulation import Simulation, random_start_poses
+from robot_agent.sim.world import World, WorldError
+
+__all__ = [
+    "Autopilot",
+    "BaseSpec",
+    "LidarScene",
+    "LidarSpec",
+    "OmniBase",
+    "RayCaster",
+    "RealtimeSimulation",
+    "RouteSpec",
+    "SimLidarDriver",
+    "SimulatedLidar",
+    "Simulation",
+    "World",
+    "WorldError",
+    "random_start_poses",
+]

@@ -69,6 +69,29 @@ class GridPlanner:
 
     # -- cells ------------------------------------------------------------------------------
 
+    def main_area(self) -> NDArray[np.bool_]:
+        """Open cells of the largest connected component (where a robot can go anywhere;
+        small pockets, e.g. a closed room or free cells outside a building, are left out)."""
+        if not self.open.any():
+            return self.open.copy()
+        counts = np.bincount(self.labels[self.open])
+        return np.asarray(self.open & (self.labels == int(np.argmax(counts))), dtype=bool)
+
+    def sample_main_area(
+        self, rng: np.random.Generator, n: int, min_clearance: float = 0.0
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``n`` random points in :meth:`main_area` with the given world clearance."""
+        gx, gy = self.centres()
+        ok = self.main_area() & (self.world.clearance(gx, gy) >= min_clearance)
+        rows, cols = np.nonzero(ok)
+        if rows.size == 0:
+            raise PlanningError(
+                f"{self.world.name}: no open space with {min_clearance:.2f} m clearance"
+            )
+        pick = rng.integers(0, rows.size, size=n)
+        jitter = rng.uniform(-0.25, 0.25, (2, n)) * self.cell
+        return gx[rows[pick], cols[pick]] + jitter[0], gy[rows[pick], cols[pick]] + jitter[1]
+
     def cell_of(self, x: float, y: float) -> tuple[int, int]:
         """(row, col) of the planning cell containing a world point (may be outside)."""
         return math.floor((y - self._y0) / self.cell), math.floor((x - self._x0) / self.cell)

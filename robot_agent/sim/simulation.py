@@ -24,6 +24,7 @@ from robot_agent.drive.kinematics import Twist
 from robot_agent.hw.interfaces import Revolution
 from robot_agent.sim.base import BaseSpec, OmniBase
 from robot_agent.sim.lidar import LidarScene, LidarSpec, SimulatedLidar, lidar_pose
+from robot_agent.sim.planner import GridPlanner
 from robot_agent.sim.raycast import RayCaster
 from robot_agent.sim.routes import Autopilot, RouteSpec
 from robot_agent.sim.trajectory import PoseHistory
@@ -36,6 +37,11 @@ _TIME_EPS = 1e-9  # s: times closer than this are the same instant
 Control = Literal["autopilot", "external"]
 
 
+def _random_pose(planner: GridPlanner, rng: np.random.Generator, clearance: float) -> Pose:
+    x, y = planner.sample_main_area(rng, 1, clearance)
+    return float(x[0]), float(y[0]), float(rng.uniform(-math.pi, math.pi))
+
+
 def random_start_poses(
     world: World,
     n: int,
@@ -44,16 +50,19 @@ def random_start_poses(
     clearance: float = 0.4,
     min_separation: float = 1.5,
     max_separation: float | None = None,
+    robot_radius: float = 0.15,
     attempts: int = 2000,
 ) -> list[Pose]:
-    """``n`` random poses in free space (random headings), pairwise at least
-    ``min_separation`` apart and, if given, each within ``max_separation`` of the first
-    (so a fleet's maps can overlap early)."""
+    """``n`` random poses (random headings) in the world's main open area (the largest
+    region a robot of ``robot_radius`` can drive through), ``clearance`` from walls,
+    pairwise at least ``min_separation`` apart and, if given, each within
+    ``max_separation`` of the first (so a fleet's maps can overlap early)."""
+    planner = GridPlanner(world, robot_radius)
     poses: list[Pose] = []
     for _ in range(attempts):
         if len(poses) == n:
             break
-        p = world.random_pose(rng, clearance)
+        p = _random_pose(planner, rng, clearance)
         if any(math.hypot(p[0] - q[0], p[1] - q[1]) < min_separation for q in poses):
             continue
         if (
@@ -102,9 +111,19 @@ class Simulation:
         self.route_spec = route or RouteSpec()
         self.lidar_spec = lidar or LidarSpec()
         self.caster = caster or RayCaster(world)
+        self.autopilot = Autopilot(
+            world,
+            self.caster,
+            np.random.default_rng(rng_route),
+            self.base_spec.radius,
+            self.route_spec,
+        )
         if start_pose is None:
-            clearance = self.base_spec.radius + self.route_spec.margin + 0.15
-            start_pose = world.random_pose(np.random.default_rng(rng_start), clearance)
+            start_pose = _random_pose(
+                self.autopilot.planner,
+                np.random.default_rng(rng_start),
+                self.base_spec.radius + self.route_spec.margin + 0.15,
+            )
         self.start_pose: Pose = (float(start_pose[0]), float(start_pose[1]), float(start_pose[2]))
         self.base = OmniBase(
             world,
@@ -119,13 +138,6 @@ class Simulation:
             self.lidar = SimulatedLidar(
                 self.lidar_spec, self.caster, self.base.truth, np.random.default_rng(rng_lidar), t0
             )
-        self.autopilot = Autopilot(
-            world,
-            self.caster,
-            np.random.default_rng(rng_route),
-            self.base_spec.radius,
-            self.route_spec,
-        )
         self.control: Control = control
         self.control_period = control_period
         self.last_command = Twist()

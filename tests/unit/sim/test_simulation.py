@@ -65,6 +65,17 @@ def test_random_starts_are_free_and_apart(bookstore: World) -> None:
         Simulation(bookstore, start_pose=(-10.0, -10.0, 0.0))
 
 
+def test_random_starts_avoid_sealed_pockets() -> None:
+    walls = np.zeros((80, 160), dtype=bool)
+    walls[:, 0] = walls[:, -1] = walls[0, :] = walls[-1, :] = True
+    walls[:, 40] = True  # a sealed 2 m x 4 m closet on the left, 6 m x 4 m hall on the right
+    world = World.from_walls(walls, 0.05)
+    poses = random_start_poses(world, 20, np.random.default_rng(1), min_separation=0.3)
+    assert all(p[0] > 2.05 for p in poses)
+    starts = [Simulation(world, seed=s, with_lidar=False).start_pose for s in range(10)]
+    assert all(p[0] > 2.05 for p in starts)
+
+
 def test_revolutions_arrive_as_turns_finish_with_any_step_size() -> None:
     sim = Simulation(room(), (1.0, 2.0, 0.0), seed=0, lidar=LidarSpec(rate_jitter=0.0))
     got = []
