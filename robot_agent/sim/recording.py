@@ -52,15 +52,17 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True, eq=False)
 class ScanRecord:
-    """One scan as logs carry it (the fields of the scan-log's ``ScanRecord``)."""
+    """One scan as logs carry it: the fields (and their order) of the scan log's
+    ``ScanRecord``, plus the sample qualities and the lidar's own true pose."""
 
     t: float
     angles: FloatArray
     ranges: FloatArray
-    times: FloatArray
-    quality: NDArray[np.uint8]
     odometry: Pose | None = None
     truth: Pose | None = None
+    times: FloatArray | None = None
+    # beyond the scan log's fields: kept in the interim bundle only
+    quality: NDArray[np.uint8] | None = None
     truth_lidar: Pose | None = None
 
 
@@ -110,11 +112,18 @@ class NpzLogWriter:
         counts = np.array([len(r.ranges) for r in recs], dtype=np.int64)
 
         def poses(name: str) -> FloatArray:
-            rows = [getattr(r, name) or (math.nan,) * 3 for r in recs]
+            nan = (math.nan,) * 3
+            rows = [nan if getattr(r, name) is None else getattr(r, name) for r in recs]
             return np.asarray(rows, dtype=np.float64).reshape(-1, 3)
 
-        def cat(name: str, dtype: type) -> NDArray[Any]:
-            parts: list[NDArray[Any]] = [np.asarray(getattr(r, name), dtype=dtype) for r in recs]
+        def cat(name: str, dtype: type, missing: float) -> NDArray[Any]:
+            parts: list[NDArray[Any]] = []
+            for r in recs:
+                v = getattr(r, name)
+                n = len(r.ranges)
+                parts.append(
+                    np.full(n, missing, dtype=dtype) if v is None else np.asarray(v, dtype)
+                )
             return np.concatenate(parts) if parts else np.zeros(0, dtype=dtype)
 
         truth_t, truth_pose = self._truth or (np.zeros(0), np.zeros((0, 3)))
@@ -126,10 +135,14 @@ class NpzLogWriter:
             meta=np.array(json.dumps(self.meta, sort_keys=True)),
             stamp=np.array([r.t for r in recs], dtype=np.float64),
             offsets=np.concatenate(([0], np.cumsum(counts))).astype(np.int64),
-            angles=cat("angles", np.float64),
-            ranges=cat("ranges", np.float64),
-            times=cat("times", np.float64),
-            quality=cat("quality", np.uint8),
+            angles=cat("angles", np.float64, math.nan),
+            ranges=cat("ranges", np.float64, math.nan),
+            times=np.concatenate(
+                [np.full(len(r.ranges), r.t) if r.times is None else r.times for r in recs]
+            )
+            if recs
+            else np.zeros(0),
+            quality=cat("quality", np.uint8, 0),
             odometry=poses("odometry"),
             truth=poses("truth"),
             truth_lidar=poses("truth_lidar"),

@@ -92,27 +92,20 @@ def test_log_bundle_round_trip_and_damaged_files(tmp_path: Path) -> None:
                 1.0,
                 np.array([0.1, 0.2]),
                 np.array([1.0, 2.0]),
-                np.array([1.0, 1.1]),
-                np.array([40, 41], dtype=np.uint8),
                 (0.0, 0.0, 0.0),
                 (1.0, 2.0, 3.0),
+                times=np.array([1.0, 1.1]),
+                quality=np.array([40, 41], dtype=np.uint8),
             )
         )
-        w.write(
-            ScanRecord(
-                2.0,
-                np.array([0.3]),
-                np.array([3.0]),
-                np.array([2.0]),
-                np.array([42], dtype=np.uint8),
-            )
-        )
+        w.write(ScanRecord(2.0, np.array([0.3]), np.array([3.0])))
         w.write_truth(np.array([0.0, 1.0]), np.zeros((2, 3)))
     log = read_log(p)
     assert log.meta == {"k": 1} and len(log.records) == 2
     a, b = log.records
     assert a.ranges.tolist() == [1.0, 2.0] and a.truth == (1.0, 2.0, 3.0) and a.truth_lidar is None
-    assert b.angles.tolist() == [0.3] and b.odometry is None and b.quality.tolist() == [42]
+    assert b.angles.tolist() == [0.3] and b.odometry is None and b.times.tolist() == [2.0]
+    assert a.times.tolist() == [1.0, 1.1] and a.quality.tolist() == [40, 41]
     assert np.load(p)["format"] == LOG_FORMAT
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"not a zip")
