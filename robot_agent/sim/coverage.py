@@ -45,9 +45,15 @@ class CoverageMap:
             self._observe(xs[i : i + per_batch], ys[i : i + per_batch], samples)
 
     def _observe(self, xs: FloatArray, ys: FloatArray, s: FloatArray) -> None:
-        n, b = xs.size, self._angles.size
+        row, col = self._cells_seen_from(xs, ys, self._angles, s)
+        self.seen[row, col] = True
+
+    def _cells_seen_from(
+        self, xs: FloatArray, ys: FloatArray, angles: FloatArray, s: FloatArray
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        n, b = xs.size, angles.size
         ox, oy = np.repeat(xs, b), np.repeat(ys, b)
-        ang = np.tile(self._angles, n)
+        ang = np.tile(angles, n)
         r = self.caster.cast(ox, oy, ang, self.sensor_range)
         # a hit marks its wall cell too: nudge the end just past the boundary
         reach = np.where(np.isfinite(r), r + 0.25 * self.world.resolution, self.sensor_range)
@@ -55,7 +61,23 @@ class CoverageMap:
         px = ox[:, None] + np.cos(ang)[:, None] * s[None, :]
         py = oy[:, None] + np.sin(ang)[:, None] * s[None, :]
         row, col, inside = self.world.cell_index(px[mask], py[mask])
-        self.seen[row[inside], col[inside]] = True
+        return row[inside], col[inside]
+
+    def visible_unseen(
+        self, x: FloatArray | float, y: FloatArray | float, beams: int = 90
+    ) -> float:
+        """Unseen free area (m^2) that the sensor would see from these positions together
+        (walls and clutter taken into account: what a visit there would really add). An
+        estimate with ``beams`` beams, cheaper than :meth:`observe`: good for ranking."""
+        xs = np.atleast_1d(np.asarray(x, dtype=np.float64))
+        ys = np.atleast_1d(np.asarray(y, dtype=np.float64))
+        step = self.world.resolution
+        s = np.arange(0.0, self.sensor_range + step, step)
+        angles = np.linspace(-math.pi, math.pi, beams, endpoint=False)
+        row, col = self._cells_seen_from(xs, ys, angles, s)
+        flat = np.unique(row * self.world.shape[1] + col)
+        unseen = self.unseen_free().ravel()[flat]
+        return float(np.count_nonzero(unseen)) * self.world.resolution**2
 
     @property
     def fraction(self) -> float:

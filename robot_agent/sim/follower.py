@@ -43,6 +43,13 @@ class FollowerLimits:
 _SHARP = 0.25  # rad: path corners sharper than this are driven through, not cut
 
 
+def _checked(path: NDArray[np.float64]) -> NDArray[np.float64]:
+    p = np.asarray(path, dtype=np.float64).reshape(-1, 2)
+    if len(p) == 0 or not np.all(np.isfinite(p)):
+        raise ValueError("a path needs at least one finite (x, y) point")
+    return p
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
@@ -61,9 +68,22 @@ class PathFollower:
         self.done = True
 
     def set_path(self, path: NDArray[np.float64]) -> None:
-        p = np.asarray(path, dtype=np.float64).reshape(-1, 2)
-        if len(p) == 0 or not np.all(np.isfinite(p)):
-            raise ValueError("a path needs at least one finite (x, y) point")
+        self._load(_checked(path))
+        self._progress = 0.0
+        self.done = False
+
+    def extend(self, more: NDArray[np.float64]) -> None:
+        """Append waypoints to the path being followed (no stop at the old end, which is
+        now an ordinary corner); ``more`` may start at the old end point."""
+        p = _checked(more)
+        if len(self._path) == 0 or self.done:
+            self.set_path(p)
+            return
+        if np.allclose(p[0], self._path[-1]):
+            p = p[1:]
+        self._load(np.concatenate([self._path, p]))
+
+    def _load(self, p: NDArray[np.float64]) -> None:
         self._path = p
         seg = np.hypot(*np.diff(p, axis=0).T) if len(p) > 1 else np.zeros(0)
         self._cum = np.concatenate(([0.0], np.cumsum(seg)))
@@ -74,8 +94,6 @@ class PathFollower:
             a = np.arctan2(d[:, 1], d[:, 0])
             turn[1:-1] = np.abs((np.diff(a) + math.pi) % (2 * math.pi) - math.pi)
         self._turn = turn
-        self._progress = 0.0
-        self.done = False
 
     @property
     def path(self) -> NDArray[np.float64]:

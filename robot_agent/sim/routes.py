@@ -1,11 +1,14 @@
 """Automatic routes through any world: where to go next, how to get there, and driving it.
 
 :class:`CoverageExplorer` picks the next goal the way a frontier explorer would, but with
-the world known: among open cells (free, with clearance) reachable from the robot, the one
-with the most *unseen* free space around it per metre of travel. Unseen means not yet
-passed by a beam of the robot's :class:`~robot_agent.sim.coverage.CoverageMap`. The best
-few candidates are planned with A*, so travel is measured along the path, not through
-walls. When everything has been seen the robot patrols: random far goals.
+the world known. Unseen means not yet passed by a beam of the robot's
+:class:`~robot_agent.sim.coverage.CoverageMap`. Candidate spots are open cells (free, with
+clearance, reachable) with much unseen free space around them; they are judged by what the
+sensor would really see from there (ray-cast: walls and clutter hide things), and the best
+few are planned with A* and valued by what the whole route would uncover per metre
+(``gain / (length + distance_offset)``: a long route through new ground beats a short hop).
+When nothing worth a trip is left the robot patrols: random far goals. The next route is
+appended before the robot reaches its goal, so it does not stop there.
 
 :class:`Autopilot` strings it together (observe, pick a goal, plan, follow with the
 :class:`~robot_agent.sim.follower.PathFollower`, replan when stuck) and returns body
@@ -46,11 +49,21 @@ class RouteSpec:
     gain_radius: float = 2.0  # m: unseen space counted around a candidate goal
     min_gain: float = 1.0  # m^2 of unseen free space that makes a goal worth a trip
     min_goal_distance: float = 1.0  # m
+    distance_offset: float = 12.0  # m: route value = gain / (path length + this)
     margin: float = 0.1  # m of clearance beyond the robot's radius
     planning_cell: float = 0.1  # m
-    candidates: int = 4  # goals planned with A* per choice
+    candidates: int = 8  # goals planned with A* per choice
+    chain_distance: float = 1.0  # m before a goal at which the next route is appended
     stuck_time: float = 4.0  # s without progress before a replan
     stuck_distance: float = 0.15  # m that count as progress
+
+
+def _along(path: NDArray[np.float64], spacing: float) -> tuple[NDArray[np.float64], ...]:
+    """Points every ``spacing`` metres along a polyline (ends included)."""
+    seg = np.hypot(*np.diff(path, axis=0).T)
+    cum = np.concatenate(([0.0], np.cumsum(seg)))
+    s = np.append(np.arange(0.0, cum[-1], spacing), cum[-1])
+    return np.interp(s, cum, path[:, 0]), np.interp(s, cum, path[:, 1])
 
 
 class CoverageExplorer:
@@ -73,14 +86,28 @@ class CoverageExplorer:
         self._cell_area = planner.cell * planner.cell
         self.patrolling = False
 
-    def _gain(self) -> NDArray[np.float32]:
-        """Unseen free area (m^2) within ``gain_radius`` of every planning cell."""
+    def _unseen(self) -> NDArray[np.float32]:
+        """1 where the world cell under a planning cell's centre is unseen free space."""
         unseen = self.coverage.unseen_free()[self._wrow, self._wcol] & self._inside
-        frac = unseen.astype(np.float32)
+        return unseen.astype(np.float32)
+
+    def _gain(self, unseen: NDArray[np.float32]) -> NDArray[np.float32]:
+        """Unseen free area (m^2) within ``gain_radius`` of every planning cell."""
         r = max(1, round(self.spec.gain_radius / self.planner.cell))
         disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-        summed = cv2.filter2D(frac, -1, disc.astype(np.float32), borderType=cv2.BORDER_CONSTANT)
+        summed = cv2.filter2D(unseen, -1, disc.astype(np.float32), borderType=cv2.BORDER_CONSTANT)
         return np.asarray(summed * np.float32(self._cell_area), dtype=np.float32)
+
+    def _swath(self, path: NDArray[np.float64], unseen: NDArray[np.float32]) -> float:
+        """Unseen free area (m^2) within ``gain_radius`` of the whole path: what driving it
+        would uncover (walls ignored), counted once however the path winds."""
+        p = self.planner
+        x0, y0 = p.centres()[0][0, 0] - 0.5 * p.cell, p.centres()[1][0, 0] - 0.5 * p.cell
+        pts = np.stack([(path[:, 0] - x0) / p.cell, (path[:, 1] - y0) / p.cell], axis=1)
+        mask = np.zeros(unseen.shape, dtype=np.uint8)
+        width = max(1, round(2 * self.spec.gain_radius / p.cell))
+        cv2.polylines(mask, [np.round(pts).astype(np.int32)], False, 1, width)
+        return float(unseen[mask.astype(bool)].sum()) * self._cell_area
 
     def next_path(self, pose: Pose) -> NDArray[np.float64] | None:
         """Waypoints to the next goal, or None when the robot cannot plan from here."""
@@ -94,33 +121,58 @@ class CoverageExplorer:
         reach = (p.labels == p.labels[start]) & p.open
         dist = np.hypot(self._gx - x, self._gy - y)
         ok = reach & (dist >= sp.min_goal_distance)
-        gain = self._gain()
+        unseen = self._unseen()
+        gain = self._gain(unseen)
         worth = ok & (gain >= sp.min_gain)
         self.patrolling = not worth.any()
         if self.patrolling:
             return self._patrol(pose, ok)
-        score = np.where(worth, gain / (dist + 2.0), -1.0)
+        score = np.where(worth, gain / (dist + sp.distance_offset), -1.0)
         score *= 1.0 + 0.05 * self.rng.random(score.shape)  # break ties, vary routes
-        order = np.argsort(score, axis=None)[::-1][: 64 * sp.candidates]
+        # the best-looking spots, at least a metre apart ...
+        spots: list[tuple[int, int]] = []
+        taken = np.zeros(score.shape, dtype=bool)
+        k = max(1, round(1.0 / p.cell))
+        for flat in np.argsort(score, axis=None)[::-1][: 400 * sp.candidates]:
+            r, c = divmod(int(flat), p.cols)
+            if score[r, c] <= 0 or taken[r, c]:
+                continue
+            taken[max(0, r - k) : r + k + 1, max(0, c - k) : c + k + 1] = True
+            spots.append((r, c))
+            if len(spots) >= 6 * sp.candidates:
+                break
+        # ... judged by what the sensor would really see from there (walls, clutter) ...
+        cov = self.coverage
+        seen_from = [
+            cov.visible_unseen(float(self._gx[r, c]), float(self._gy[r, c])) for r, c in spots
+        ]
+        ranked = sorted(
+            range(len(spots)),
+            key=lambda i: -seen_from[i] / (float(dist[spots[i]]) + sp.distance_offset),
+        )
+        # ... and the few best planned, valued by what the whole route would uncover
         best: tuple[float, NDArray[np.float64]] | None = None
         tried = 0
-        taken = np.zeros(score.shape, dtype=bool)
-        for flat in order:
-            r, c = divmod(int(flat), p.cols)
-            if taken[r, c]:
-                continue  # a neighbour of an already tried candidate
-            taken[max(0, r - 5) : r + 6, max(0, c - 5) : c + 6] = True
+        for i in ranked:
+            if seen_from[i] < sp.min_gain:
+                break
+            r, c = spots[i]
             try:
                 path = p.plan((x, y), (float(self._gx[r, c]), float(self._gy[r, c])))
             except PlanningError:
                 continue
-            value = float(gain[r, c]) / (p.path_length(path) + 2.0)
+            length = p.path_length(path)
+            xs, ys = _along(path, 1.0)
+            value = cov.visible_unseen(xs, ys, beams=60) / (length + sp.distance_offset)
             if best is None or value > best[0]:
                 best = (value, path)
             tried += 1
             if tried >= sp.candidates:
                 break
-        return best[1] if best is not None else None
+        if best is None:
+            self.patrolling = True
+            return self._patrol(pose, ok)
+        return best[1]
 
     def _patrol(self, pose: Pose, ok: NDArray[np.bool_]) -> NDArray[np.float64] | None:
         rows, cols = np.nonzero(ok)
@@ -159,6 +211,7 @@ class Autopilot:
         self._progress_t = 0.0
         self._progress_xy = (math.nan, math.nan)
         self._idle_until = -math.inf
+        self._chained = False  # the current path already has its next route appended
 
     @property
     def path(self) -> NDArray[np.float64]:
@@ -182,6 +235,17 @@ class Autopilot:
             self._progress_xy, self._progress_t = (x, y), t
             self.follower.done = True
             self.follower.reset_motion()
+        f = self.follower
+        if not f.done and not self._chained and f.remaining < self.spec.chain_distance:
+            # plan on from the goal before reaching it, so the robot does not stop there
+            self._chained = True
+            end = f.path[-2:]
+            heading = math.atan2(end[-1][1] - end[0][1], end[-1][0] - end[0][0])
+            more = self.explorer.next_path((float(end[-1][0]), float(end[-1][1]), heading))
+            if more is not None and len(more) > 1:
+                f.extend(more)
+                self.goals += 1
+                self._chained = False  # the extended path can be chained on again
         if self.follower.done and t >= self._idle_until:
             path = self.explorer.next_path(pose)
             if path is None:
@@ -189,5 +253,6 @@ class Autopilot:
             else:
                 self.follower.set_path(path)
                 self.goals += 1
+                self._chained = False
                 self._progress_xy, self._progress_t = (x, y), t
         return self.follower.command(pose, dt)
