@@ -88,8 +88,9 @@ class OmniBase:
         self.pose: Pose = (float(pose[0]), float(pose[1]), float(pose[2]))
         self.odometry_pose: Pose = (0.0, 0.0, 0.0)
         # wheel state as plain lists: numpy's per-call cost dominates at three elements
-        self._commanded = [0.0] * n
-        self._commanded_twist = Twist()
+        # the command as one tuple (rates, their twist): replacing it is atomic, so another
+        # thread (the motor backend) may set it while the physics runs
+        self._command: tuple[list[float], Twist] = ([0.0] * n, Twist())
         self._rates = [0.0] * n
         self._wheel_err = [0.0] * n
         self._lateral_err = 0.0
@@ -111,8 +112,8 @@ class OmniBase:
             raise ValueError(
                 f"set_wheel_rates needs {self.geometry.n_wheels} finite rates, got {rates!r}"
             )
-        self._commanded = r.tolist()
-        self._commanded_twist = self._forward(self._commanded)
+        rates = r.tolist()
+        self._command = (rates, self._forward(rates))
 
     def set_twist(self, twist: Twist) -> None:
         """Command a body twist (converted to wheel rates by inverse kinematics)."""
@@ -131,12 +132,12 @@ class OmniBase:
 
     @property
     def commanded_rates(self) -> NDArray[np.float64]:
-        return np.array(self._commanded)
+        return np.array(self._command[0])
 
     @property
     def commanded_twist(self) -> Twist:
         """Forward kinematics of the commanded wheel rates (what odometry integrates)."""
-        return self._commanded_twist
+        return self._command[1]
 
     @property
     def wheel_rates(self) -> NDArray[np.float64]:
@@ -152,7 +153,7 @@ class OmniBase:
             raise ValueError(f"step needs a finite dt >= 0, got {dt}")
         remaining = dt
         while remaining > 1e-9:
-            speed = max(max(map(abs, self._rates)), max(map(abs, self._commanded)))
+            speed = max(max(map(abs, self._rates)), max(map(abs, self._command[0])))
             rim = speed * self.geometry.wheel_radius * 2.0 + 1e-9
             h = min(remaining, self.spec.max_substep, 0.5 * self.world.resolution / rim)
             self._substep(h)
@@ -160,7 +161,7 @@ class OmniBase:
 
     def _substep(self, h: float) -> None:
         sp = self.spec
-        cmd = self._commanded
+        cmd, cmd_twist = self._command
         if sp.motor_time_constant > 0:
             f = 1.0 - math.exp(-h / sp.motor_time_constant)
             self._rates = [r + (c - r) * f for r, c in zip(self._rates, cmd, strict=True)]
@@ -184,7 +185,7 @@ class OmniBase:
             tw = Twist(tw.vx - tw.vy / speed * lat, tw.vy + tw.vx / speed * lat, tw.wz)
         self.twist = tw
         self._move(integrate(self.pose, tw, h))
-        self.odometry_pose = integrate(self.odometry_pose, self._commanded_twist, h)
+        self.odometry_pose = integrate(self.odometry_pose, cmd_twist, h)
         self.time += h
         self.truth.append(self.time, *self.pose)
         self.odometry.append(self.time, *self.odometry_pose)

@@ -30,6 +30,7 @@ class CoverageMap:
         self.caster = caster
         self.sensor_range = sensor_range
         self.seen = np.zeros(world.shape, dtype=bool)
+        self._scratch = np.zeros(world.shape, dtype=np.int64)
         self._angles = np.linspace(-math.pi, math.pi, beams, endpoint=False)
         self._n_free = max(int(world.free.sum()), 1)
 
@@ -75,9 +76,14 @@ class CoverageMap:
         s = np.arange(0.0, self.sensor_range + step, step)
         angles = np.linspace(-math.pi, math.pi, beams, endpoint=False)
         row, col = self._cells_seen_from(xs, ys, angles, s)
-        flat = np.unique(row * self.world.shape[1] + col)
-        unseen = self.unseen_free().ravel()[flat]
-        return float(np.count_nonzero(unseen)) * self.world.resolution**2
+        # count each cell once: the last sample written to a cell of a scratch grid stands
+        # for it (cheaper than np.unique; only cells written here are read back)
+        k = np.arange(row.size, dtype=np.int64)
+        self._scratch[row, col] = k
+        once = self._scratch[row, col] == k
+        r, c = row[once], col[once]
+        area = float(np.count_nonzero(self.world.free[r, c] & ~self.seen[r, c]))
+        return area * self.world.resolution**2
 
     @property
     def fraction(self) -> float:

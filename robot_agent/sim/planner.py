@@ -13,18 +13,18 @@ are labelled by connected component when the planner is built.
 
 from __future__ import annotations
 
-import heapq
 import math
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from robot_agent.sim.astar import astar
 from robot_agent.sim.world import World
 
 __all__ = ["GridPlanner", "PlanningError", "Unreachable"]
 
-_SQRT2 = math.sqrt(2.0)
+COARSE = 3  # planning cells per side of a coarse (estimate) cell
 
 
 class PlanningError(Exception):
@@ -66,6 +66,16 @@ class GridPlanner:
         padded = np.zeros((self.rows + 2, self.cols + 2), dtype=np.uint8)
         padded[1:-1, 1:-1] = self.open
         self._open_flat = bytes(padded.ravel())
+        # the coarse lattice for estimates: a cell is open when any fine cell in it is
+        f = COARSE
+        cr, cc = -(-self.rows // f), -(-self.cols // f)
+        blocks = np.zeros((cr * f, cc * f), dtype=bool)
+        blocks[: self.rows, : self.cols] = self.open
+        coarse = blocks.reshape(cr, f, cc, f).any(axis=(1, 3))
+        self._coarse_stride = cc + 2
+        cpad = np.zeros((cr + 2, cc + 2), dtype=np.uint8)
+        cpad[1:-1, 1:-1] = coarse
+        self._coarse_flat = bytes(cpad.ravel())
 
     # -- cells ------------------------------------------------------------------------------
 
@@ -160,56 +170,38 @@ class GridPlanner:
 
     def _astar(self, s: tuple[int, int], g: tuple[int, int]) -> list[tuple[int, int]]:
         stride = self._stride
-        ok = self._open_flat
-        start = (s[0] + 1) * stride + s[1] + 1
-        goal = (g[0] + 1) * stride + g[1] + 1
-        gr, gc = divmod(goal, stride)
-        steps = (
-            (1, 0, 1.0),
-            (-1, 0, 1.0),
-            (stride, 0, 1.0),
-            (-stride, 0, 1.0),
-            (stride + 1, 1, _SQRT2),
-            (stride - 1, -1, _SQRT2),
-            (-stride + 1, 1, _SQRT2),
-            (-stride - 1, -1, _SQRT2),
+        path = astar(
+            self._open_flat, stride, (s[0] + 1) * stride + s[1] + 1, (g[0] + 1) * stride + g[1] + 1
         )
-        cost = {start: 0.0}
-        parent = {start: start}
-        closed = bytearray(len(ok))
-        heap = [(0.0, start)]
-        k = _SQRT2 - 2.0
-        while heap:
-            _, cur = heapq.heappop(heap)
-            if cur == goal:
-                break
-            if closed[cur]:
-                continue
-            closed[cur] = 1
-            base = cost[cur]
-            for off, dcol, w in steps:
-                nxt = cur + off
-                if not ok[nxt] or closed[nxt]:
-                    continue
-                if dcol and not (ok[cur + dcol] and ok[cur + off - dcol]):
-                    continue  # diagonal: both side cells must be open (no corner cutting)
-                ng = base + w
-                if ng < cost.get(nxt, math.inf):
-                    cost[nxt] = ng
-                    parent[nxt] = cur
-                    r, c = divmod(nxt, stride)
-                    dr, dc = abs(r - gr), abs(c - gc)
-                    heapq.heappush(heap, (ng + dr + dc + k * min(dr, dc), nxt))
-        if goal not in parent:
+        if path is None:
             raise Unreachable(f"A* found no path between cells {s} and {g}")
-        out = []
-        cur = goal
-        while cur != start:
-            out.append(cur)
-            cur = parent[cur]
-        out.append(start)
-        out.reverse()
-        return [((i // stride) - 1, (i % stride) - 1) for i in out]
+        return [((i // stride) - 1, (i % stride) - 1) for i in path]
+
+    def estimate(
+        self, start: tuple[float, float], goal: tuple[float, float]
+    ) -> NDArray[np.float64] | None:
+        """A quick, optimistic route (k, 2) for ranking goals: A* on a lattice ``COARSE``
+        times coarser whose cells are open when any cell inside is. None when unreachable.
+        Its length is a lower bound of sorts; :meth:`plan` the goal that is chosen."""
+        try:
+            s, g = self.snap(*start, "start"), self.snap(*goal, "goal")
+        except PlanningError:
+            return None
+        if self.labels[s] != self.labels[g]:
+            return None
+        stride, f = self._coarse_stride, COARSE
+        cs = (s[0] // f + 1) * stride + s[1] // f + 1
+        cg = (g[0] // f + 1) * stride + g[1] // f + 1
+        path = astar(self._coarse_flat, stride, cs, cg, corner_cutting=True)
+        if path is None:
+            return None
+        size = f * self.cell
+        pts = [
+            (self._x0 + ((i % stride) - 0.5) * size, self._y0 + ((i // stride) - 0.5) * size)
+            for i in path
+        ]
+        pts[0], pts[-1] = (float(start[0]), float(start[1])), (float(goal[0]), float(goal[1]))
+        return np.asarray(pts, dtype=np.float64)
 
     def segment_open(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
         """Whether the straight segment a-b stays in open cells (sampled every 1/3 cell)."""

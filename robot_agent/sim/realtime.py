@@ -71,9 +71,9 @@ class RealtimeSimulation:
     # -- the agent's side -------------------------------------------------------------------
 
     def set_wheel_rates(self, rates: NDArray[np.float64] | tuple[float, ...]) -> None:
-        """Wheel rate command in rad/s (the ``sim`` motor backend's target)."""
-        with self.lock:
-            self.sim.base.set_wheel_rates(rates)
+        """Wheel rate command in rad/s (the ``sim`` motor backend's target). Never waits for
+        a simulation step: the base swaps in the new command atomically."""
+        self.sim.base.set_wheel_rates(rates)
 
     def route_command(self, dt: float) -> Twist:
         """The automatic route's next body twist, from the robot's true pose, for an agent

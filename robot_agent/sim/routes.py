@@ -150,29 +150,29 @@ class CoverageExplorer:
             range(len(spots)),
             key=lambda i: -seen_from[i] / (float(dist[spots[i]]) + sp.distance_offset),
         )
-        # ... and the few best planned, valued by what the whole route would uncover
-        best: tuple[float, NDArray[np.float64]] | None = None
-        tried = 0
+        # ... and the few best routed (quick estimates), valued by what the whole route would
+        # uncover per metre; the winner is then planned properly
+        options: list[tuple[float, int]] = []
         for i in ranked:
-            if seen_from[i] < sp.min_gain:
+            if seen_from[i] < sp.min_gain or len(options) >= sp.candidates:
                 break
             r, c = spots[i]
+            rough = p.estimate((x, y), (float(self._gx[r, c]), float(self._gy[r, c])))
+            if rough is None:
+                continue
+            xs, ys = _along(rough, 1.0)
+            value = cov.visible_unseen(xs, ys, beams=60) / (
+                p.path_length(rough) + sp.distance_offset
+            )
+            options.append((value, i))
+        for _, i in sorted(options, reverse=True):
+            r, c = spots[i]
             try:
-                path = p.plan((x, y), (float(self._gx[r, c]), float(self._gy[r, c])))
+                return p.plan((x, y), (float(self._gx[r, c]), float(self._gy[r, c])))
             except PlanningError:
                 continue
-            length = p.path_length(path)
-            xs, ys = _along(path, 1.0)
-            value = cov.visible_unseen(xs, ys, beams=60) / (length + sp.distance_offset)
-            if best is None or value > best[0]:
-                best = (value, path)
-            tried += 1
-            if tried >= sp.candidates:
-                break
-        if best is None:
-            self.patrolling = True
-            return self._patrol(pose, ok)
-        return best[1]
+        self.patrolling = True
+        return self._patrol(pose, ok)
 
     def _patrol(self, pose: Pose, ok: NDArray[np.bool_]) -> NDArray[np.float64] | None:
         rows, cols = np.nonzero(ok)
