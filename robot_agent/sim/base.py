@@ -112,8 +112,8 @@ class OmniBase:
             raise ValueError(
                 f"set_wheel_rates needs {self.geometry.n_wheels} finite rates, got {rates!r}"
             )
-        rates = r.tolist()
-        self._command = (rates, self._forward(rates))
+        values: list[float] = r.tolist()
+        self._command = (values, self._forward(values))
 
     def set_twist(self, twist: Twist) -> None:
         """Command a body twist (converted to wheel rates by inverse kinematics)."""
