@@ -8,18 +8,20 @@ Modules (one concept each):
 * ``lidar``       the A1 model (:class:`SimulatedLidar`, :class:`LidarSpec`) and the scene
                   adapter for the byte-exact emulator (:class:`LidarScene`)
 * ``base``        the omni base with slip and walls (:class:`OmniBase`, :class:`BaseSpec`)
-* ``planner``, ``follower``, ``coverage``, ``routes``  automatic routes (:class:`Autopilot`)
+* ``astar``, ``planner``, ``follower``, ``coverage``, ``routes``, ``autopilot``
+                  automatic routes (:class:`Autopilot`)
 * ``simulation``  all of it on a virtual clock (:class:`Simulation`)
 * ``realtime``    the same against a real clock for the agent (:class:`RealtimeSimulation`,
                   whose ``lidar()`` is a LidarDriver and ``set_wheel_rates`` the motors' target)
 * ``recording``, ``render``  what ``fleetmap sim-log`` writes
 """
 
+from robot_agent.sim.autopilot import Autopilot
 from robot_agent.sim.base import BaseSpec, OmniBase
 from robot_agent.sim.lidar import LidarScene, LidarSpec, SimulatedLidar
 from robot_agent.sim.raycast import RayCaster
 from robot_agent.sim.realtime import RealtimeSimulation, SimLidarDriver
-from robot_agent.sim.routes import Autopilot, RouteSpec
+from robot_agent.sim.routes import RouteSpec
 from robot_agent.sim.simulation import Simulation, random_start_poses
 from robot_agent.sim.world import World, WorldError
 

@@ -47,6 +47,7 @@ class RealtimeSimulation:
         tick: float = 0.02,
         max_lag: float = 0.5,
         history_seconds: float = 60.0,
+        background_planning: bool = True,
     ) -> None:
         if not (tick > 0 and max_lag > 0 and history_seconds > 1.0):
             raise ValueError("tick and max_lag must be > 0, history_seconds > 1")
@@ -61,6 +62,9 @@ class RealtimeSimulation:
         self.tick = tick
         self.max_lag = max_lag
         self.time_offset = clock() - sim.time
+        if background_planning:
+            # goal choices take up to a few 100 ms: off this thread, or the lidar would stall
+            sim.autopilot.plan_in_background()
         self.lock = threading.RLock()
         self.lag_events = 0  # polls that found the simulation behind by more than max_lag
         self.polls = 0
@@ -146,6 +150,7 @@ class RealtimeSimulation:
         if thread is not None:
             thread.join(timeout)
         self._thread = None
+        self.sim.autopilot.close()
 
     @property
     def running(self) -> bool:

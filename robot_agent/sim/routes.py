@@ -1,4 +1,4 @@
-"""Automatic routes through any world: where to go next, how to get there, and driving it.
+"""Automatic routes through any world: where to go next, and how to get there.
 
 :class:`CoverageExplorer` picks the next goal the way a frontier explorer would, but with
 the world known. Unseen means not yet passed by a beam of the robot's
@@ -10,29 +10,23 @@ few are planned with A* and valued by what the whole route would uncover per met
 When nothing worth a trip is left the robot patrols: random far goals. The next route is
 appended before the robot reaches its goal, so it does not stop there.
 
-:class:`Autopilot` strings it together (observe, pick a goal, plan, follow with the
-:class:`~robot_agent.sim.follower.PathFollower`, replan when stuck) and returns body
-:class:`Twist` commands, so nobody has to script a route by hand.
+:class:`~robot_agent.sim.autopilot.Autopilot` drives these routes.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from robot_agent.drive.kinematics import Twist
 from robot_agent.sim.coverage import CoverageMap
-from robot_agent.sim.follower import FollowerLimits, PathFollower
+from robot_agent.sim.follower import FollowerLimits
 from robot_agent.sim.planner import GridPlanner, PlanningError
-from robot_agent.sim.raycast import RayCaster
-from robot_agent.sim.world import World
 
-__all__ = ["Autopilot", "CoverageExplorer", "RouteSpec"]
+__all__ = ["CoverageExplorer", "RouteSpec"]
 
 log = logging.getLogger(__name__)
 
@@ -186,73 +180,3 @@ class CoverageExplorer:
             except PlanningError:
                 continue
         return None
-
-
-class Autopilot:
-    """Drives a robot along automatic routes: ``command(pose, t, dt) -> Twist``."""
-
-    def __init__(
-        self,
-        world: World,
-        caster: RayCaster,
-        rng: np.random.Generator,
-        robot_radius: float,
-        spec: RouteSpec | None = None,
-    ) -> None:
-        self.spec = spec or RouteSpec()
-        sp = self.spec
-        self.planner = GridPlanner(world, robot_radius, margin=sp.margin, cell=sp.planning_cell)
-        self.coverage = CoverageMap(world, caster, sp.sensor_range)
-        self.explorer = CoverageExplorer(self.planner, self.coverage, rng, sp)
-        self.follower = PathFollower(sp.limits)
-        self.goals = 0  # paths started
-        self.replans = 0  # paths abandoned because the robot got stuck
-        self._next_observe = -math.inf
-        self._progress_t = 0.0
-        self._progress_xy = (math.nan, math.nan)
-        self._idle_until = -math.inf
-        self._chained = False  # the current path already has its next route appended
-
-    @property
-    def path(self) -> NDArray[np.float64]:
-        return self.follower.path
-
-    def command(self, pose: Pose, t: float, dt: float, *, contact: bool = False) -> Twist:
-        """The body twist to drive for the next ``dt`` seconds (``t``: simulation time;
-        ``contact``: the base is touching a wall, so the route is re-planned from here)."""
-        x, y = pose[0], pose[1]
-        if t >= self._next_observe:
-            self.coverage.observe(x, y)
-            self._next_observe = t + self.spec.observe_period
-        if math.hypot(x - self._progress_xy[0], y - self._progress_xy[1]) >= (
-            self.spec.stuck_distance
-        ) or math.isnan(self._progress_xy[0]):
-            self._progress_xy, self._progress_t = (x, y), t
-        stuck = not self.follower.done and (contact or t - self._progress_t > self.spec.stuck_time)
-        if stuck:
-            self.replans += 1
-            log.debug("stuck at (%.2f, %.2f) (contact=%s): new route", x, y, contact)
-            self._progress_xy, self._progress_t = (x, y), t
-            self.follower.done = True
-            self.follower.reset_motion()
-        f = self.follower
-        if not f.done and not self._chained and f.remaining < self.spec.chain_distance:
-            # plan on from the goal before reaching it, so the robot does not stop there
-            self._chained = True
-            end = f.path[-2:]
-            heading = math.atan2(end[-1][1] - end[0][1], end[-1][0] - end[0][0])
-            more = self.explorer.next_path((float(end[-1][0]), float(end[-1][1]), heading))
-            if more is not None and len(more) > 1:
-                f.extend(more)
-                self.goals += 1
-                self._chained = False  # the extended path can be chained on again
-        if self.follower.done and t >= self._idle_until:
-            path = self.explorer.next_path(pose)
-            if path is None:
-                self._idle_until = t + 1.0  # nowhere to go from here: try again soon
-            else:
-                self.follower.set_path(path)
-                self.goals += 1
-                self._chained = False
-                self._progress_xy, self._progress_t = (x, y), t
-        return self.follower.command(pose, dt)

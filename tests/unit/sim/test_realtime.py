@@ -106,7 +106,7 @@ def test_the_lidar_driver_streams_in_real_time_and_drops_old_turns() -> None:
 
 def test_route_commands_drive_an_externally_controlled_robot_around() -> None:
     clock = FakeClock(0.0)
-    rt = RealtimeSimulation(_sim(with_lidar=False), clock)
+    rt = RealtimeSimulation(_sim(with_lidar=False), clock, background_planning=False)
     geo = KiwiGeometry()
     for _ in range(300):  # 15 s of control at 20 Hz
         rt.set_wheel_rates(geo.inverse(rt.route_command(0.05)))
@@ -117,3 +117,20 @@ def test_route_commands_drive_an_externally_controlled_robot_around() -> None:
     auto = RealtimeSimulation(Simulation(room(), (1.0, 2.0, 0.0), with_lidar=False), clock)
     with pytest.raises(ValueError, match="external"):
         auto.route_command(0.05)
+
+
+def test_background_planning_keeps_the_simulation_stepping() -> None:
+    sim = Simulation(room(), (1.0, 2.0, 0.0), seed=3, with_lidar=False)
+    sim.autopilot.plan_in_background()
+    try:
+
+        def first_route() -> bool:
+            sim.step(0.05)  # virtual time goes on while the worker thinks
+            return sim.autopilot.goals >= 1
+
+        assert wait_until(first_route, timeout=10.0)
+        start = sim.pose
+        sim.step(5.0)
+        assert math.dist(sim.pose[:2], start[:2]) > 1.0
+    finally:
+        sim.autopilot.close()
