@@ -92,17 +92,6 @@ class CoverageExplorer:
         summed = cv2.filter2D(unseen, -1, disc.astype(np.float32), borderType=cv2.BORDER_CONSTANT)
         return np.asarray(summed * np.float32(self._cell_area), dtype=np.float32)
 
-    def _swath(self, path: NDArray[np.float64], unseen: NDArray[np.float32]) -> float:
-        """Unseen free area (m^2) within ``gain_radius`` of the whole path: what driving it
-        would uncover (walls ignored), counted once however the path winds."""
-        p = self.planner
-        x0, y0 = p.centres()[0][0, 0] - 0.5 * p.cell, p.centres()[1][0, 0] - 0.5 * p.cell
-        pts = np.stack([(path[:, 0] - x0) / p.cell, (path[:, 1] - y0) / p.cell], axis=1)
-        mask = np.zeros(unseen.shape, dtype=np.uint8)
-        width = max(1, round(2 * self.spec.gain_radius / p.cell))
-        cv2.polylines(mask, [np.round(pts).astype(np.int32)], False, 1, width)
-        return float(unseen[mask.astype(bool)].sum()) * self._cell_area
-
     def next_path(self, pose: Pose) -> NDArray[np.float64] | None:
         """Waypoints to the next goal, or None when the robot cannot plan from here."""
         p, sp = self.planner, self.spec
