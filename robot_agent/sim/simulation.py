@@ -15,10 +15,12 @@ backend, i.e. the agent's real drive controller).
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Iterator
 from typing import Literal
 
 import numpy as np
+from numpy.typing import NDArray
 
 from robot_agent.drive.kinematics import Twist
 from robot_agent.hw.interfaces import Revolution
@@ -31,9 +33,10 @@ from robot_agent.sim.routes import RouteSpec
 from robot_agent.sim.trajectory import PoseHistory
 from robot_agent.sim.world import World, WorldError
 
-__all__ = ["Simulation", "random_start_poses"]
+__all__ = ["Simulation", "SteppingScene", "random_start_poses"]
 
 Pose = tuple[float, float, float]
+FloatArray = NDArray[np.float64]
 _TIME_EPS = 1e-9  # s: times closer than this are the same instant
 Control = Literal["autopilot", "external"]
 
@@ -227,6 +230,29 @@ class Simulation:
             yield from self.revolutions()
 
     def scene(self, *, noise: bool = True, time_offset: float = 0.0) -> LidarScene:
-        """This robot's lidar as a scene for the RPLIDAR emulator (see :class:`LidarScene`)."""
+        """This robot's lidar as a scene for the RPLIDAR emulator (see :class:`LidarScene`);
+        someone else steps the simulation (e.g. :class:`RealtimeSimulation`)."""
         rng = np.random.default_rng(self._scene_seed) if noise else None
         return LidarScene(self.lidar_spec, self.caster, self.base.truth, rng, time_offset)
+
+    def stepping_scene(self, *, noise: bool = True, time_offset: float = 0.0) -> SteppingScene:
+        """A scene that first runs this simulation up to the time it is asked about: an
+        emulator on a virtual clock then drives the whole simulated robot."""
+        return SteppingScene(self, self.scene(noise=noise, time_offset=time_offset))
+
+
+class SteppingScene:
+    """``scene(angles, t)`` that steps its simulation to ``max(t)`` before answering."""
+
+    def __init__(self, sim: Simulation, scene: LidarScene) -> None:
+        self.sim = sim
+        self.scene = scene
+        self._lock = threading.Lock()
+
+    def __call__(self, angles: FloatArray, t: FloatArray | float) -> FloatArray:
+        newest = float(np.max(t)) - self.scene.time_offset
+        with self._lock:
+            if newest > self.sim.time:
+                self.sim.step(newest - self.sim.time)
+                self.sim.revolutions()  # nobody reads the model's own turns here
+        return self.scene(angles, t)
