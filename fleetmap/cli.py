@@ -33,6 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "acl": ("fleetmap.acl_cmd", "generate the router's zenoh access control for a fleet"),
     "lidar": ("robot_agent.cli.lidar", "ask an RPLIDAR for info/health/modes, or stream scans"),
     "slam": ("robot_agent.cli.slam", "replay a scan log through the SLAM: map, trajectory"),
+    "sim-log": ("robot_agent.cli.sim_log", "record a simulated robot's run through a map"),
 }
 
 
