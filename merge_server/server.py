@@ -197,8 +197,7 @@ class MergeServer:
         pacer = Pacer(1.0 / self.cfg.server.loop_hz, clock=self.clock)
         while pacer.wait(self.stop_event):
             self.tick()
-            if self.notifier.watchdog_interval is not None:
-                self.notifier.watchdog()
+            self.notifier.keepalive(self.clock())
         self.counters["loop_lagged"] = pacer.lagged
 
     # --- one loop iteration ---------------------------------------------------------------

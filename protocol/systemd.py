@@ -32,6 +32,7 @@ class Notifier:
             self.watchdog_interval = int(usec) / 1e6
         self.sent = 0
         self.errors = 0
+        self._last_keepalive = -1e18
 
     @property
     def enabled(self) -> bool:
@@ -56,6 +57,17 @@ class Notifier:
 
     def watchdog(self) -> bool:
         return self.notify("WATCHDOG=1")
+
+    def keepalive(self, now: float) -> bool:
+        """Call from the main loop on every iteration: sends WATCHDOG=1 at a quarter of the
+        watchdog interval (systemd restarts the service when the loop stops calling)."""
+        if (
+            self.watchdog_interval is None
+            or now - self._last_keepalive < self.watchdog_interval / 4
+        ):
+            return False
+        self._last_keepalive = now
+        return self.watchdog()
 
     def status(self, text: str) -> bool:
         return self.notify(f"STATUS={text}")

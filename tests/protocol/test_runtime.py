@@ -189,3 +189,17 @@ def test_zenoh_defaults_apply_only_without_a_json5_file(tmp_path: Path) -> None:
     assert "7002" in conf.get_json("listen/endpoints")
     with pytest.raises(ConfigError, match="mode"):
         build_config(ZenohSettings(overrides={"mode": "banana"}))
+
+
+def test_keepalive_paces_watchdog_pings(tmp_path: Path) -> None:
+    path = str(tmp_path / "n.sock")
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind(path)
+    srv.setblocking(False)
+    try:
+        n = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "2000000"})
+        sent = [n.keepalive(t / 100) for t in range(200)]  # 2 s of a 100 Hz loop
+        assert sum(sent) == 4  # every 0.5 s = a quarter of the 2 s watchdog
+        n.close()
+    finally:
+        srv.close()

@@ -1,0 +1,373 @@
+"""The robot agent's main loop: lidar -> SLAM -> pose, map, status; commands -> drive.
+
+One thread runs the loop (paced by the lidar, at least ``loop_hz``); the drive train has its
+own control thread, the map goes out from the map publisher thread, and state is saved from
+a saver thread, so nothing slow (a blocked link, a disk) ever stalls scan matching.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import statistics
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from protocol.daemon import Mailbox, RateLimitedLog
+from protocol.grid import OccupancyGrid
+from protocol.mapfile import write_map
+from protocol.messages import Pose, RobotStatus, Transform
+from protocol.statefile import save_state
+from protocol.systemd import Notifier
+from robot_agent import __version__
+from robot_agent.config import AgentConfig
+from robot_agent.drive.kinematics import Twist
+from robot_agent.drivetrain import DriveTrain
+from robot_agent.hw.interfaces import LidarDriver, Revolution
+from robot_agent.mappub import MapPublisher
+from robot_agent.scanlog.fleetmap_log import ScanLogWriter
+from robot_agent.scanlog.record import ScanRecord
+from robot_agent.slam.hector import HectorSlam, SlamResult
+from robot_agent.slam.scan import Scan
+from robot_agent.transport import AgentTransport, CommandRequest
+
+__all__ = ["STATE_KIND", "STATE_VERSION", "Agent"]
+
+log = logging.getLogger(__name__)
+STATE_KIND, STATE_VERSION = "robot-agent", 1
+TELEOP_HOLD_S = 2.0  # after a teleop command, the autopilot waits this long
+
+
+@dataclass
+class TruthRow:
+    t: float
+    true: tuple[float, float, float]
+    est: tuple[float, float, float]
+
+
+class Agent:
+    def __init__(
+        self,
+        cfg: AgentConfig,
+        lidar: LidarDriver,
+        drive: DriveTrain,
+        transport: AgentTransport,
+        slam: HectorSlam,
+        publisher: MapPublisher,
+        *,
+        notifier: Notifier | None = None,
+        stop: threading.Event | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        wall: Callable[[], float] = time.time,
+        autopilot: Callable[[float], Twist] | None = None,
+        truth: Callable[[float], tuple[float, float, float]] | None = None,
+        recorder: ScanLogWriter | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.lidar = lidar
+        self.drive = drive
+        self.transport = transport
+        self.slam = slam
+        self.publisher = publisher
+        self.notifier = notifier or Notifier({})
+        self.stop = stop or threading.Event()
+        self.clock = clock
+        self.wall = wall
+        self.autopilot = autopilot
+        self.truth = truth
+        self.recorder = recorder
+        self.robot_id = cfg.robot.id
+        self.mode = "starting"
+        self.reason = ""
+        self.last_result: SlamResult | None = None
+        self.transform: Transform | None = None
+        self.truth_rows: deque[TruthRow] = deque(maxlen=100_000)  # ~5 h at 5.5 Hz
+        self._slam_ms: deque[float] = deque(maxlen=100)
+        self._scan_times: deque[float] = deque(maxlen=20)
+        self._t0 = clock()
+        self._wall_offset = wall() - clock()
+        self._last_rev = clock() + 3.0  # a lidar may take 3 s to spin up
+        self._last_teleop = -math.inf
+        self._last_pose_pub = -math.inf
+        self._last_status = -math.inf
+        self._last_map = -math.inf
+        self._last_save = clock()
+        self._last_autopilot = clock()
+        self._map_dirty = True
+        self._pose_seq = 0
+        self._prev_pose: tuple[float, tuple[float, float, float]] | None = None
+        self._save: Mailbox[dict[str, Any]] = Mailbox()
+        self._ratelog = RateLimitedLog(log, interval=10.0)
+        self.counters: dict[str, int] = {
+            "scans": 0,
+            "slam_errors": 0,
+            "save_errors": 0,
+            "record_errors": 0,
+            "saves": 0,
+        }
+        self._saver = threading.Thread(target=self._save_loop, name="state-saver", daemon=True)
+
+    # --- life -----------------------------------------------------------------------------
+
+    def run(self) -> None:
+        """Until ``stop`` is set. The caller stops the motors and closes hardware after."""
+        self._saver.start()
+        period = 1.0 / self.cfg.robot.loop_hz
+        self.mode = "mapping"
+        while not self.stop.is_set():
+            rev = self.lidar.read(timeout=period)
+            now = self.clock()
+            if rev is not None and len(rev) > 0:
+                self._on_revolution(rev, now)
+            self.tick(now)
+            self.notifier.keepalive(self.clock())
+
+    def tick(self, now: float) -> None:
+        """Everything but scan matching: commands, safety, publishing, saving."""
+        self._handle_commands(now)
+        self._check_lidar(now)
+        self._drive_autopilot(now)
+        p = self.cfg.publish
+        if now - self._last_pose_pub >= 1.0 / p.pose_hz and self._prev_pose is not None:
+            self._last_pose_pub = now
+            self._publish_pose(now)
+        if self._map_dirty and now - self._last_map >= p.map_interval_s:
+            self._last_map = now
+            self._map_dirty = False
+            self.publisher.submit(self.grid())
+        if now - self._last_status >= 1.0 / p.status_hz:
+            self._last_status = now
+            self.transport.publish_status(self.status(now))
+        if now - self._last_save >= self.cfg.robot.save_interval_s:
+            self._last_save = now
+            self._save.put(self.state())
+
+    def shutdown(self) -> None:
+        """Save the state (synchronously) and stop the helper threads."""
+        self.mode = "stopping"
+        try:
+            self._write_state(self.state())
+        except OSError as e:
+            log.error("could not save state on shutdown: %s", e)
+        self._save.put({})  # wake the saver so it sees stop
+        if self._saver.is_alive():
+            self._saver.join(2.0)
+
+    # --- scans ----------------------------------------------------------------------------
+
+    def _on_revolution(self, rev: Revolution, now: float) -> None:
+        self._last_rev = now
+        self._scan_times.append(rev.t_last)
+        scan = Scan(rev.angles, rev.ranges, rev.times, rev.t_last)
+        t0 = time.perf_counter()
+        try:
+            res = self.slam.update(scan)
+        except (ValueError, FloatingPointError, np.linalg.LinAlgError) as e:
+            self.counters["slam_errors"] += 1
+            self._ratelog(logging.WARNING, "slam", "scan skipped by SLAM: %s", e)
+            return
+        self._slam_ms.append(1000.0 * (time.perf_counter() - t0))
+        self.counters["scans"] += 1
+        self.last_result = res
+        self._prev_pose = (rev.t_last, res.pose)
+        self._map_dirty |= res.map_updated
+        true_pose = self.truth(rev.t_last) if self.truth is not None else None
+        if true_pose is not None:
+            self.truth_rows.append(TruthRow(rev.t_last, true_pose, res.pose))
+        if self.recorder is not None:
+            try:
+                self.recorder.write(
+                    ScanRecord(
+                        rev.t_last + self._wall_offset,
+                        rev.angles,
+                        rev.ranges,
+                        truth=true_pose,
+                        times=rev.times + self._wall_offset,
+                    )
+                )
+            except (OSError, ValueError) as e:
+                self.counters["record_errors"] += 1
+                self._ratelog(logging.WARNING, "record", "scan log write failed: %s", e)
+
+    def grid(self) -> OccupancyGrid:
+        data, res, (ox, oy) = self.slam.occupancy()
+        return OccupancyGrid(data, res, ox, oy)
+
+    def _pose_at(self, now: float) -> tuple[float, float, float]:
+        """The SLAM pose extrapolated to ``now`` with the scan's velocity (at most 0.3 s)."""
+        assert self._prev_pose is not None
+        t, (x, y, th) = self._prev_pose
+        res = self.last_result
+        dt = min(max(now - t, 0.0), 0.3)
+        if res is None:
+            return x, y, th
+        tw = res.twist
+        c, s = math.cos(th), math.sin(th)
+        vx, vy, wz = float(tw[0]), float(tw[1]), float(tw[2])
+        nth = th + wz * dt
+        return (
+            x + (c * vx - s * vy) * dt,
+            y + (s * vx + c * vy) * dt,
+            math.atan2(math.sin(nth), math.cos(nth)),
+        )
+
+    def _publish_pose(self, now: float) -> None:
+        x, y, th = self._pose_at(now)
+        cov = self.last_result.covariance if self.last_result is not None else np.zeros((3, 3))
+        self._pose_seq += 1
+        self.transport.publish_pose(
+            Pose(
+                self.robot_id,
+                now + self._wall_offset,
+                x,
+                y,
+                th,
+                tuple(float(v) for v in np.asarray(cov).ravel()),
+                "map",
+                self._pose_seq,
+            )
+        )
+
+    # --- commands, safety, autopilot ------------------------------------------------------
+
+    def _handle_commands(self, now: float) -> None:
+        cmd = self.transport.latest_command()
+        if cmd is not None:
+            self._last_teleop = now
+            self.drive.command(Twist(cmd.vx, cmd.vy, cmd.wz))
+        tf = self.transport.latest_transform()
+        if tf is not None:
+            self.transform = tf
+        for req in self.transport.pending_commands():
+            self._command(req)
+
+    def _command(self, req: CommandRequest) -> None:
+        if req.verb == "estop":
+            self.drive.estop("remote e-stop")
+            log.warning("e-stop requested over the network")
+            req.reply(True, "motors stopped; send 'rearm' to drive again")
+        elif req.verb == "rearm":
+            ok = self.drive.rearm()
+            req.reply(ok, "re-armed" if ok else f"cannot re-arm: {self.drive.status().reason}")
+        elif req.verb == "save":
+            try:
+                self._write_state(self.state())
+                files = write_map(
+                    Path(self.cfg.robot.state_dir) / f"{self.robot_id}_map.yaml", self.grid()
+                )
+            except OSError as e:
+                req.reply(False, str(e))
+            else:
+                req.reply(True, "saved", files=[str(f) for f in files])
+
+    def _check_lidar(self, now: float) -> None:
+        quiet = now - self._last_rev
+        if quiet > self.cfg.lidar.safe_after_s:
+            if self.mode != "safe":
+                state = self.lidar.state
+                err = getattr(self.lidar, "last_error", None)
+                self.reason = (
+                    f"lidar {state}"
+                    + (f": {err}" if err else "")
+                    + f" (no scan for {quiet:.1f} s); motors held, map still served"
+                )
+                self.mode = "safe"
+                self.drive.hold(self.reason)
+                log.warning("%s", self.reason)
+        elif self.mode == "safe":
+            self.mode, self.reason = "mapping", ""
+            self.drive.release()
+            log.info("lidar is back; mapping resumed")
+
+    def _drive_autopilot(self, now: float) -> None:
+        if self.autopilot is None or self.mode != "mapping" or self.last_result is None:
+            return
+        dt = now - self._last_autopilot
+        if dt < self.cfg.drive.control_period:
+            return
+        self._last_autopilot = now
+        if now - self._last_teleop < TELEOP_HOLD_S:
+            return
+        self.drive.command(self.autopilot(dt))
+
+    # --- status and state -----------------------------------------------------------------
+
+    def status(self, now: float) -> RobotStatus:
+        d = self.drive.status()
+        res = self.last_result
+        counters = {
+            **{f"lidar_{k}": int(v) for k, v in self.lidar.counters.items()},
+            **self.transport.snapshot_counters(),
+            **self.counters,
+            **{f"drive_{k}": int(v) for k, v in d.counters.items()},
+            "map_published": self.publisher.published,
+            "map_dropped": self.publisher.dropped,
+            "map_errors": self.publisher.errors,
+        }
+        times = list(self._scan_times)
+        rate = (
+            (len(times) - 1) / (times[-1] - times[0])
+            if len(times) > 2 and times[-1] > times[0]
+            else 0.0
+        )
+        slam_ms = list(self._slam_ms)
+        timings = {}
+        if slam_ms:
+            timings["slam_ms_median"] = statistics.median(slam_ms)
+            timings["slam_ms_p95"] = sorted(slam_ms)[int(0.95 * (len(slam_ms) - 1))]
+        if res is not None:
+            timings["match_score"] = float(res.match_score)
+        fleet_pose = None
+        if self.transform is not None and self.transform.placed and self._prev_pose is not None:
+            tf = self.transform
+            x, y, th = self._pose_at(now)
+            c, s = math.cos(tf.theta), math.sin(tf.theta)
+            fth = th + tf.theta
+            fleet_pose = (
+                tf.x + c * x - s * y,
+                tf.y + s * x + c * y,
+                math.atan2(math.sin(fth), math.cos(fth)),
+            )
+        return RobotStatus(
+            self.robot_id,
+            now + self._wall_offset,
+            self.mode,
+            now - self._t0,
+            __version__,
+            self.reason or d.reason,
+            rate,
+            slam_ms[-1] if slam_ms else 0.0,
+            bool(res.degenerate) if res is not None else False,
+            d.state,
+            self.publisher.seq,
+            counters,
+            timings,
+            fleet_pose,
+        )
+
+    def state(self) -> dict[str, Any]:
+        return {"robot_id": self.robot_id, "slam": self.slam.state_dict(), "saved_at": self.wall()}
+
+    def _write_state(self, state: dict[str, Any]) -> None:
+        save_state(self.cfg.state_path, STATE_KIND, STATE_VERSION, state)
+        self.counters["saves"] += 1
+
+    def _save_loop(self) -> None:
+        while not self.stop.is_set():
+            state = self._save.get(timeout=0.5)
+            if not state:
+                continue
+            try:
+                self._write_state(state)
+            except OSError as e:
+                self.counters["save_errors"] += 1
+                self._ratelog(
+                    logging.ERROR, "save", "could not save state to %s: %s", self.cfg.state_path, e
+                )

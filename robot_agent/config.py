@@ -1,0 +1,179 @@
+"""robot.toml: one frozen dataclass per table, loaded strictly (errors name file and key).
+
+Defaults -> file -> a few CLI flags (``--robot-id``, ``--log-level``). ``deploy/config/
+robot.toml`` lists every option with its default.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from protocol import tomlconfig
+from protocol.keys import DEFAULT_PREFIX, validate_prefix, validate_robot_id
+from protocol.session import ZenohSettings
+from robot_agent.drive.config import DriveConfig
+from robot_agent.hw.motor_config import MotorsConfig
+from robot_agent.slam.config import SlamConfig
+
+__all__ = ["AgentConfig", "load_config"]
+
+
+@dataclass(frozen=True)
+class RobotSection:
+    """``[robot]``"""
+
+    id: str = "robot1"
+    prefix: str = DEFAULT_PREFIX
+    state_dir: str = "/var/lib/fleetmap"
+    resume: bool = True  # start from the saved map and pose when there is one
+    save_interval_s: float = 30.0
+    loop_hz: float = 50.0
+
+    def validate(self) -> None:
+        validate_robot_id(self.id)
+        validate_prefix(self.prefix)
+        if not self.state_dir:
+            raise ValueError("state_dir must not be empty")
+        if not self.save_interval_s > 0:
+            raise ValueError("save_interval_s must be > 0")
+        if not 5.0 <= self.loop_hz <= 500.0:
+            raise ValueError("loop_hz must be within 5..500")
+
+
+DEFAULT_CONNECT = ("tcp/127.0.0.1:7447",)
+CLIENT_OVERRIDES: dict[str, Any] = {
+    # a dead Wi-Fi link is noticed in ~3 s instead of 10 (zenoh_notes section 1.9)
+    "transport/link/tx/lease": 3000,
+    "transport/link/tx/keep_alive": 4,
+    # a map burst over a slow link must not close the transport (section 1.14)
+    "transport/link/tx/queue/congestion_control/block/wait_before_close": 30_000_000,
+}
+
+
+@dataclass(frozen=True)
+class LidarSection:
+    """``[lidar]``: ``driver = "rplidar"`` for a real device, ``"sim"`` for the simulator
+    (whose lidar then talks to the same driver through the byte-exact emulator)."""
+
+    driver: Literal["rplidar", "sim"] = "sim"
+    port: str = "/dev/rplidar"
+    model: str = "A1"
+    baud: int = 0  # 0: the model's baud
+    autobaud: bool = False
+    scan_mode: str = "auto"
+    motor: str = "auto"
+    mounting_yaw_deg: float = 0.0
+    inverted: bool = False
+    min_range: float = 0.15
+    max_range: float = 0.0  # 0: the model's range
+    watchdog_s: float = 0.8
+    safe_after_s: float = 1.0  # no revolution for this long: motors held, mode "safe"
+
+    def validate(self) -> None:
+        if self.driver == "rplidar" and not self.port:
+            raise ValueError("port must not be empty")
+        if self.baud < 0 or self.min_range < 0 or self.max_range < 0:
+            raise ValueError("baud, min_range and max_range must be >= 0")
+        if not (self.watchdog_s > 0 and self.safe_after_s > 0):
+            raise ValueError("watchdog_s and safe_after_s must be > 0")
+        if not math.isfinite(self.mounting_yaw_deg):
+            raise ValueError("mounting_yaw_deg must be finite")
+
+
+@dataclass(frozen=True)
+class SimSection:
+    """``[sim]``: the simulated world used when ``[lidar] driver = "sim"``."""
+
+    world: str = ""  # a map_server YAML; "" = the bundled small_house world
+    start: tuple[float, ...] = ()  # [x, y, theta] in the world; empty = random (from seed)
+    seed: int = 0
+    autopilot: bool = True  # explore along automatic routes unless teleop commands arrive
+    max_speed: float = 0.5
+    max_turn_rate: float = 1.5
+    lidar_link: Literal["emulator", "direct"] = "emulator"  # direct: no serial emulation
+    physics_hz: float = 100.0
+    truth_file: str = ""  # CSV of true and estimated poses per scan ("" = none)
+
+    def validate(self) -> None:
+        if self.start and len(self.start) != 3:
+            raise ValueError("start must be [x, y, theta] or empty")
+        if not (self.max_speed > 0 and self.max_turn_rate > 0):
+            raise ValueError("max_speed and max_turn_rate must be > 0")
+        if not 10.0 <= self.physics_hz <= 2000.0:
+            raise ValueError("physics_hz must be within 10..2000")
+
+
+@dataclass(frozen=True)
+class PublishSection:
+    """``[publish]``"""
+
+    map_interval_s: float = 1.0  # map deltas at most this often (only when changed)
+    pose_hz: float = 10.0
+    status_hz: float = 1.0
+    compression: Literal["none", "zlib", "lzma"] = "zlib"
+    level: int = 6
+    tile_size: int = 32
+
+    def validate(self) -> None:
+        if not self.map_interval_s > 0:
+            raise ValueError("map_interval_s must be > 0")
+        if not (0 < self.pose_hz <= 100 and 0 < self.status_hz <= 10):
+            raise ValueError("pose_hz must be within (0, 100] and status_hz within (0, 10]")
+        if not 0 <= self.level <= 9:
+            raise ValueError("level must be within 0..9")
+        if not 4 <= self.tile_size <= 1024:
+            raise ValueError("tile_size must be within 4..1024")
+
+
+@dataclass(frozen=True)
+class RecordSection:
+    """``[record]``: write the scans to fleetmap logs (replay with ``fleetmap slam``)."""
+
+    enabled: bool = False
+    dir: str = ""  # "" = <state_dir>/logs
+    max_bytes: int = 50_000_000  # rotate to a new file after this many bytes
+    max_files: int = 20  # oldest logs beyond this are deleted
+
+    def validate(self) -> None:
+        if self.max_bytes < 100_000 or self.max_files < 1:
+            raise ValueError("max_bytes must be >= 100000 and max_files >= 1")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    robot: RobotSection = field(default_factory=RobotSection)
+    zenoh: ZenohSettings = field(default_factory=ZenohSettings)
+    lidar: LidarSection = field(default_factory=LidarSection)
+    slam: SlamConfig = field(default_factory=SlamConfig)
+    drive: DriveConfig = field(default_factory=DriveConfig)
+    motors: MotorsConfig = field(default_factory=MotorsConfig)
+    sim: SimSection = field(default_factory=SimSection)
+    publish: PublishSection = field(default_factory=PublishSection)
+    record: RecordSection = field(default_factory=RecordSection)
+
+    def validate(self) -> None:
+        if self.lidar.driver == "sim" and self.motors.backend != "sim":
+            raise ValueError("[lidar] driver = 'sim' needs [motors] backend = 'sim'")
+        if self.motors.backend == "sim" and self.lidar.driver != "sim":
+            raise ValueError("[motors] backend = 'sim' needs [lidar] driver = 'sim'")
+
+    @property
+    def zenoh_settings(self) -> ZenohSettings:
+        """Without a json5 file a robot is a client of tcp/127.0.0.1:7447 with a 3 s lease."""
+        return self.zenoh.with_defaults(
+            mode="client", connect=DEFAULT_CONNECT, overrides=CLIENT_OVERRIDES
+        )
+
+    @property
+    def state_path(self) -> Path:
+        return Path(self.robot.state_dir) / f"{self.robot.id}.state"
+
+
+def load_config(
+    path: str | Path | None, overrides: dict[str, dict[str, Any]] | None = None
+) -> AgentConfig:
+    """Read robot.toml (None: defaults only); raises ConfigError naming file and key."""
+    return tomlconfig.load(AgentConfig, path, overrides)

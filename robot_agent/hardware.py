@@ -1,0 +1,110 @@
+"""Builds the robot's hardware from the config: the one place that knows which lidar and
+which motors a name stands for (``rplidar`` / ``sim`` lidar, ``gpio`` / ``sim`` motors).
+With the simulated hardware, a simulated world runs in real time on this machine and its
+lidar drives the real RPLIDAR driver through the byte-exact emulator."""
+
+from __future__ import annotations
+
+import logging
+import math
+from contextlib import ExitStack
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+from robot_agent.config import AgentConfig
+from robot_agent.hw.emulator.emulated import EmulatedRPLidar
+from robot_agent.hw.interfaces import LidarDriver, MotorDriver
+from robot_agent.hw.motors import make_motors
+from robot_agent.hw.rplidar import RPLidar
+from robot_agent.sim.base import BaseSpec
+from robot_agent.sim.realtime import RealtimeSimulation
+from robot_agent.sim.simulation import Simulation
+from robot_agent.sim.world import World
+
+__all__ = ["Hardware", "build_hardware", "bundled_world", "sim_truth_at"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Hardware:
+    lidar: LidarDriver
+    motors: MotorDriver
+    sim: RealtimeSimulation | None
+    description: str
+    emulator: EmulatedRPLidar | None = None  # the simulated device behind the real driver
+
+
+def bundled_world(name: str = "small_house") -> Path:
+    """A world shipped with fleetmap (fleetmap/data/worlds): small_house or bookstore."""
+    path = Path(str(resources.files("fleetmap") / "data" / "worlds" / f"{name}.yaml"))
+    if not path.is_file():
+        raise FileNotFoundError(f"no bundled world {name!r} at {path}")
+    return path
+
+
+def _rplidar(cfg: AgentConfig, port: str) -> RPLidar:
+    c = cfg.lidar
+    return RPLidar(
+        port,
+        model=c.model,
+        baud=c.baud or None,
+        autobaud=c.autobaud,
+        scan_mode=c.scan_mode,
+        mounting_yaw=math.radians(c.mounting_yaw_deg),
+        inverted=c.inverted,
+        min_range=c.min_range,
+        max_range=c.max_range or None,
+        motor=c.motor,
+        watchdog_s=c.watchdog_s,
+    )
+
+
+def build_hardware(cfg: AgentConfig, stack: ExitStack) -> Hardware:
+    """Create (and register for teardown on ``stack``) the lidar, motors and simulation.
+
+    Raises the drivers' own errors (missing GPIO library, wrong pin, unreadable world) so
+    that a bad setup fails at start-up, never at the first command."""
+    rt: RealtimeSimulation | None = None
+    emu: EmulatedRPLidar | None = None
+    if cfg.lidar.driver == "sim":
+        world_path = Path(cfg.sim.world) if cfg.sim.world else bundled_world()
+        world = World.from_map(world_path)
+        start = (cfg.sim.start[0], cfg.sim.start[1], cfg.sim.start[2]) if cfg.sim.start else None
+        sim = Simulation(
+            world,
+            start,
+            cfg.sim.seed,
+            control="external",
+            base=BaseSpec(geometry=cfg.drive.geometry()),
+        )
+        rt = RealtimeSimulation(sim)
+        rt.start()
+        stack.callback(rt.stop)
+        x, y, th = sim.start_pose
+        where = f"simulated {world_path.name} from ({x:.2f}, {y:.2f}, {th:.2f})"
+        if cfg.sim.lidar_link == "emulator":
+            emu = EmulatedRPLidar(cfg.lidar.model, rt.scene())
+            stack.callback(emu.close)
+            lidar: LidarDriver = _rplidar(cfg, emu.url)
+            desc = f"{where}; RPLIDAR {cfg.lidar.model} emulator on the real driver"
+        else:
+            lidar = rt.lidar()
+            desc = f"{where}; simulated lidar fed directly"
+    else:
+        lidar = _rplidar(cfg, cfg.lidar.port)
+        desc = f"RPLIDAR {cfg.lidar.model} on {cfg.lidar.port}"
+    motors = make_motors(
+        cfg.motors,
+        n_wheels=cfg.drive.n_wheels,
+        max_wheel_rate=cfg.drive.max_wheel_rate,
+        sim_base=rt,
+    )
+    return Hardware(lidar, motors, rt, f"{desc}; motors: {cfg.motors.backend}", emu)
+
+
+def sim_truth_at(rt: RealtimeSimulation, t: float) -> tuple[float, float, float]:
+    """The simulated robot's true world pose at clock time ``t``."""
+    with rt.lock:
+        return rt.sim.truth_at(t - rt.time_offset)

@@ -1,0 +1,173 @@
+"""Everything a running robot agent is made of, built from the config in a fixed order and
+torn down in the reverse one: zenoh session first up and last down, motors stopped first.
+
+    with AgentRuntime.build(cfg, stop) as rt:   # None fields until built
+        rt.agent.run()
+
+``main()`` uses it; so do the tests, which can reach every part (e.g. the emulated lidar to
+unplug it)."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import secrets
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from protocol.gridcodec import MapStreamEncoder
+from protocol.keys import Keys
+from protocol.persist import move_aside
+from protocol.session import SessionError
+from protocol.statefile import load_or_move_aside
+from protocol.systemd import Notifier
+from robot_agent.agent import STATE_KIND, STATE_VERSION, Agent
+from robot_agent.config import AgentConfig
+from robot_agent.drive.controller import DriveController
+from robot_agent.drivetrain import DriveTrain
+from robot_agent.hardware import Hardware, build_hardware, sim_truth_at
+from robot_agent.hw.motors import motor_guard, stop_quietly
+from robot_agent.mappub import MapPublisher
+from robot_agent.scanlog.fleetmap_log import ScanLogWriter
+from robot_agent.slam.hector import HectorSlam
+from robot_agent.transport import AgentTransport
+from robot_agent.truthlog import write_truth
+
+__all__ = ["AgentRuntime", "open_transport", "resume_slam"]
+
+log = logging.getLogger(__name__)
+BACKOFF = (0.5, 1.0, 2.0, 5.0)
+
+
+def open_transport(cfg: AgentConfig, stop: threading.Event) -> AgentTransport | None:
+    """The zenoh session, retried with backoff while the router cannot be reached (a client
+    fails at once when it is down); None if stopped first."""
+    keys = Keys(cfg.robot.prefix)
+    attempt = 0
+    while not stop.is_set():
+        try:
+            return AgentTransport.open(cfg.zenoh_settings, keys, cfg.robot.id)
+        except SessionError as e:
+            delay = BACKOFF[min(attempt, len(BACKOFF) - 1)]
+            if attempt == 0 or attempt % 12 == 0:
+                log.warning("%s; retrying every %.1f s", e, delay)
+            attempt += 1
+            stop.wait(delay)
+    return None
+
+
+def resume_slam(cfg: AgentConfig) -> tuple[HectorSlam, str]:
+    """The SLAM, resumed from the saved state when configured; a state file that cannot be
+    used is moved aside (never silently used or deleted) and a new map starts."""
+    if not cfg.robot.resume:
+        return HectorSlam(cfg.slam), "starting a new map (resume is off)"
+    data, message = load_or_move_aside(cfg.state_path, STATE_KIND, STATE_VERSION)
+    if data is None:
+        return HectorSlam(cfg.slam), message + "; starting a new map"
+    try:
+        if data.get("robot_id") != cfg.robot.id:
+            raise ValueError(f"state belongs to robot {data.get('robot_id')!r}")
+        return HectorSlam.from_state_dict(data["slam"]), message
+    except (KeyError, TypeError, ValueError) as e:
+        moved = move_aside(cfg.state_path)
+        return HectorSlam(cfg.slam), (
+            f"{cfg.state_path}: unusable ({e}); moved aside to {moved}; starting a new map"
+        )
+
+
+@dataclass
+class AgentRuntime:
+    cfg: AgentConfig
+    stop: threading.Event
+    notifier: Notifier
+    stack: contextlib.ExitStack = field(default_factory=contextlib.ExitStack)
+    transport: AgentTransport | None = None
+    hw: Hardware | None = None
+    drive: DriveTrain | None = None
+    agent: Agent | None = None
+
+    @classmethod
+    def build(
+        cls, cfg: AgentConfig, stop: threading.Event, notifier: Notifier | None = None
+    ) -> AgentRuntime:
+        """Build every part (raises the hardware's own errors; then everything built so far
+        is torn down again). ``agent`` stays None if ``stop`` was set while connecting."""
+        rt = cls(cfg, stop, notifier or Notifier({}))
+        try:
+            rt._build()
+        except BaseException:
+            rt.stack.close()
+            raise
+        return rt
+
+    def _build(self) -> None:
+        cfg, stack = self.cfg, self.stack
+        stack.callback(self.notifier.close)
+        transport = open_transport(cfg, self.stop)
+        if transport is None:
+            return
+        self.transport = transport
+        stack.callback(transport.close)  # zenoh closes last
+        hw = self.hw = build_hardware(cfg, stack)
+        log.info("hardware: %s", hw.description)
+        hw.lidar.start()
+        stack.callback(hw.lidar.close)
+        motors = stack.enter_context(motor_guard(hw.motors))
+        drive = self.drive = stack.enter_context(
+            DriveTrain(DriveController(cfg.drive), motors, shutdown=self.stop)
+        )
+        drive.start()
+        slam, message = resume_slam(cfg)
+        log.info("%s", message)
+        encoder = MapStreamEncoder(
+            cfg.robot.id,
+            secrets.token_hex(8),
+            compression=cfg.publish.compression,
+            level=cfg.publish.level,
+            tile_size=cfg.publish.tile_size,
+        )
+        publisher = MapPublisher(transport, encoder)
+        publisher.start()
+        stack.callback(publisher.stop)
+        recorder = None
+        if cfg.record.enabled:
+            logs = Path(cfg.record.dir or Path(cfg.robot.state_dir) / "logs")
+            name = f"{cfg.robot.id}-{time.strftime('%Y%m%dT%H%M%S')}.fmlog"
+            recorder = ScanLogWriter(
+                logs / name,
+                {"robot_id": cfg.robot.id},
+                max_bytes=cfg.record.max_bytes,
+                max_segments=cfg.record.max_files,
+            )
+            stack.callback(recorder.close)
+        sim = hw.sim
+        autopilot = sim.route_command if sim is not None and cfg.sim.autopilot else None
+        truth = None
+        if sim is not None and cfg.sim.truth_file:
+            truth = lambda t: sim_truth_at(sim, t)  # noqa: E731
+        agent = self.agent = Agent(
+            cfg,
+            hw.lidar,
+            drive,
+            transport,
+            slam,
+            publisher,
+            notifier=self.notifier,
+            stop=self.stop,
+            autopilot=autopilot,
+            truth=truth,
+            recorder=recorder,
+        )
+        stack.callback(agent.shutdown)
+        if sim is not None and cfg.sim.truth_file:
+            stack.callback(write_truth, Path(cfg.sim.truth_file), agent, sim)
+        stack.callback(stop_quietly, motors)  # runs first: the motors stop before anything
+
+    def __enter__(self) -> AgentRuntime:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.stack.close()
