@@ -1,11 +1,11 @@
 """``fleetmap sim-log``: record a simulated robot's run through any map_server map.
 
-    fleetmap sim-log --world MAP.yaml --duration 180 --out run.npz [--seed 1]
+    fleetmap sim-log --world MAP.yaml --duration 180 --out run.fmlog [--seed 1]
                      [--speed 0.5] [--turn-rate 1.5] [--start=X,Y,THETA] [--quiet]
 
 The robot starts at a random free pose (or ``--start``) and drives an automatic coverage
 route with the A1 lidar model and wheel slip. Writes the log (see
-:mod:`robot_agent.sim.recording`) and ``<out>.png`` (the world with the true path drawn
+:mod:`robot_agent.scanlog`) and ``<out>.png`` (the world with the true path drawn
 and the space the route has seen tinted), shows a progress bar on stderr and prints a
 one-line JSON summary on stdout.
 """
@@ -26,8 +26,10 @@ from protocol.errors import DecodeError
 from protocol.mapfile import write_png
 from protocol.progress import Progress
 from robot_agent.hw.interfaces import Revolution
+from robot_agent.scanlog.errors import ScanLogError
+from robot_agent.scanlog.fleetmap_log import ScanLogWriter
+from robot_agent.scanlog.record import ScanRecord
 from robot_agent.sim.follower import FollowerLimits
-from robot_agent.sim.recording import ScanRecord, open_log
 from robot_agent.sim.render import draw_paths
 from robot_agent.sim.routes import RouteSpec
 from robot_agent.sim.simulation import Simulation
@@ -60,7 +62,12 @@ def _pose(text: str) -> tuple[float, float, float]:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--world", required=True, type=Path, help="map_server YAML of the world")
     p.add_argument("--duration", required=True, type=_positive, help="simulated seconds")
-    p.add_argument("--out", required=True, type=Path, help="log file to write (.npz)")
+    p.add_argument(
+        "--out",
+        required=True,
+        type=Path,
+        help="fleetmap scan log to write (.fmlog; replay it with fleetmap slam)",
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--speed", type=_positive, default=0.5, help="max speed, m/s (0.5)")
     p.add_argument("--turn-rate", type=_positive, default=1.5, help="max turn rate, rad/s (1.5)")
@@ -71,16 +78,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _record(sim: Simulation, rev: Revolution) -> ScanRecord:
-    t = rev.t_first
+    """Stamped at the turn's last sample, as the robot agent stamps its scans."""
+    t = rev.t_last
     return ScanRecord(
         t=t,
         angles=rev.angles,
         ranges=rev.ranges,
-        times=rev.times,
-        quality=rev.quality,
         odometry=sim.odometry_at(t),
         truth=sim.truth_at(t),
-        truth_lidar=sim.lidar_truth_at(t),
+        times=rev.times,
     )
 
 
@@ -99,6 +105,8 @@ def _meta(args: argparse.Namespace, sim: Simulation) -> dict[str, Any]:
         "max_turn_rate": args.turn_rate,
         "lidar": lidar,
         "base": base,
+        "sensor_pose": list(sim.lidar_spec.mount),
+        "range_max": sim.lidar_spec.max_range,
     }
 
 
@@ -116,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     n_steps = max(1, math.ceil(args.duration / step))
     try:
         with (
-            open_log(out, _meta(args, sim)) as log,
+            ScanLogWriter(out, _meta(args, sim), overwrite=True) as log,
             Progress(n_steps, "sim-log", enabled=not args.quiet) as bar,
         ):
             end = sim.time + args.duration
@@ -125,12 +133,11 @@ def run(args: argparse.Namespace) -> int:
                 for rev in sim.revolutions():
                     log.write(_record(sim, rev))
                 bar.update(1, info=f"coverage {sim.coverage:.0%}")
-            t, x, y, th = sim.truth.arrays()
-            log.write_truth(t, np.stack([x, y, th], axis=1))
-            scans = len(log)
+            t, x, y, _ = sim.truth.arrays()
+            scans = log.records
         image = draw_paths(world, [np.stack([x, y], axis=1)], seen=sim.autopilot.coverage.seen)
         write_png(png, image)
-    except OSError as e:
+    except (OSError, ScanLogError) as e:
         sys.stderr.write(f"fleetmap sim-log: cannot write {out}: {e}\n")
         return 1
     summary = {

@@ -13,7 +13,7 @@ Modules (one concept each):
 * ``simulation``  all of it on a virtual clock (:class:`Simulation`)
 * ``realtime``    the same against a real clock for the agent (:class:`RealtimeSimulation`,
                   whose ``lidar()`` is a LidarDriver and ``set_wheel_rates`` the motors' target)
-* ``recording``, ``render``  what ``fleetmap sim-log`` writes
+* ``render``  the PNG ``fleetmap sim-log`` writes (its log is a fleetmap scan log)
 """
 
 from robot_agent.sim.autopilot import Autopilot
