@@ -24,6 +24,7 @@ __all__ = ["COMMANDS", "main"]
 # add_arguments(parser) and run(args) -> int.
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("fleetmap.demo", "a simulated fleet maps a building; the merge server merges it"),
+    "config": ("fleetmap.config_cmd", "example robot.toml/server.toml, or check a config file"),
     "keys": ("fleetmap.keys_cmd", "print the key expressions, encodings and QoS of every stream"),
     "inspect": ("fleetmap.tools:InspectCommand", "robots of a running fleet, status, placement"),
     "watch": ("fleetmap.tools:WatchCommand", "print the decoded samples of a key expression"),

@@ -55,7 +55,7 @@ def _doc(cls: type) -> str:
     doc = (cls.__doc__ or "").strip()
     if not doc or doc.startswith(cls.__name__ + "("):  # the dataclass' generated signature
         return ""
-    return doc.split("\n\n")[0].replace("``", "").replace("\n", " ")
+    return " ".join(doc.split("\n\n")[0].replace("``", "").split())
 
 
 def _value(v: Any) -> str | None:

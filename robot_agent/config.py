@@ -23,7 +23,7 @@ __all__ = ["AgentConfig", "load_config"]
 
 @dataclass(frozen=True)
 class RobotSection:
-    """``[robot]``"""
+    """[robot]: who this robot is, where its state lives, the main loop's rate."""
 
     id: str = "robot1"
     prefix: str = DEFAULT_PREFIX
@@ -108,7 +108,7 @@ class SimSection:
 
 @dataclass(frozen=True)
 class PublishSection:
-    """``[publish]``"""
+    """[publish]: how often the map, pose and status go out, and how maps are compressed."""
 
     map_interval_s: float = 1.0  # map deltas at most this often (only when changed)
     pose_hz: float = 10.0

@@ -18,7 +18,9 @@ from robot_agent.hw.interfaces import LidarDriver, MotorDriver
 from robot_agent.hw.motors import make_motors
 from robot_agent.hw.rplidar import RPLidar
 from robot_agent.sim.base import BaseSpec
+from robot_agent.sim.follower import FollowerLimits
 from robot_agent.sim.realtime import RealtimeSimulation
+from robot_agent.sim.routes import RouteSpec
 from robot_agent.sim.simulation import Simulation
 from robot_agent.sim.world import World
 
@@ -72,14 +74,16 @@ def build_hardware(cfg: AgentConfig, stack: ExitStack) -> Hardware:
         world_path = Path(cfg.sim.world) if cfg.sim.world else bundled_world()
         world = World.from_map(world_path)
         start = (cfg.sim.start[0], cfg.sim.start[1], cfg.sim.start[2]) if cfg.sim.start else None
+        limits = FollowerLimits(max_speed=cfg.sim.max_speed, max_turn_rate=cfg.sim.max_turn_rate)
         sim = Simulation(
             world,
             start,
             cfg.sim.seed,
             control="external",
             base=BaseSpec(geometry=cfg.drive.geometry()),
+            route=RouteSpec(limits=limits),
         )
-        rt = RealtimeSimulation(sim)
+        rt = RealtimeSimulation(sim, tick=1.0 / cfg.sim.physics_hz)
         rt.start()
         stack.callback(rt.stop)
         x, y, th = sim.start_pose

@@ -64,7 +64,7 @@ class GpioMotors:
 
     def __init__(self, cfg: GpioMotorConfig, n_wheels: int, *, lib: Any = None) -> None:
         try:
-            cfg.validate()
+            cfg.check()
         except ValueError as e:
             raise MotorSetupError(f"[motors.gpio] {e}") from e
         if cfg.n_wheels != n_wheels:

@@ -46,6 +46,13 @@ class GpioMotorConfig:
     heartbeat_pin: int | None = None
 
     def validate(self) -> None:
+        """What the loader checks in every file: a table with no pins at all is fine (the
+        example config has one); pins that are given must make sense."""
+        self.check(require_pins=any(getattr(self, k) for k in _PER_WHEEL))
+
+    def check(self, require_pins: bool = True) -> None:
+        """Raise ValueError naming the bad key; with ``require_pins`` (the gpio backend) the
+        wiring's pins must all be there."""
         if self.chip < 0:
             raise ValueError(f"chip must be >= 0, got {self.chip}")
         if not (100.0 <= self.pwm_frequency <= 10_000.0 and math.isfinite(self.pwm_frequency)):
@@ -61,7 +68,7 @@ class GpioMotorConfig:
                     f"{key} is only used with wiring = {used[0]!r} (wiring is {self.wiring!r})"
                 )
         for key in required:
-            if not getattr(self, key):
+            if require_pins and not getattr(self, key):
                 raise ValueError(
                     f"wiring {self.wiring!r} needs {' and '.join(required)}, one pin per "
                     f"wheel; {key} is empty"
@@ -101,6 +108,6 @@ class MotorsConfig:
     def validate(self) -> None:
         if self.backend == "gpio":
             try:
-                self.gpio.validate()
+                self.gpio.check()
             except ValueError as e:
                 raise ValueError(f"backend 'gpio': [motors.gpio] {e}") from e
