@@ -32,6 +32,7 @@ from robot_agent.drive.kinematics import Twist
 from robot_agent.drivetrain import DriveTrain
 from robot_agent.hw.interfaces import LidarDriver, Revolution
 from robot_agent.mappub import MapPublisher
+from robot_agent.mapview import TrinaryView
 from robot_agent.scanlog.fleetmap_log import ScanLogWriter
 from robot_agent.scanlog.record import ScanRecord
 from robot_agent.slam.hector import HectorSlam, SlamResult
@@ -84,6 +85,11 @@ class Agent:
         self.truth = truth
         self.recorder = recorder
         self.robot_id = cfg.robot.id
+        self.view = (
+            TrinaryView(margin=cfg.publish.trinary_margin)
+            if cfg.publish.map_values == "trinary"
+            else None
+        )
         self.mode = "starting"
         self.reason = ""
         self.last_result: SlamResult | None = None
@@ -141,7 +147,7 @@ class Agent:
         if self._map_dirty and now - self._last_map >= p.map_interval_s:
             self._last_map = now
             self._map_dirty = False
-            self.publisher.submit(self.grid())
+            self.publisher.submit(self.published_grid())
         if now - self._last_status >= 1.0 / p.status_hz:
             self._last_status = now
             self.transport.publish_status(self.status(now))
@@ -197,8 +203,14 @@ class Agent:
                 self._ratelog(logging.WARNING, "record", "scan log write failed: %s", e)
 
     def grid(self) -> OccupancyGrid:
+        """The SLAM's map: occupancy probabilities 0..100, -1 unknown."""
         data, res, (ox, oy) = self.slam.occupancy()
         return OccupancyGrid(data, res, ox, oy)
+
+    def published_grid(self) -> OccupancyGrid:
+        """What goes on the wire ([publish] map_values): trinary with hysteresis, or full."""
+        grid = self.grid()
+        return self.view.update(grid) if self.view is not None else grid
 
     def _pose_at(self, now: float) -> tuple[float, float, float]:
         """The SLAM pose extrapolated to ``now`` with the scan's velocity (at most 0.3 s)."""

@@ -113,6 +113,10 @@ class PublishSection:
     map_interval_s: float = 1.0  # map deltas at most this often (only when changed)
     pose_hz: float = 10.0
     status_hz: float = 1.0
+    # trinary: free/occupied/unknown with hysteresis (a third of the bytes of "full", the
+    # SLAM's 0..100 probabilities); what the merger and map_server need
+    map_values: Literal["trinary", "full"] = "trinary"
+    trinary_margin: int = 15  # a known cell changes class only this far past 50 %
     compression: Literal["none", "zlib", "lzma"] = "zlib"
     level: int = 6
     tile_size: int = 32
@@ -126,6 +130,8 @@ class PublishSection:
             raise ValueError("level must be within 0..9")
         if not 4 <= self.tile_size <= 1024:
             raise ValueError("tile_size must be within 4..1024")
+        if not 0 <= self.trinary_margin <= 40:
+            raise ValueError("trinary_margin must be within 0..40")
 
 
 @dataclass(frozen=True)
