@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 from protocol.grid import OccupancyGrid
 from protocol.mapfile import grid_to_image
 
-__all__ = ["PALETTE", "render_paths"]
+__all__ = ["PALETTE", "crop_known", "render_paths"]
 
 # BGR, distinguishable and printable
 PALETTE = [
@@ -26,12 +26,38 @@ PALETTE = [
 ]
 
 
+def crop_known(grid: OccupancyGrid, margin_cells: int = 20) -> OccupancyGrid:
+    """The part of ``grid`` that holds known cells, plus a margin (the whole grid if none)."""
+    rows, cols = np.nonzero(grid.data >= 0)
+    if rows.size == 0:
+        return grid
+    r0, r1 = (
+        max(0, int(rows.min()) - margin_cells),
+        min(grid.height, int(rows.max()) + 1 + margin_cells),
+    )
+    c0, c1 = (
+        max(0, int(cols.min()) - margin_cells),
+        min(grid.width, int(cols.max()) + 1 + margin_cells),
+    )
+    x, y = grid.origin_x, grid.origin_y
+    c, s = np.cos(grid.origin_yaw), np.sin(grid.origin_yaw)
+    dx, dy = c0 * grid.resolution, r0 * grid.resolution
+    return OccupancyGrid(
+        np.ascontiguousarray(grid.data[r0:r1, c0:c1]),
+        grid.resolution,
+        float(x + c * dx - s * dy),
+        float(y + s * dx + c * dy),
+        grid.origin_yaw,
+    )
+
+
 def render_paths(
     grid: OccupancyGrid, paths: Mapping[str, NDArray[np.float64]], scale: int = 2
 ) -> NDArray[np.uint8]:
     """A BGR image of ``grid`` (trinary greys) with each ``paths[robot]`` (N x 2 metres in
     the grid's map frame) drawn as a coloured line, its start as a circle and its end as a
     filled dot, and a legend."""
+    grid = crop_known(grid, margin_cells=round(1.0 / grid.resolution))
     grey = grid_to_image(grid)
     img = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
     if scale > 1:
