@@ -33,6 +33,7 @@ from protocol.gridcodec import MapReceiver
 from protocol.keys import Keys
 from protocol.mapfile import read_map, write_map, write_png
 from protocol.messages import MapSnapshot, ServerStatus, Transform, decode_map_message
+from protocol.procstat import ProcUsage, proc_usage
 from protocol.progress import Progress
 from protocol.session import ZenohSettings, close_quietly, open_session
 from robot_agent.hardware import bundled_world
@@ -247,8 +248,10 @@ def run(args: argparse.Namespace) -> int:
         for cfg in robot_cfgs:
             logs.append(open(out / "logs" / f"{cfg.stem}.log", "wb"))  # noqa: SIM115
             procs.append(_spawn("robot_agent", cfg, logs[-1]))
+        usage_start = {p.pid: proc_usage(p.pid) for p in procs}
         _watch(obs, procs, args)
         mapped_s = time.monotonic() - t_start
+        usage = _usage(procs, usage_start, mapped_s)
         robot_codes = _stop(procs[1:])
         time.sleep(1.5)  # the last global update after the robots' final maps
         with obs.lock:
@@ -276,6 +279,7 @@ def run(args: argparse.Namespace) -> int:
         robot_codes,
         server_code,
     )
+    report["processes"] = usage
     if grid is not None:
         write_map(out / "global_map.yaml", grid)
         paths = _fleet_paths(truths, transforms)
@@ -292,6 +296,24 @@ def run(args: argparse.Namespace) -> int:
     print(render_report(report))
     print(f"outputs in {out}")
     return 0 if report["merged"] else 1
+
+
+def _usage(
+    procs: list[subprocess.Popen[bytes]], start: dict[int, ProcUsage | None], seconds: float
+) -> dict[str, Any]:
+    """CPU share of one core and memory of the server and the robots while mapping."""
+    out: dict[str, Any] = {}
+    for i, p in enumerate(procs):
+        now, then = proc_usage(p.pid), start.get(p.pid)
+        if now is None or then is None:
+            continue
+        name = "merge-server" if i == 0 else f"r{i}"
+        out[name] = {
+            "cpu_pct": round(100.0 * (now.cpu_s - then.cpu_s) / seconds, 1),
+            "rss_mb": round(now.rss_mb, 1),
+            "peak_rss_mb": round(now.peak_rss_mb, 1),
+        }
+    return out
 
 
 def _connect(endpoint: str, server: subprocess.Popen[bytes]) -> zenoh.Session:

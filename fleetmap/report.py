@@ -96,4 +96,10 @@ def render_report(r: dict[str, Any]) -> str:
         f"robot -> global map latency median {r['latency_ms_median']} ms "
         f"(p95 {r['latency_ms_p95']}); merge {r['merge_ms']} ms; {r['duration_s']} s mapped"
     )
+    procs = r.get("processes", {})
+    if procs:
+        rows.append(
+            "cpu % of one core / peak MB: "
+            + ", ".join(f"{k} {v['cpu_pct']}% / {v['peak_rss_mb']:.0f}" for k, v in procs.items())
+        )
     return "\n".join(rows)

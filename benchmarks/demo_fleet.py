@@ -1,0 +1,90 @@
+"""``fleetmap demo`` for fleets of 2, 4 and 8 robots: the report's numbers side by side.
+
+    .venv/bin/python benchmarks/demo_fleet.py [--robots 2,4,8] [--duration 120] [--out DIR]
+
+For each fleet size the whole demo runs (merge server + N robot agents as processes on
+loopback, every robot at a random start pose in the bundled small_house world) and its
+report.json is read: per-robot ATE and merge transform error against the simulator's truth,
+time until every robot was placed, map bytes per robot per second, robot -> global map
+latency, and the merge server's CPU share and peak memory. Medians over robots.
+Targets: every robot placed within 60 s of overlapping another's map, ATE < 5 cm, transform
+errors < 1 deg and 5 cm, latency < 1 s, map streams < 5 KB/s per robot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robots", default="2,4,8")
+    ap.add_argument("--duration", type=float, default=120.0)
+    ap.add_argument("--out", type=Path, default=Path("bench-out/demo"))
+    args = ap.parse_args(argv)
+    rows = []
+    for n in (int(v) for v in args.robots.split(",")):
+        out = args.out / f"robots-{n}"
+        cmd = [
+            sys.executable,
+            "-m",
+            "fleetmap.cli",
+            "demo",
+            "--robots",
+            str(n),
+            "--duration",
+            str(args.duration),
+            "--out",
+            str(out),
+            "--keep-going",
+        ]
+        rc = subprocess.call(cmd)
+        report = json.loads((out / "report.json").read_text())
+        robots = report["robots"]
+
+        def med(key: str, robots: list[dict[str, float]] = robots) -> float:
+            vals = [r[key] for r in robots if r.get(key) is not None]
+            return round(statistics.median(vals), 3) if vals else float("nan")
+
+        server = report.get("processes", {}).get("merge-server", {})
+        rows.append(
+            [
+                n,
+                rc,
+                report["merged"],
+                report["all_placed_after_s"],
+                med("ate_rms_m"),
+                med("transform_error_deg"),
+                med("transform_error_m"),
+                med("map_bytes_per_s"),
+                report["latency_ms_median"],
+                server.get("cpu_pct"),
+                server.get("peak_rss_mb"),
+            ]
+        )
+    head = [
+        "robots",
+        "exit",
+        "merged",
+        "all placed s",
+        "ATE m",
+        "tf err deg",
+        "tf err m",
+        "map B/s",
+        "latency ms",
+        "server cpu %",
+        "server peak MB",
+    ]
+    print(" | ".join(head))
+    for r in rows:
+        print(" | ".join(str(v) for v in r))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
