@@ -23,6 +23,8 @@ __all__ = ["COMMANDS", "main"]
 # name -> ("module" or "module:object", one-line help). The module (or object) defines
 # add_arguments(parser) and run(args) -> int.
 COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("fleetmap.demo", "a simulated fleet maps a building; the merge server merges it"),
+    "config": ("fleetmap.config_cmd", "example robot.toml/server.toml, or check a config file"),
     "keys": ("fleetmap.keys_cmd", "print the key expressions, encodings and QoS of every stream"),
     "inspect": ("fleetmap.tools:InspectCommand", "robots of a running fleet, status, placement"),
     "watch": ("fleetmap.tools:WatchCommand", "print the decoded samples of a key expression"),
@@ -30,6 +32,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "drive": ("fleetmap.tools:DriveCommand", "teleop a robot (repeats while held, stops on exit)"),
     "motors": ("robot_agent.cli.motors", "check motor pins, calibrate wheel polarity, motors off"),
     "merge": ("merge_server.cli.merge", "merge map_server maps into the first map's frame"),
+    "acl": ("fleetmap.acl_cmd", "generate the router's zenoh access control for a fleet"),
+    "lidar": ("robot_agent.cli.lidar", "ask an RPLIDAR for info/health/modes, or stream scans"),
+    "slam": ("robot_agent.cli.slam", "replay a scan log through the SLAM: map, trajectory"),
+    "sim-log": ("robot_agent.cli.sim_log", "record a simulated robot's run through a map"),
 }
 
 

@@ -147,3 +147,59 @@ def test_atomic_write_and_move_aside(tmp_path: Path) -> None:
     assert [q.name for q in p.parent.iterdir()] == ["state.bin"]  # no temp files left
     moved = move_aside(p)
     assert not p.exists() and moved.read_bytes() == b"two" and "corrupt" in moved.name
+
+
+def test_mailbox_latest_wins_and_counts_drops() -> None:
+    from protocol.daemon import Mailbox
+
+    box: Mailbox[int] = Mailbox()
+    assert box.get(timeout=0.0) is None
+    box.put(1)
+    box.put(2)
+    assert box.pending() and box.dropped == 1
+    assert box.get(timeout=0.0) == 2
+    assert box.get(timeout=0.0) is None
+    got: list[int | None] = []
+    t = threading.Thread(target=lambda: got.append(box.get(timeout=5.0)))
+    t.start()
+    box.put(3)
+    t.join(5.0)
+    assert got == [3]
+
+
+def test_zenoh_defaults_apply_only_without_a_json5_file(tmp_path: Path) -> None:
+    from protocol.session import ZenohSettings, build_config
+
+    bare = ZenohSettings().with_defaults(
+        mode="router", listen=("tcp/127.0.0.1:7999",), overrides={"transport/link/tx/lease": 3000}
+    )
+    assert bare.mode == "router" and bare.listen == ("tcp/127.0.0.1:7999",)
+    assert bare.overrides["transport/link/tx/lease"] == 3000
+    mine = ZenohSettings(listen=("tcp/127.0.0.1:7001",)).with_defaults(
+        mode="router", listen=("tcp/0.0.0.0:7447",)
+    )
+    assert mine.listen == ("tcp/127.0.0.1:7001",)
+    f = tmp_path / "z.json5"
+    f.write_text('{mode: "router", listen: {endpoints: ["tcp/127.0.0.1:7002"]}}')
+    from_file = ZenohSettings(config_file=str(f)).with_defaults(
+        mode="client", listen=("tcp/0.0.0.0:7447",)
+    )
+    assert from_file.listen is None and from_file.mode is None
+    conf = build_config(from_file)
+    assert "7002" in conf.get_json("listen/endpoints")
+    with pytest.raises(ConfigError, match="mode"):
+        build_config(ZenohSettings(overrides={"mode": "banana"}))
+
+
+def test_keepalive_paces_watchdog_pings(tmp_path: Path) -> None:
+    path = str(tmp_path / "n.sock")
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind(path)
+    srv.setblocking(False)
+    try:
+        n = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "2000000"})
+        sent = [n.keepalive(t / 100) for t in range(200)]  # 2 s of a 100 Hz loop
+        assert sum(sent) == 4  # every 0.5 s = a quarter of the 2 s watchdog
+        n.close()
+    finally:
+        srv.close()

@@ -1,0 +1,363 @@
+"""Hector-style SLAM, one scan at a time (Kohlbrecher et al. 2011, plus what RPLIDAR
+robots need). Per scan:
+
+1. predict the pose and velocity (constant velocity, or the odometry increment);
+2. turn the valid beams into base-frame points, de-skewed with the predicted velocity;
+3. Gauss-Newton match against the multi-resolution map, coarse to fine, from the
+   prediction; on the finest level the scan's velocity is estimated with its pose, so
+   each beam is de-skewed by the motion that best explains the scan;
+4. if the scan then disagrees with the map, run the correlative recovery search and keep
+   its best refined candidate when that agrees clearly better;
+5. covariance sigma^2 H^-1 and degeneracy from the Hessian;
+6. insert the scan into every level if the robot moved or turned enough since the last
+   insertion.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from robot_agent.slam.config import SlamConfig
+from robot_agent.slam.maps import MultiResolutionMap
+from robot_agent.slam.matcher import (
+    LevelMatch,
+    Prior,
+    Steps,
+    fit_cost,
+    match_level,
+    match_levels,
+)
+from robot_agent.slam.motion import MotionModel, Prediction
+from robot_agent.slam.quality import (
+    Agreement,
+    agreement,
+    covariance,
+    degeneracy,
+    surface_degeneracy,
+)
+from robot_agent.slam.recovery import correlative_search
+from robot_agent.slam.result import SlamResult
+from robot_agent.slam.scan import Points, Scan, scan_points
+from robot_agent.slam.se2 import Pose, compose, relative, transform_points
+
+__all__ = ["HectorSlam", "SlamResult"]
+
+F64 = NDArray[np.float64]
+Twist = tuple[float, float, float]
+STATE_VERSION = 1
+_ACCEPT_MARGIN = 0.1  # a recovery may not agree with the map this much worse
+
+
+@dataclass(frozen=True)
+class _Match:
+    level: LevelMatch
+    xy: F64  # the points, de-skewed with ``twist``
+    twist: Twist | None  # the velocity the scan was de-skewed with
+    iterations: int
+    estimated: bool  # whether ``twist`` was estimated from the scan
+    blind: tuple[float, float] | None  # the degenerate axis the scan was not trusted along
+
+
+class HectorSlam:
+    def __init__(
+        self, config: SlamConfig | None = None, *, clock: Callable[[], float] = time.perf_counter
+    ) -> None:
+        self.config = c = config if config is not None else SlamConfig()
+        self._clock = clock
+        self._map = MultiResolutionMap(c, (c.initial_pose[0], c.initial_pose[1]))
+        self._motion = MotionModel(c)
+        self._pose: Pose = self._motion.pose
+        self._cov: F64 = np.zeros((3, 3))
+        self._last_insert: Pose | None = None
+        self._surface: tuple[float, tuple[float, float]] | None = None  # of the current scan
+        self._steps = [
+            Steps(
+                c.max_iterations_fine if i == 0 else c.max_iterations_coarse,
+                (c.converge_cells if i == 0 else c.converge_cells_coarse) * c.resolution * 2**i,
+                (c.converge_angle if i == 0 else c.converge_angle_coarse) * 2**i,
+                c.max_step_cells * c.resolution * 2**i,
+                c.max_step_angle,
+            )
+            for i in range(c.levels)
+        ]
+        self.scans = 0
+        self.map_updates = 0
+        self.recoveries = 0
+
+    # -- public state --------------------------------------------------------------------
+    @property
+    def pose(self) -> Pose:
+        return self._pose
+
+    @property
+    def covariance(self) -> F64:
+        return self._cov.copy()
+
+    @property
+    def map(self) -> MultiResolutionMap:
+        return self._map
+
+    def occupancy(
+        self, trinary: bool = False
+    ) -> tuple[NDArray[np.int8], float, tuple[float, float]]:
+        """The finest level as int8 (-1 unknown, else occupancy probability 0..100; with
+        ``trinary`` 0 free / 100 occupied, as hector publishes), its resolution and the
+        world position of cell (0, 0)'s lower-left corner (row 0 is the bottom row)."""
+        return self._map.occupancy(trinary)
+
+    # -- the per-scan step --------------------------------------------------------------
+    def update(self, scan: Scan, odometry: Pose | None = None) -> SlamResult:
+        c = self.config
+        t_start = self._clock()
+        timings: dict[str, float] = {}
+        pred = self._motion.predict(scan.stamp, odometry)
+        pts = scan_points(scan, c.min_range, c.max_range, c.sensor_pose)
+        if self._last_insert is None or len(pts) < c.min_points:
+            xy = pts.deskewed(pred.twist if c.deskew else None)
+            return self._finish(scan.stamp, pred, xy, None, None, False, timings, t_start, odometry)
+        t0 = self._clock()
+        self._surface = surface_degeneracy(pts.deskewed(pred.twist if c.deskew else None))
+        match = self._match(pts, pred.pose, pred, use_prior=True)
+        quality = self._agreement(match.xy, match.level.pose)
+        timings["match"] = self._clock() - t0
+        recovered = False
+        if c.recovery and (
+            quality.poor(c.recovery_threshold, self._min_known(pts))
+            or self._big_motion(pred, scan.stamp)
+        ):
+            t0 = self._clock()
+            found = self._recover(pts, pred, match, quality)
+            timings["recovery"] = self._clock() - t0
+            if found is not None:
+                match, quality = found
+                recovered = True
+        return self._finish(
+            scan.stamp, pred, match.xy, match, quality, recovered, timings, t_start, odometry
+        )
+
+    # -- steps ----------------------------------------------------------------------------
+    def _match(
+        self,
+        pts: Points,
+        start: Pose,
+        pred: Prediction,
+        *,
+        use_prior: bool,
+        coarsest: int | None = None,
+    ) -> _Match:
+        """Rigid coarse-to-fine match of the points de-skewed with the predicted velocity;
+        on the finest level the velocity is estimated too (when the beams have times).
+        When the scan already fits the finest level well at ``start`` (the usual case at
+        5-10 Hz with a constant-velocity prediction) the coarse levels are skipped: they
+        only widen the basin, and their optimum is a few centimetres off the fine one."""
+        c = self.config
+        levels = self._map.levels
+        twist0 = pred.twist if c.deskew else None
+        xy0 = pts.deskewed(twist0)
+        prior = pred.prior if use_prior else None
+        joint = c.deskew and pts.dt is not None and pts.span > 0.0
+        finest = 1 if joint and len(levels) > 1 and (coarsest is None or coarsest >= 1) else 0
+        blind = self._blind_axis(xy0, start) if prior is not None else None
+        fine_only = (
+            c.coarse_skip < 1.0 and agreement(levels[0], xy0, start).fraction >= c.coarse_skip
+        )
+        if fine_only and joint:
+            start_pose, n = start, 0
+        else:
+            top = 0 if fine_only else coarsest
+            low = 0 if fine_only else finest
+            m, n = match_levels(levels, xy0, start, self._steps, prior, top, low, blind)
+            if not joint or pts.dt is None:
+                return _Match(m, xy0, twist0, n, False, blind)
+            start_pose = m.pose
+        jm = match_level(
+            levels[0],
+            pts.xy,
+            start_pose,
+            self._steps[0],
+            self._twist_prior(pred, prior, start_pose),
+            dt=pts.dt,
+            twist=twist0,
+            max_twist=(c.max_speed, c.max_turn_rate),
+            blind=blind,
+        )
+        return _Match(jm, pts.deskewed(jm.twist), jm.twist, n + jm.iterations, True, blind)
+
+    def _blind_axis(self, xy: F64, pose: Pose) -> tuple[float, float] | None:
+        """The world direction the scan's surfaces cannot fix (a corridor's axis), if the
+        scan is degenerate: there the prior (constant velocity, odometry) holds the pose
+        instead of the map's cell pattern, which would otherwise pull it along."""
+        ratio, axis = self._surface if self._surface is not None else surface_degeneracy(xy)
+        if ratio >= self.config.degenerate_ratio:
+            return None
+        cth, sth = math.cos(pose[2]), math.sin(pose[2])
+        return (cth * axis[0] - sth * axis[1], sth * axis[0] + cth * axis[1])
+
+    def _twist_prior(self, pred: Prediction, prior: Prior | None, pose: Pose) -> Prior:
+        """6x6 prior: the pose block of ``prior`` (none: free) and a weak twist block
+        around the predicted velocity."""
+        c = self.config
+        info = np.zeros((6, 6))
+        if prior is not None:
+            info[:3, :3] = prior.information
+        info[3, 3] = info[4, 4] = c.twist_sigma_v**-2
+        info[5, 5] = c.twist_sigma_w**-2
+        mean = prior.mean if prior is not None else pose
+        return Prior(mean, info, pred.twist)
+
+    def _agreement(self, xy: F64, pose: Pose) -> Agreement:
+        return agreement(self._map.levels[min(1, len(self._map.levels) - 1)], xy, pose)
+
+    def _min_known(self, pts: Points) -> int:
+        return max(self.config.min_points, len(pts) // 4)
+
+    def _big_motion(self, pred: Prediction, stamp: float) -> bool:
+        """The prediction is far from the last pose, or the last scan is old: the robot may
+        be beyond the matcher's basin, where a wrong velocity guess leaves it in a wrong
+        local optimum (along a corridor)."""
+        c = self.config
+        last = self._motion.stamp
+        if last is not None and stamp - last > c.recovery_gap:
+            return True
+        d = relative(self._pose, pred.pose)
+        return math.hypot(d[0], d[1]) > c.recovery_motion_xy or abs(d[2]) > c.recovery_motion_theta
+
+    def _recover(
+        self, pts: Points, pred: Prediction, current: _Match, agree: Agreement
+    ) -> tuple[_Match, Agreement] | None:
+        """Correlative search around the prediction (stretched to cover the last pose when
+        the velocity extrapolated far); each candidate is refined by Gauss-Newton with the
+        prior, and the one with the lowest objective (fit plus prior distance) replaces the
+        current match if it is lower than the current one's and the scan agrees with the
+        map nearly as well there."""
+        c = self.config
+        last = self._pose
+        d = relative(last, pred.pose)
+        centre = compose(last, (d[0] / 2, d[1] / 2, d[2] / 2))
+        wxy = c.recovery_window_xy + math.hypot(d[0], d[1]) / 2
+        wth = c.recovery_window_theta + abs(d[2]) / 2
+        level = min(1, len(self._map.levels) - 1)
+        xy0 = pts.deskewed(pred.twist if c.deskew else None)
+        cands = correlative_search(
+            self._map.levels[level], xy0, centre, wxy, wth, c.recovery_candidates
+        )
+        sigma2 = current.level.sigma2
+        best: _Match | None = None
+        best_cost = self._objective(current, pred, sigma2)
+        for cand in cands:
+            m = self._match(pts, cand.pose, pred, use_prior=True, coarsest=level)
+            cost = self._objective(m, pred, sigma2)
+            if cost < best_cost:
+                best, best_cost = m, cost
+        if best is None:
+            return None
+        moved = relative(current.level.pose, best.level.pose)
+        if math.hypot(moved[0], moved[1]) < 2 * c.resolution and abs(moved[2]) < 0.01:
+            return None  # the same optimum
+        q = self._agreement(best.xy, best.level.pose)
+        if q.fraction < agree.fraction - _ACCEPT_MARGIN:
+            return None
+        return best, q
+
+    def _objective(self, m: _Match, pred: Prediction, sigma2: float) -> float:
+        """What Gauss-Newton minimises, comparable between candidates: the scan's squared
+        residuals over their variance plus the prior's Mahalanobis distance."""
+        cost = fit_cost(self._map.levels[0], m.xy, m.level.pose, sigma2) / sigma2
+        if pred.prior is not None:
+            p, mu = m.level.pose, pred.prior.mean
+            e = np.array([p[0] - mu[0], p[1] - mu[1], math.remainder(p[2] - mu[2], math.tau)])
+            cost += float(e @ pred.prior.information @ e)
+        return cost
+
+    def _finish(
+        self,
+        stamp: float,
+        pred: Prediction,
+        xy: F64,
+        match: _Match | None,
+        quality: Agreement | None,
+        recovered: bool,
+        timings: dict[str, float],
+        t_start: float,
+        odometry: Pose | None,
+    ) -> SlamResult:
+        c = self.config
+        twist = pred.twist
+        if match is not None:
+            m = match.level
+            pose = m.pose
+            self._cov = covariance(
+                m.hessian[:3, :3], m.sigma2, None if recovered else pred.prior, match.blind
+            )
+            deg = degeneracy(m.hessian[:3, :3], c.degenerate_ratio, self._surface, pose[2])
+            if match.twist is not None and match.estimated:
+                twist = match.twist
+        else:
+            pose = pred.pose
+            if pred.prior is not None:
+                self._cov = np.asarray(np.linalg.inv(pred.prior.information), dtype=np.float64)
+            deg = None
+        self._pose = pose
+        self._motion.correct(
+            stamp, pose, odometry, match.twist if match and match.estimated else None
+        )
+        self.scans += 1
+        self.recoveries += int(recovered)
+        updated = False
+        if xy.shape[1] >= 3 and self._moved_enough(pose):
+            t0 = self._clock()
+            wx, wy = transform_points(pose, xy[0], xy[1])
+            sensor = compose(pose, c.sensor_pose)
+            if self._map.integrate((sensor[0], sensor[1]), wx, wy):
+                self._last_insert = pose
+                self.map_updates += 1
+                updated = True
+            timings["map_update"] = self._clock() - t0
+        timings["total"] = self._clock() - t_start
+        return SlamResult(
+            stamp=stamp,
+            pose=pose,
+            covariance=self._cov.copy(),
+            twist=twist,
+            degenerate=bool(deg.degenerate) if deg else False,
+            degenerate_axis=deg.axis if deg else (1.0, 0.0),
+            information_ratio=deg.ratio if deg else 0.0,
+            match_score=quality.fraction if quality else 0.0,
+            recovered=recovered,
+            map_updated=updated,
+            matched=match is not None,
+            points=int(xy.shape[1]),
+            iterations=match.iterations if match else 0,
+            prediction=pred.source,
+            timings=timings,
+        )
+
+    def _moved_enough(self, pose: Pose) -> bool:
+        last = self._last_insert
+        if last is None:
+            return True
+        c = self.config
+        d = relative(last, pose)
+        return math.hypot(d[0], d[1]) >= c.update_distance or abs(d[2]) >= c.update_angle
+
+    # -- persistence ------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue later: plain Python values and numpy arrays (the
+        agent stores it with msgpack or np.savez)."""
+        from robot_agent.slam.state import capture
+
+        return capture(self)
+
+    @classmethod
+    def from_state_dict(cls, state: Mapping[str, Any]) -> HectorSlam:
+        """Rebuild from :meth:`state_dict`; ValueError names what is missing or wrong."""
+        from robot_agent.slam.state import restore
+
+        return restore(cls, state)
