@@ -42,6 +42,7 @@ class MergeConfig:
     coarse_points: int = 300  # ... and at the search levels on the way down
     coarse_iterations: int = 5
     refine_candidates: int = 6  # distinct screened hypotheses refined to full resolution
+    wide_candidates: int = 1  # ... and of those with more conflicts than support, the widest
     distinct_pixels: float = 3.0  # placements moving B's walls less than this are the same
     # verification (see verify.py)
     wall_tolerance: float = 2.0  # a wall this close to the other map's walls agrees
@@ -64,6 +65,10 @@ class MergeConfig:
     ambiguity_ratio: float = 0.6
     rival_support: float = 0.7
     rival_score: float = 0.05
+    # ... and so does one that agrees on wider_support times the walls at a score of at least
+    # wider_score (where maps are distorted, the right placement can look like that)
+    wider_support: float = 1.5
+    wider_score: float = 0.75
     # multi-robot graph and temporal stability
     cycle_rotation: float = 0.035  # rad
     cycle_translation: float = 0.3  # m

@@ -81,12 +81,14 @@ def evaluate(
     """The distinct placements among ``hyps``, refined and verified, best evidence first.
 
     Every hypothesis is first aligned at a coarse screening level and scored there,
-    cheaply; only the ``refine_candidates`` best distinct ones are refined to the working
-    resolution and verified there."""
+    cheaply; the ``refine_candidates`` best distinct ones are refined to the working
+    resolution and verified there, and so are the ``wide_candidates`` that agree on the most
+    walls despite conflicts (where the maps are distorted, the right placement can look like
+    that, and it must be seen to make a local fit ambiguous)."""
     if not hyps:
         return []
     screen = level_factor(a, b, cfg.screen_size)
-    scored: list[tuple[float, NDArray[np.float64], str]] = []
+    scored: list[tuple[float, float, NDArray[np.float64], str]] = []
     for start in sorted({max(hy.factor, screen) for hy in hyps}):
         group = [hy for hy in hyps if max(hy.factor, screen) == start]
         hs = refine(
@@ -94,14 +96,19 @@ def evaluate(
         )
         for hy, h in zip(group, hs, strict=True):
             sup, con = level_evidence(a, b, h, screen)
-            scored.append((sup - cfg.conflict_weight * con, h, hy.method))
-    scored.sort(key=lambda t: -t[0])
+            scored.append((sup - cfg.conflict_weight * con, sup, h, hy.method))
     kept: list[tuple[NDArray[np.float64], str]] = []
-    for value, h, method in scored:
-        if len(kept) == cfg.refine_candidates or value <= 0:
-            break
-        if all(displacement(b, h, k) > 2.0 * screen + 1.0 for k, _ in kept):
-            kept.append((h, method))  # (the same placement found twice is refined once)
+
+    def keep(order: list[tuple[float, float, NDArray[np.float64], str]], n: int) -> None:
+        for value, _, h, method in order:
+            if n == 0 or value == -math.inf:
+                return
+            if all(displacement(b, h, k) > 2.0 * screen + 1.0 for k, _ in kept):
+                kept.append((h, method))  # (the same placement found twice is refined once)
+                n -= 1
+
+    keep(sorted((t for t in scored if t[0] > 0), key=lambda t: -t[0]), cfg.refine_candidates)
+    keep(sorted((t for t in scored if t[0] <= 0), key=lambda t: -t[1]), cfg.wide_candidates)
     if not kept:
         return []
     final = refine(a, b, np.stack([h for h, _ in kept]), cfg, from_factor=screen, aligned=True)
@@ -197,7 +204,8 @@ def decide(
         close = (
             rv.support >= cfg.rival_support * v.support and rv.score >= v.score - cfg.rival_score
         )
-        if close or rv.evidence(cfg) >= cfg.ambiguity_ratio * v.evidence(cfg):
+        wider = rv.support >= cfg.wider_support * v.support and rv.score >= cfg.wider_score
+        if close or wider or rv.evidence(cfg) >= cfg.ambiguity_ratio * v.evidence(cfg):
             return PairResult(
                 None,
                 tuple(cands),
