@@ -9,14 +9,15 @@ import pytest
 
 from merge_server.merging.config import MergeConfig
 from merge_server.merging.gridmap import GridMap
-from merge_server.merging.pairwise import estimate_pair, to_pixels
+from merge_server.merging.pairwise import PairEstimate, decide, estimate_pair, to_pixels
 from merge_server.merging.prepared import prepare
 from merge_server.merging.se2 import Rigid2
-from merge_server.merging.verify import verify
+from merge_server.merging.verify import Verification, verify
 from tests.unit.merging.helpers import (
     errors,
     featureless,
     grid,
+    l_room,
     square_room,
     walls_map,
     willow_pair,
@@ -101,3 +102,44 @@ def test_wrong_guess_is_not_accepted_over_the_search() -> None:
     rot, trans = errors(r.best.transform, p.truth, p.b)
     assert rot < 0.5 and trans < 1.5
     assert np.isfinite(r.best.score)
+
+
+def _estimate(shift: float, support: float, conflict: float, score: float) -> PairEstimate:
+    h = np.array([[1.0, 0.0, shift], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    v = Verification(
+        score=score,
+        acceptance=0.99,
+        overlap=0.5,
+        overlap_cells=5000,
+        wall_agreement=int(support / 2),
+        constraint=0.5,
+        support=support,
+        conflict=conflict,
+        coverage=0.9,
+        pinning=300.0,
+        spread=80.0,
+    )
+    return PairEstimate(Rigid2(shift * 0.05, 0.0, 0.0), h, v, "test")
+
+
+@pytest.mark.parametrize(
+    ("rival", "accepted"),
+    [
+        ((40.0, 300.0, 10.0, 0.97), True),  # far weaker: accepted
+        ((1.5, 990.0, 10.0, 0.99), True),  # the same placement, a pixel off: not a rival
+        ((40.0, 800.0, 5.0, 0.99), False),  # most of the walls, agreeing as well: ambiguous
+        ((40.0, 700.0, 0.0, 1.0), False),  # 60 % of the evidence: ambiguous
+        ((40.0, 1800.0, 300.0, 0.86), False),  # far more walls despite conflicts: ambiguous
+        ((40.0, 1800.0, 900.0, 0.67), True),  # ... but not when most of it conflicts
+    ],
+)
+def test_a_rival_placement_decides_whether_the_best_is_accepted(
+    rival: tuple[float, float, float, float], accepted: bool
+) -> None:
+    room = l_room()
+    b = prepare(room, room.resolution, CFG)
+    best = _estimate(0.0, 1000.0, 10.0, 0.99)
+    assert best.verification.passes(CFG), best.verification.reasons(CFG)
+    res = decide(b, b, [best, _estimate(*rival)], CFG)
+    assert res.accepted is accepted, res.reason
+    assert accepted or "ambiguous" in res.reason
