@@ -51,7 +51,8 @@ class Examples:
     """A few pictures of each outcome, collected while the benchmark runs."""
 
     success: list[np.ndarray] = field(default_factory=list)
-    declined: list[np.ndarray] = field(default_factory=list)
+    ambiguous: list[np.ndarray] = field(default_factory=list)  # truth, rival, truth, rival...
+    insufficient: list[np.ndarray] = field(default_factory=list)
     false_accepts: list[np.ndarray] = field(default_factory=list)
     seen: dict[str, int] = field(default_factory=dict)
 
@@ -78,18 +79,18 @@ class Examples:
                 (c for c in res.candidates if displacement(pb, c.pixels, ht) >= cfg.rival_pixels),
                 None,
             )
-            self.declined.append(_tile(pair_overlay(p, p.truth), f"{label} ambiguous: truth"))
             if rival is not None:
-                self.declined.append(_tile(pair_overlay(p, rival.transform), f"{label} rival"))
+                self.ambiguous.append(_tile(pair_overlay(p, p.truth), f"{label} ambiguous: truth"))
+                self.ambiguous.append(_tile(pair_overlay(p, rival.transform), f"{label} rival"))
         elif o.kind == "insufficient" and k < 3:
             why = o.note.split(": ", 1)[-1].split(";")[0]
-            self.declined.append(_tile(pair_overlay(p, p.truth), f"{label} truth: {why}"))
+            self.insufficient.append(_tile(pair_overlay(p, p.truth), f"{label} truth: {why}"))
 
     def write(self, out: Path) -> list[Path]:
         written = []
         for name, tiles, cols in (
             ("merge_examples.png", self.success, 3),
-            ("merge_declined.png", self.declined, 2),
+            ("merge_declined.png", self.ambiguous + self.insufficient, 2),
             ("merge_false_accepts.png", self.false_accepts, 2),
         ):
             if tiles:

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from merge_server.merging.config import MergeConfig
-from merge_server.merging.pairwise import PairResult, displacement, to_pixels
+from merge_server.merging.pairwise import PairResult, rivalry, to_pixels
 from merge_server.merging.prepared import PreparedMap
 from merge_server.merging.refine import refine
 from merge_server.merging.se2 import Rigid2, angle_diff
@@ -85,22 +85,11 @@ def classify(
     ht, vt = truth_check(pa, pb, truth, cfg)
     if not vt.passes(cfg):
         return Outcome("insufficient", note="at the true placement: " + "; ".join(vt.reasons(cfg)))
-    ev = vt.evidence(cfg)
     for c in res.candidates:
-        cv = c.verification
-        if displacement(pb, c.pixels, ht) < cfg.rival_pixels:
-            continue
-        close = (
-            cv.support >= cfg.rival_support * vt.support and cv.score >= vt.score - cfg.rival_score
-        )
-        if close or cv.evidence(cfg) >= cfg.ambiguity_ratio * ev:
+        why = rivalry(vt, ht, c, pb, cfg)
+        if why:
             rot, cells = errors(c.transform.matrix(), truth, a, b)
-            return Outcome(
-                "ambiguous",
-                note=f"a placement {rot:.0f} deg / {cells:.0f} cells away has evidence "
-                f"{cv.evidence(cfg):.0f} (support {cv.support:.0f}) vs the truth's {ev:.0f} "
-                f"({vt.support:.0f})",
-            )
+            return Outcome("ambiguous", note=f"{rot:.0f} deg / {cells:.0f} cells away, {why}")
     return Outcome("missed", note=res.reason)
 
 

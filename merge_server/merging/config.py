@@ -68,7 +68,7 @@ class MergeConfig:
     # ... and so does one that agrees on wider_support times the walls at a score of at least
     # wider_score (where maps are distorted, the right placement can look like that)
     wider_support: float = 1.5
-    wider_score: float = 0.75
+    wider_score: float = 0.8
     # multi-robot graph and temporal stability
     cycle_rotation: float = 0.035  # rad
     cycle_translation: float = 0.3  # m

@@ -25,6 +25,7 @@ __all__ = [
     "PairResult",
     "candidates",
     "estimate_pair",
+    "rivalry",
     "to_metric",
     "to_pixels",
 ]
@@ -185,12 +186,39 @@ def estimate_pair(
     return decide(a, b, candidates(a, b, cfg, guesses=guesses, fallback=fallback), cfg)
 
 
+def rivalry(
+    best: Verification,
+    best_pixels: NDArray[np.float64],
+    r: PairEstimate,
+    b: PreparedMap,
+    cfg: MergeConfig,
+) -> str:
+    """Why the distinct placement ``r`` makes ``best`` ambiguous ("" when it does not): it
+    has ``ambiguity_ratio`` of the evidence, or nearly as many agreeing walls at nearly the
+    same score, or far more agreeing walls at a fair score (distorted maps look like that).
+    Placements within ``rival_pixels`` of the best are the same one."""
+    if displacement(b, r.pixels, best_pixels) < cfg.rival_pixels:
+        return ""
+    rv = r.verification
+    close = (
+        rv.support >= cfg.rival_support * best.support and rv.score >= best.score - cfg.rival_score
+    )
+    wider = rv.support >= cfg.wider_support * best.support and rv.score >= cfg.wider_score
+    if not (close or wider or rv.evidence(cfg) >= cfg.ambiguity_ratio * best.evidence(cfg)):
+        return ""
+    return (
+        f"a placement turned {math.degrees(r.transform.theta):.1f} deg explains the maps "
+        f"{'nearly as well' if close or not wider else 'more widely'} ({rv.support:.0f} agreeing "
+        f"and {rv.conflict:.0f} conflicting wall cells, against {best.support:.0f} and "
+        f"{best.conflict:.0f})"
+    )
+
+
 def decide(
     a: PreparedMap, b: PreparedMap, cands: list[PairEstimate], cfg: MergeConfig
 ) -> PairResult:
-    """Accept the best-evidenced candidate if it passes verification and no rival (a
-    placement moving B's walls by ``rival_pixels`` or more) has ``ambiguity_ratio`` of its
-    evidence."""
+    """Accept the best-evidenced candidate if it passes verification and no rival makes it
+    ambiguous (:func:`rivalry`)."""
     if not cands:
         return PairResult(None, (), "no hypothesis")
     best = cands[0]
@@ -198,20 +226,7 @@ def decide(
     if not v.passes(cfg):
         return PairResult(None, tuple(cands), f"not verified ({'; '.join(v.reasons(cfg))})")
     for r in cands[1:]:
-        rv = r.verification
-        if displacement(b, r.pixels, best.pixels) < cfg.rival_pixels:
-            continue
-        close = (
-            rv.support >= cfg.rival_support * v.support and rv.score >= v.score - cfg.rival_score
-        )
-        wider = rv.support >= cfg.wider_support * v.support and rv.score >= cfg.wider_score
-        if close or wider or rv.evidence(cfg) >= cfg.ambiguity_ratio * v.evidence(cfg):
-            return PairResult(
-                None,
-                tuple(cands),
-                f"ambiguous: a placement turned {math.degrees(r.transform.theta):.1f} deg "
-                f"explains the maps nearly as well ({rv.support:.0f} agreeing and "
-                f"{rv.conflict:.0f} conflicting wall cells, against {v.support:.0f} and "
-                f"{v.conflict:.0f})",
-            )
+        why = rivalry(v, best.pixels, r, b, cfg)
+        if why:
+            return PairResult(None, tuple(cands), f"ambiguous: {why}")
     return PairResult(best, tuple(cands), "")
