@@ -89,7 +89,9 @@ def build_hardware(cfg: AgentConfig, stack: ExitStack) -> Hardware:
         x, y, th = sim.start_pose
         where = f"simulated {world_path.name} from ({x:.2f}, {y:.2f}, {th:.2f})"
         if cfg.sim.lidar_link == "emulator":
-            emu = EmulatedRPLidar(cfg.lidar.model, rt.scene())
+            # 40 ms spans: one ray-casting call per span (per-sample times keep the motion
+            # exact); the bytes arrive <= 40 ms late, like through a USB-serial adapter
+            emu = EmulatedRPLidar(cfg.lidar.model, rt.scene(), scene_span=0.04)
             stack.callback(emu.close)
             lidar: LidarDriver = _rplidar(cfg, emu.url)
             desc = f"{where}; RPLIDAR {cfg.lidar.model} emulator on the real driver"

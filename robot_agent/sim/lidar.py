@@ -224,6 +224,8 @@ class LidarScene:
         self._rng = rng
         self.time_offset = time_offset
 
+    per_sample_times = True  # the emulator may pass one time per angle
+
     def __call__(self, angles: FloatArray, t: FloatArray | float) -> FloatArray:
         a = np.asarray(angles, dtype=np.float64)
         times = np.broadcast_to(np.asarray(t, dtype=np.float64) - self.time_offset, a.shape)

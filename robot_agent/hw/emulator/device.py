@@ -64,6 +64,9 @@ class DeviceModel:
     ) -> None:
         self.profile = profile
         self.scene = scene
+        # > 0: samples are produced in spans of this many seconds (one scene call each), at
+        # most this much after their time, like a USB adapter's latency; 0: as soon as due
+        self.scene_span = 0.0
         self.faults = faults or Faults()
         self.rng = np.random.default_rng(self.faults.seed)
         self.line = Line(profile.baud)

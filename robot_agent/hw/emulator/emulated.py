@@ -54,6 +54,7 @@ class EmulatedRPLidar:
         name: str | None = None,
         rx_buffer: int = 65536,
         paced: bool = True,
+        scene_span: float = 0.0,
         **profile_overrides: Any,
     ) -> None:
         self.clock: Clock = clock if clock is not None else SystemClock()
@@ -63,6 +64,7 @@ class EmulatedRPLidar:
             profile(model, **profile_overrides), scene or RoomScene(), faults, self.clock.now()
         )
         self.device.line.paced = paced
+        self.device.scene_span = scene_span
         self.name = name or f"emu{next(_names)}"
         self.rx = bytearray()
         self.rx_buffer = rx_buffer

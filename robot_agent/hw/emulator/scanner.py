@@ -9,6 +9,7 @@ offset (dθ, growing at short range as on the real optics), so the host must sub
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -96,13 +97,24 @@ class Scanner:
             m = int((t - self.next_t - (self.n - 1) * self.dt) / span + 1e-9) + 1
             if t < self.next_t + (self.n - 1) * self.dt or m <= 0:
                 return
-            batch = min(m, max(1, int(BATCH_S / span)))
+            span_s = max(BATCH_S, self.dev.scene_span)
+            if self.dev.scene_span > 0 and t - self.next_t < span_s:
+                return  # gather a whole span: one scene call per span (latency <= span)
+            batch = min(m, max(1, int(span_s / span)))
             self._emit(self.next_t, batch)
             self.next_t += batch * span
 
     # ---- packets ------------------------------------------------------------------------
-    def _distances(self, raw_deg: F64, t: float) -> F64:
-        d = np.asarray(self.dev.scene(-np.radians(raw_deg), t), dtype=np.float64)
+    def _distances(self, raw_deg: F64, t: float, ts: F64 | None = None) -> F64:
+        """Scene distances at raw device angles; a scene that declares
+        ``per_sample_times = True`` gets each sample's own time (then long spans stay exact
+        for a moving robot), others the span's middle time ``t``."""
+        when: F64 | float = t
+        per_sample = getattr(self.dev.scene, "per_sample_times", False)
+        if per_sample and ts is not None and ts.size == raw_deg.size:
+            when = ts.reshape(raw_deg.shape)
+        scene: Callable[..., F64] = self.dev.scene  # per-sample scenes also take arrays
+        d = np.asarray(scene(-np.radians(raw_deg), when), dtype=np.float64)
         d = np.where(np.isfinite(d) & (d > 0) & (d <= self.mode.max_distance_m), d, 0.0)
         return d.reshape(raw_deg.shape)
 
@@ -134,11 +146,11 @@ class Scanner:
         self.packets += batch
         offset = np.zeros((batch, n), dtype=np.int64)
         if self.kind == AnswerType.CAPSULED:
-            d_nom = self._distances(nominal, t_mid)
+            d_nom = self._distances(nominal, t_mid, ts)
             off_deg = np.degrees(np.arctan(0.025 / np.maximum(d_nom, 0.1)))
             offset = np.where(d_nom > 0, np.clip(np.round(off_deg * 8), 0, 63), 0).astype(np.int64)
         true = np.mod(nominal - offset / 8.0, 360.0)
-        dist = self._distances(true, t_mid)
+        dist = self._distances(true, t_mid, ts)
         dist = self._zero_revolutions(np.mod(nominal, 360.0).ravel(), dist.ravel()).reshape(
             batch, n
         )
@@ -177,7 +189,7 @@ class Scanner:
             numbers = self.nodes + np.arange(ts.size)
             start |= numbers % f.extra_start_every == f.extra_start_every - 1
         self.nodes += ts.size
-        dist = self._zero_revolutions(angle, self._distances(raw, t_mid))
+        dist = self._zero_revolutions(angle, self._distances(raw, t_mid, ts))
         q2 = np.minimum(np.round(dist * 4000), 65535).astype(np.int64)
         quality = np.where(q2 > 0, np.clip(60 - 3 * dist, 10, 63), 0).astype(np.int64)
         self.truth.append((ts, angle, q2 / 4000.0))
