@@ -27,8 +27,6 @@ _POSITIVE = (
     "prior_sigma_theta",
     "odom_sigma_xy",
     "odom_sigma_theta",
-    "twist_sigma_v",
-    "twist_sigma_w",
     "converge_cells",
     "converge_angle",
     "converge_cells_coarse",
@@ -50,6 +48,7 @@ _NON_NEGATIVE = (
     "odom_sigma_theta_per_rad",
     "update_distance",
     "update_angle",
+    "heading_search",
 )
 
 
@@ -79,9 +78,8 @@ class SlamConfig:
     max_range: float = 12.0  # beams at or beyond this are dropped (no-return, max-range)
     sensor_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the lidar in the base frame
     min_points: int = 20  # fewer valid beams: the scan is not matched (pose = prediction)
-    deskew: bool = True  # estimate the scan's velocity and move each beam to the stamp
-    twist_sigma_v: float = 0.03  # prior on that velocity around the prediction (m/s) ...
-    twist_sigma_w: float = 1.0  # ... (rad/s): rotation skew is what a turning lidar sees
+    deskew: bool = True  # move each beam to the stamp by the base's motion meanwhile
+    deskew_iterations: int = 2  # re-de-skews with the matched motion (0: prediction only)
     # -- Gauss-Newton matching ---------------------------------------------------------------
     max_iterations_fine: int = 12
     max_iterations_coarse: int = 8
@@ -91,6 +89,9 @@ class SlamConfig:
     converge_angle_coarse: float = 4e-3  # (radians times 2**level)
     max_step_angle: float = 0.2  # per iteration (as hector)
     max_step_cells: float = 2.0  # per iteration, in cells of the level being matched
+    heading_search: float = 0.25  # before matching, try headings within this of the
+    # prediction on the coarsest level (rad; 0: off): a changing turn rate is what a
+    # constant-velocity prediction gets wrong
     coarse_skip: float = 0.85  # match on the finest level only when this share of the scan
     # already agrees with it at the prediction (1: always coarse to fine, as hector)
     # -- motion ----------------------------------------------------------------------------
@@ -150,6 +151,8 @@ class SlamConfig:
             raise ValueError("log_odds_min must be < 0 < log_odds_max")
         if self.max_iterations_fine < 1 or self.max_iterations_coarse < 0:
             raise ValueError("max_iterations_fine must be >= 1, max_iterations_coarse >= 0")
+        if self.deskew_iterations < 0:
+            raise ValueError(f"deskew_iterations must be >= 0, got {self.deskew_iterations}")
         if self.min_points < 3:
             raise ValueError(f"min_points must be >= 3, got {self.min_points}")
         if not 0.0 <= self.coarse_skip <= 1.0:

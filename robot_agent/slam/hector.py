@@ -1,15 +1,19 @@
 """Hector-style SLAM, one scan at a time (Kohlbrecher et al. 2011, plus what RPLIDAR
 robots need). Per scan:
 
-1. predict the pose and velocity (constant velocity, or the odometry increment);
-2. turn the valid beams into base-frame points, de-skewed with the predicted velocity;
-3. Gauss-Newton match against the multi-resolution map, coarse to fine, from the
-   prediction; on the finest level the scan's velocity is estimated with its pose, so
-   each beam is de-skewed by the motion that best explains the scan;
-4. if the scan then disagrees with the map, run the correlative recovery search and keep
-   its best refined candidate when that agrees clearly better;
-5. covariance sigma^2 H^-1 and degeneracy from the Hessian;
-6. insert the scan into every level if the robot moved or turned enough since the last
+1. predict the pose and velocity (constant velocity from the last two matched poses, or
+   the odometry increment);
+2. turn the valid beams into base-frame points, de-skewed with that velocity;
+3. try a fan of headings around the prediction on the coarsest level (a changing turn
+   rate is what the prediction gets wrong), then Gauss-Newton match against the
+   multi-resolution map, coarse to fine;
+4. de-skew again with the motion from the last pose to the matched one (the mean
+   velocity of the interval the scan was measured in) and refine on the finest level;
+5. if the scan then disagrees with the map (or the last scan is old), run the
+   correlative recovery search and keep its best refined candidate when that agrees
+   clearly better;
+6. covariance sigma^2 H^-1 and degeneracy from the Hessian;
+7. insert the scan into every level if the robot moved or turned enough since the last
    insertion.
 """
 
@@ -25,15 +29,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robot_agent.slam.config import SlamConfig
+from robot_agent.slam.heading import heading_search
 from robot_agent.slam.maps import MultiResolutionMap
-from robot_agent.slam.matcher import (
-    LevelMatch,
-    Prior,
-    Steps,
-    fit_cost,
-    match_level,
-    match_levels,
-)
+from robot_agent.slam.matcher import LevelMatch, Steps, fit_cost, match_level, match_levels
 from robot_agent.slam.motion import MotionModel, Prediction
 from robot_agent.slam.quality import (
     Agreement,
@@ -45,7 +43,7 @@ from robot_agent.slam.quality import (
 from robot_agent.slam.recovery import correlative_search
 from robot_agent.slam.result import SlamResult
 from robot_agent.slam.scan import Points, Scan, scan_points
-from robot_agent.slam.se2 import Pose, compose, relative, transform_points
+from robot_agent.slam.se2 import Pose, compose, exp_twist, relative, transform_points
 
 __all__ = ["HectorSlam", "SlamResult"]
 
@@ -53,6 +51,7 @@ F64 = NDArray[np.float64]
 Twist = tuple[float, float, float]
 STATE_VERSION = 1
 _ACCEPT_MARGIN = 0.1  # a recovery may not agree with the map this much worse
+_SKEW_TOLERANCE = 0.25  # re-de-skew when beams would move by more than this many cells
 
 
 @dataclass(frozen=True)
@@ -61,7 +60,6 @@ class _Match:
     xy: F64  # the points, de-skewed with ``twist``
     twist: Twist | None  # the velocity the scan was de-skewed with
     iterations: int
-    estimated: bool  # whether ``twist`` was estimated from the scan
     blind: tuple[float, float] | None  # the degenerate axis the scan was not trusted along
 
 
@@ -114,81 +112,103 @@ class HectorSlam:
 
     # -- the per-scan step --------------------------------------------------------------
     def update(self, scan: Scan, odometry: Pose | None = None) -> SlamResult:
+        """Match one scan and, if the robot moved enough, add it to the map. Internally a
+        scan is matched at the middle of its beams' times (where a wrong velocity guess
+        bends the de-skewed scan instead of shifting it, so velocities estimated from
+        matched poses do not feed back into them); the pose reported is at the stamp."""
         c = self.config
         t_start = self._clock()
         timings: dict[str, float] = {}
-        pred = self._motion.predict(scan.stamp, odometry)
-        pts = scan_points(scan, c.min_range, c.max_range, c.sensor_pose)
+        raw = scan_points(scan, c.min_range, c.max_range, c.sensor_pose)
+        lead = raw.centre
+        pts = raw.recentred()
+        t_ref = scan.stamp - lead
+        pred = self._motion.predict(t_ref, odometry)
+        twist = pred.twist if c.deskew and pts.dt is not None else None
+        xy = pts.deskewed(twist)
         if self._last_insert is None or len(pts) < c.min_points:
-            xy = pts.deskewed(pred.twist if c.deskew else None)
-            return self._finish(scan.stamp, pred, xy, None, None, False, timings, t_start, odometry)
+            return self._finish(
+                scan.stamp, lead, pred, xy, None, None, False, timings, t_start, odometry
+            )
         t0 = self._clock()
-        self._surface = surface_degeneracy(pts.deskewed(pred.twist if c.deskew else None))
-        match = self._match(pts, pred.pose, pred, use_prior=True)
+        self._surface = surface_degeneracy(xy)
+        match = self._match(xy, twist, pred.pose, pred, search=True)
+        match = self._deskew_again(pts, match, pred, t_ref)
         quality = self._agreement(match.xy, match.level.pose)
         timings["match"] = self._clock() - t0
         recovered = False
         if c.recovery and (
             quality.poor(c.recovery_threshold, self._min_known(pts))
-            or self._big_motion(pred, scan.stamp)
+            or self._big_motion(pred, t_ref)
         ):
             t0 = self._clock()
-            found = self._recover(pts, pred, match, quality)
+            found = self._recover(pts, pred, match, quality, t_ref)
             timings["recovery"] = self._clock() - t0
             if found is not None:
                 match, quality = found
                 recovered = True
         return self._finish(
-            scan.stamp, pred, match.xy, match, quality, recovered, timings, t_start, odometry
+            scan.stamp, lead, pred, match.xy, match, quality, recovered, timings, t_start, odometry
         )
 
     # -- steps ----------------------------------------------------------------------------
     def _match(
         self,
-        pts: Points,
+        xy: F64,
+        twist: Twist | None,
         start: Pose,
         pred: Prediction,
         *,
-        use_prior: bool,
+        search: bool,
         coarsest: int | None = None,
     ) -> _Match:
-        """Rigid coarse-to-fine match of the points de-skewed with the predicted velocity;
-        on the finest level the velocity is estimated too (when the beams have times).
-        When the scan already fits the finest level well at ``start`` (the usual case at
-        5-10 Hz with a constant-velocity prediction) the coarse levels are skipped: they
-        only widen the basin, and their optimum is a few centimetres off the fine one."""
+        """Rigid coarse-to-fine match of the de-skewed points ``xy`` from ``start`` (with
+        ``search``, first turned to the best heading on the coarsest level). When the scan
+        already fits the finest level well at the start (the usual case at 5-10 Hz with a
+        constant-velocity prediction) the coarse levels are skipped: they only widen the
+        basin, and their optimum is a few centimetres off the fine one."""
         c = self.config
         levels = self._map.levels
-        twist0 = pred.twist if c.deskew else None
-        xy0 = pts.deskewed(twist0)
-        prior = pred.prior if use_prior else None
-        joint = c.deskew and pts.dt is not None and pts.span > 0.0
-        finest = 1 if joint and len(levels) > 1 and (coarsest is None or coarsest >= 1) else 0
-        blind = self._blind_axis(xy0, start) if prior is not None else None
+        prior = pred.prior
+        blind = self._blind_axis(xy, start) if prior is not None else None
+        if search and c.heading_search > 0.0:
+            start = heading_search(levels[-1], xy, start, c.heading_search)
         fine_only = (
-            c.coarse_skip < 1.0 and agreement(levels[0], xy0, start).fraction >= c.coarse_skip
+            c.coarse_skip < 1.0 and agreement(levels[0], xy, start).fraction >= c.coarse_skip
         )
-        if fine_only and joint:
-            start_pose, n = start, 0
-        else:
-            top = 0 if fine_only else coarsest
-            low = 0 if fine_only else finest
-            m, n = match_levels(levels, xy0, start, self._steps, prior, top, low, blind)
-            if not joint or pts.dt is None:
-                return _Match(m, xy0, twist0, n, False, blind)
-            start_pose = m.pose
-        jm = match_level(
-            levels[0],
-            pts.xy,
-            start_pose,
-            self._steps[0],
-            self._twist_prior(pred, prior, start_pose),
-            dt=pts.dt,
-            twist=twist0,
-            max_twist=(c.max_speed, c.max_turn_rate),
-            blind=blind,
-        )
-        return _Match(jm, pts.deskewed(jm.twist), jm.twist, n + jm.iterations, True, blind)
+        top = 0 if fine_only else coarsest
+        m, n = match_levels(levels, xy, start, self._steps, prior, top, 0, blind)
+        return _Match(m, xy, twist, n, blind)
+
+    def _deskew_again(self, pts: Points, match: _Match, pred: Prediction, stamp: float) -> _Match:
+        """De-skew with the motion from the last pose to the matched one and refine on the
+        finest level, while that moves the beams by more than a fraction of a cell."""
+        c = self.config
+        if not c.deskew or pts.dt is None:
+            return match
+        reach = float(np.sqrt((pts.xy * pts.xy).sum(axis=0)).max())
+        tol = _SKEW_TOLERANCE * c.resolution
+        for _ in range(c.deskew_iterations):
+            twist = self._motion.scan_twist(stamp, match.level.pose)
+            if twist is None:
+                break
+            old = match.twist or (0.0, 0.0, 0.0)
+            shift = pts.span * (
+                math.hypot(twist[0] - old[0], twist[1] - old[1]) + abs(twist[2] - old[2]) * reach
+            )
+            if shift < tol:
+                break
+            xy = pts.deskewed(twist)
+            m = match_level(
+                self._map.levels[0],
+                xy,
+                match.level.pose,
+                self._steps[0],
+                pred.prior,
+                blind=match.blind,
+            )
+            match = _Match(m, xy, twist, match.iterations + m.iterations, match.blind)
+        return match
 
     def _blind_axis(self, xy: F64, pose: Pose) -> tuple[float, float] | None:
         """The world direction the scan's surfaces cannot fix (a corridor's axis), if the
@@ -199,18 +219,6 @@ class HectorSlam:
             return None
         cth, sth = math.cos(pose[2]), math.sin(pose[2])
         return (cth * axis[0] - sth * axis[1], sth * axis[0] + cth * axis[1])
-
-    def _twist_prior(self, pred: Prediction, prior: Prior | None, pose: Pose) -> Prior:
-        """6x6 prior: the pose block of ``prior`` (none: free) and a weak twist block
-        around the predicted velocity."""
-        c = self.config
-        info = np.zeros((6, 6))
-        if prior is not None:
-            info[:3, :3] = prior.information
-        info[3, 3] = info[4, 4] = c.twist_sigma_v**-2
-        info[5, 5] = c.twist_sigma_w**-2
-        mean = prior.mean if prior is not None else pose
-        return Prior(mean, info, pred.twist)
 
     def _agreement(self, xy: F64, pose: Pose) -> Agreement:
         return agreement(self._map.levels[min(1, len(self._map.levels) - 1)], xy, pose)
@@ -226,11 +234,11 @@ class HectorSlam:
         last = self._motion.stamp
         if last is not None and stamp - last > c.recovery_gap:
             return True
-        d = relative(self._pose, pred.pose)
+        d = relative(self._motion.pose, pred.pose)
         return math.hypot(d[0], d[1]) > c.recovery_motion_xy or abs(d[2]) > c.recovery_motion_theta
 
     def _recover(
-        self, pts: Points, pred: Prediction, current: _Match, agree: Agreement
+        self, pts: Points, pred: Prediction, current: _Match, agree: Agreement, stamp: float
     ) -> tuple[_Match, Agreement] | None:
         """Correlative search around the prediction (stretched to cover the last pose when
         the velocity extrapolated far); each candidate is refined by Gauss-Newton with the
@@ -238,13 +246,14 @@ class HectorSlam:
         current match if it is lower than the current one's and the scan agrees with the
         map nearly as well there."""
         c = self.config
-        last = self._pose
+        last = self._motion.pose
         d = relative(last, pred.pose)
         centre = compose(last, (d[0] / 2, d[1] / 2, d[2] / 2))
         wxy = c.recovery_window_xy + math.hypot(d[0], d[1]) / 2
         wth = c.recovery_window_theta + abs(d[2]) / 2
         level = min(1, len(self._map.levels) - 1)
-        xy0 = pts.deskewed(pred.twist if c.deskew else None)
+        twist = pred.twist if c.deskew and pts.dt is not None else None
+        xy0 = pts.deskewed(twist)
         cands = correlative_search(
             self._map.levels[level], xy0, centre, wxy, wth, c.recovery_candidates
         )
@@ -252,7 +261,8 @@ class HectorSlam:
         best: _Match | None = None
         best_cost = self._objective(current, pred, sigma2)
         for cand in cands:
-            m = self._match(pts, cand.pose, pred, use_prior=True, coarsest=level)
+            m = self._match(xy0, twist, cand.pose, pred, search=False, coarsest=level)
+            m = self._deskew_again(pts, m, pred, stamp)
             cost = self._objective(m, pred, sigma2)
             if cost < best_cost:
                 best, best_cost = m, cost
@@ -279,6 +289,7 @@ class HectorSlam:
     def _finish(
         self,
         stamp: float,
+        lead: float,
         pred: Prediction,
         xy: F64,
         match: _Match | None,
@@ -289,7 +300,6 @@ class HectorSlam:
         odometry: Pose | None,
     ) -> SlamResult:
         c = self.config
-        twist = pred.twist
         if match is not None:
             m = match.level
             pose = m.pose
@@ -297,17 +307,16 @@ class HectorSlam:
                 m.hessian[:3, :3], m.sigma2, None if recovered else pred.prior, match.blind
             )
             deg = degeneracy(m.hessian[:3, :3], c.degenerate_ratio, self._surface, pose[2])
-            if match.twist is not None and match.estimated:
-                twist = match.twist
         else:
             pose = pred.pose
             if pred.prior is not None:
                 self._cov = np.asarray(np.linalg.inv(pred.prior.information), dtype=np.float64)
             deg = None
-        self._pose = pose
-        self._motion.correct(
-            stamp, pose, odometry, match.twist if match and match.estimated else None
-        )
+        t_ref = stamp - lead
+        twist = self._motion.scan_twist(t_ref, pose) or pred.twist
+        ahead = self._motion.ahead_twist(t_ref, pose, lead) or twist
+        self._motion.correct(t_ref, pose, odometry)
+        self._pose = compose(pose, exp_twist(ahead, lead))
         self.scans += 1
         self.recoveries += int(recovered)
         updated = False
@@ -323,7 +332,7 @@ class HectorSlam:
         timings["total"] = self._clock() - t_start
         return SlamResult(
             stamp=stamp,
-            pose=pose,
+            pose=self._pose,
             covariance=self._cov.copy(),
             twist=twist,
             degenerate=bool(deg.degenerate) if deg else False,

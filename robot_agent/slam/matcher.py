@@ -8,10 +8,7 @@ For points s_i (base frame, metres) and pose xi = (x, y, psi):
 With a prior N(mu, Lambda^-1) the step solves (H + s2 Lambda) d = b + s2 Lambda (mu - xi),
 s2 being the residual variance, so the scan's information is H / s2 (covariance s2 H^-1).
 
-With beam times dt_i the state grows to (x, y, psi, vx, vy, w): beam i is first moved by
-the base's motion exp((vx, vy, w) dt_i) to the stamp, so a lidar that turns once per
-180 ms while the robot turns is de-skewed by the velocity that best explains the scan
-itself (its Jacobian is the pose Jacobian times dt_i), not by a guess from the past.
+The points come de-skewed (:mod:`robot_agent.slam.scan`): the matcher is rigid.
 """
 
 from __future__ import annotations
@@ -23,7 +20,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robot_agent.slam.grid import LogOddsGrid
-from robot_agent.slam.scan import deskew
 from robot_agent.slam.se2 import Pose, wrap_angle
 
 __all__ = [
@@ -37,18 +33,16 @@ __all__ = [
 ]
 
 F64 = NDArray[np.float64]
-Twist = tuple[float, float, float]
 _MIN_SIGMA2 = 1e-4  # residual variance floor: keeps covariances honest on perfect data
 
 
 @dataclass(frozen=True)
 class Prior:
-    """A Gaussian belief about the pose (and the twist, when ``information`` is 6x6 and
-    ``twist`` is given): mean and information (inverse covariance), metres and radians."""
+    """A Gaussian belief about the pose: mean and information (inverse covariance, 3x3),
+    metres and radians."""
 
     mean: Pose
     information: F64
-    twist: Twist | None = None
 
 
 @dataclass(frozen=True)
@@ -65,45 +59,35 @@ class Steps:
 @dataclass(frozen=True)
 class LevelMatch:
     pose: Pose
-    hessian: F64  # scan-only information sum J^T J (metres, radians), 3x3 or 6x6
+    hessian: F64  # scan-only information sum J^T J (metres, radians), 3x3
     sigma2: float  # residual variance of the points that carry gradient
     iterations: int
     converged: bool
     score: float  # mean map value M at the points (1 = every point on an occupied cell)
-    twist: Twist | None = None  # the estimated velocity, when it was estimated
 
 
 class _Linearisation:
-    """The normal equations at one state on one level, computed in cell units (one matrix
+    """The normal equations at one pose on one level, computed in cell units (one matrix
     product rotates and scales all points) and scaled to metres."""
 
     __slots__ = ("b", "grad", "h", "res", "uv", "value")
 
-    def __init__(
-        self, grid: LogOddsGrid, pts: F64, pose: Pose, dt: F64 | None, twist: Twist | None
-    ) -> None:
+    def __init__(self, grid: LogOddsGrid, pts: F64, pose: Pose) -> None:
         inv_r = 1.0 / grid.resolution
-        cos, sin = math.cos(pose[2]), math.sin(pose[2])
-        q = pts if dt is None or twist is None else deskew(pts, dt, twist)
-        c, s = cos * inv_r, sin * inv_r
-        rot = np.array([[c, -s], [s, c]]) @ q  # rotated points, cells
+        c, s = math.cos(pose[2]) * inv_r, math.sin(pose[2]) * inv_r
+        rot = np.array([[c, -s], [s, c]]) @ pts  # rotated points, cells
         shift = np.array(
             [[(pose[0] - grid.origin[0]) * inv_r], [(pose[1] - grid.origin[1]) * inv_r]]
         )
         uv = rot + shift
         self.uv = uv.copy()
         m = grid.sample(uv)
-        dim = 3 if dt is None else 6
-        j = np.empty((dim, pts.shape[1]))
+        j = np.empty((3, pts.shape[1]))
         j[0] = m.dx
         j[1] = m.dy
         np.subtract(m.dy * rot[0], m.dx * rot[1], out=j[2])  # dM/dpsi
-        if dt is not None:
-            np.multiply(dt, cos * m.dx + sin * m.dy, out=j[3])  # body-frame velocities
-            np.multiply(dt, cos * m.dy - sin * m.dx, out=j[4])
-            np.multiply(dt, j[2], out=j[5])
         self.res = 1.0 - m.value
-        scale = np.array([inv_r, inv_r, 1.0, inv_r, inv_r, 1.0][:dim])
+        scale = np.array([inv_r, inv_r, 1.0])
         self.h = j @ j.T * np.outer(scale, scale)
         self.b = j @ self.res * scale
         self.value = m.value
@@ -157,22 +141,13 @@ def _solve(
     if blind is not None:
         h = blind @ h @ blind
         b = blind @ b
-    a = np.asarray(h if lam is None else h + lam, dtype=np.float64)
+    a = (h if lam is None else h + lam).tolist()
     rhs = b if lam is None or err is None else b + lam @ err
-    n = a.shape[0]
-    if n == 3:
-        al = a.tolist()
-        eps = 1e-9 * (1.0 + al[0][0] + al[1][1] + al[2][2])  # defined where the scan is blind
-        for i in range(3):
-            al[i][i] += eps
-        x = solve3(al, rhs.tolist())
-        return None if x is None else np.array(x)
-    a = a + np.eye(n) * (1e-9 * (1.0 + float(np.trace(a))))
-    try:
-        out = np.asarray(np.linalg.solve(a, rhs), dtype=np.float64)
-    except np.linalg.LinAlgError:
-        return None
-    return out if np.all(np.isfinite(out)) else None
+    eps = 1e-9 * (1.0 + a[0][0] + a[1][1] + a[2][2])  # defined where the scan is blind
+    for i in range(3):
+        a[i][i] += eps
+    x = solve3(a, rhs.tolist())
+    return None if x is None else np.array(x)
 
 
 def match_level(
@@ -183,61 +158,38 @@ def match_level(
     prior: Prior | None = None,
     *,
     final_linearisation: bool = True,
-    dt: F64 | None = None,
-    twist: Twist | None = None,
-    max_twist: tuple[float, float] = (2.0, 6.0),
     blind: tuple[float, float] | None = None,
 ) -> LevelMatch:
     """Gauss-Newton on one level: at most ``steps.iterations`` steps, stopping early when
-    a step is below (``converge_xy``, ``converge_angle``). With ``dt`` (beam times, s) the
-    twist is estimated too, from ``twist`` and the prior's twist block if any; ``pts`` are
-    then the raw (not de-skewed) base-frame points. With ``blind`` (a world-frame unit
-    vector) the scan's information along it is ignored: the prior alone moves the pose
-    there (a corridor's axis). Without ``final_linearisation`` (coarse levels) hessian,
-    sigma2 and score belong to the last step's start."""
-    estimate_twist = dt is not None
-    if estimate_twist and twist is None:
-        twist = (0.0, 0.0, 0.0)
-    span = float(dt.max() - dt.min()) if dt is not None else 0.0
+    a step is below (``converge_xy``, ``converge_angle``). With ``blind`` (a world-frame
+    unit vector) the scan's information along it is ignored: the prior alone moves the
+    pose there (a corridor's axis). Without ``final_linearisation`` (coarse levels)
+    hessian, sigma2 and score belong to the last step's start."""
     pose = start
     converged = False
     it = 0
-    lin = _Linearisation(grid, pts, pose, dt, twist)
-    dim = lin.h.shape[0]
-    project = blind_projection(dim, blind)
-    lam: F64 | None = None
-    if prior is not None:
-        info = prior.information
-        if info.shape[0] < dim:  # a pose-only prior: leave the twist free
-            full = np.zeros((dim, dim))
-            full[:3, :3] = info
-            info = full
-        lam = lin.sigma2() * info[:dim, :dim]
-    last = np.zeros(dim)
-    scale = np.ones(dim)
-    scale[2] = steps.converge_xy / steps.converge_angle  # radians comparable with metres
-    if dim == 6:
-        scale[3:] = span * scale[[0, 1, 2]]
+    lin = _Linearisation(grid, pts, pose)
+    project = blind_projection(3, blind)
+    lam = None if prior is None else lin.sigma2() * prior.information
+    last = np.zeros(3)
+    scale = np.array([1.0, 1.0, steps.converge_xy / steps.converge_angle])  # rad ~ metres
     for it in range(1, steps.iterations + 1):
         err = None
         if prior is not None:
-            e = [
-                prior.mean[0] - pose[0],
-                prior.mean[1] - pose[1],
-                wrap_angle(prior.mean[2] - pose[2]),
-            ]
-            if dim == 6 and twist is not None:
-                pt = prior.twist if prior.twist is not None else twist
-                e += [pt[0] - twist[0], pt[1] - twist[1], pt[2] - twist[2]]
-            err = np.array(e)
+            err = np.array(
+                [
+                    prior.mean[0] - pose[0],
+                    prior.mean[1] - pose[1],
+                    wrap_angle(prior.mean[2] - pose[2]),
+                ]
+            )
         step = _solve(lin.h, lin.b, lam, err, project)
         if step is None:
             break
-        dx, dy, dth = float(step[0]), float(step[1]), float(step[2])
-        norm = math.hypot(dx, dy)
+        norm = math.hypot(float(step[0]), float(step[1]))
         if norm > steps.max_xy:
             step[:2] *= steps.max_xy / norm
-        step[2] = max(-steps.max_angle, min(steps.max_angle, dth))
+        step[2] = max(-steps.max_angle, min(steps.max_angle, float(step[2])))
         # GN on a piecewise-bilinear surface can bounce across a cell edge: when a step
         # undoes the previous one, the optimum lies between, so take half and stop there
         scaled = step * scale
@@ -250,25 +202,17 @@ def match_level(
             pose[1] + float(step[1]),
             wrap_angle(pose[2] + float(step[2])),
         )
-        if dim == 6 and twist is not None:
-            vx, vy, wz = twist[0] + step[3], twist[1] + step[4], twist[2] + step[5]
-            sp = math.hypot(vx, vy)
-            if sp > max_twist[0]:
-                vx, vy = vx * max_twist[0] / sp, vy * max_twist[0] / sp
-            twist = (float(vx), float(vy), float(max(-max_twist[1], min(max_twist[1], wz))))
-        moved = np.abs(step * scale)
-        done = bool(moved.max() < steps.converge_xy) or (turned and small)
+        done = bool(np.abs(step * scale).max() < steps.converge_xy) or (turned and small)
         if done or it == steps.iterations:
             converged = done
             if final_linearisation:
-                lin = _Linearisation(grid, pts, pose, dt, twist)
+                lin = _Linearisation(grid, pts, pose)
             break
-        lin = _Linearisation(grid, pts, pose, dt, twist)
+        lin = _Linearisation(grid, pts, pose)
         last = step
-    out_twist = twist if estimate_twist else None
     if not final_linearisation:
-        return LevelMatch(pose, lin.h, 0.0, it, converged, float("nan"), out_twist)
-    return LevelMatch(pose, lin.h, lin.sigma2(), it, converged, float(lin.value.mean()), out_twist)
+        return LevelMatch(pose, lin.h, 0.0, it, converged, float("nan"))
+    return LevelMatch(pose, lin.h, lin.sigma2(), it, converged, float(lin.value.mean()))
 
 
 def fit_cost(grid: LogOddsGrid, pts: F64, pose: Pose, sigma2: float) -> float:
@@ -276,7 +220,7 @@ def fit_cost(grid: LogOddsGrid, pts: F64, pose: Pose, sigma2: float) -> float:
     a point in unseen space as a typical one (``sigma2``): otherwise the pose that keeps a
     scan inside the mapped area always looks best, and a robot entering a new corridor
     would be pulled back into the known one."""
-    lin = _Linearisation(grid, pts, pose, None, None)
+    lin = _Linearisation(grid, pts, pose)
     known = grid.knownness(lin.uv)
     return float(np.dot(known, lin.res * lin.res) + (known.size - known.sum()) * sigma2)
 

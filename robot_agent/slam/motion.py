@@ -5,6 +5,12 @@ Hector itself starts every match at the last pose (constant position); at 5.5 Hz
 1.5 rad/s an RPLIDAR robot turns 0.27 rad between scans, which is outside the matcher's
 basin. The prediction also gives the velocity used to de-skew the scan, and a Gaussian
 prior that keeps the pose defined along directions the scan cannot see (a corridor).
+
+Velocities always come from matched poses (or odometry), never from one scan's shape: a
+360-degree scan is the interval since the last one, so the motion over that interval,
+``relative(last pose, this pose) / dt``, is exactly the mean velocity its beams were taken
+at (:meth:`MotionModel.interval_twist`). A velocity fitted to a single scan's skew is
+weakly observable along the translation and, fed back as the next prior, random-walks.
 """
 
 from __future__ import annotations
@@ -17,7 +23,7 @@ import numpy as np
 
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.matcher import Prior
-from robot_agent.slam.se2 import Pose, compose, relative
+from robot_agent.slam.se2 import Pose, compose, exp_twist, relative
 
 __all__ = ["MotionModel", "Prediction"]
 
@@ -49,6 +55,39 @@ class MotionModel:
         self.odometry: Pose | None = None  # odometry reading at the last scan
         self.last_dt: float | None = None
 
+    def interval_twist(self, stamp: float, pose: Pose) -> Twist | None:
+        """The mean body velocity from the last scan's pose to ``pose`` at ``stamp`` (None
+        before the first scan or for a non-increasing stamp), clamped to the limits."""
+        if self.stamp is None:
+            return None
+        dt = stamp - self.stamp
+        if not dt > 1e-6:
+            return None
+        d = relative(self.pose, pose)
+        c = self.config
+        return _clamp_twist((d[0] / dt, d[1] / dt, d[2] / dt), c.max_speed, c.max_turn_rate)
+
+    def scan_twist(self, stamp: float, pose: Pose) -> Twist | None:
+        """The velocity for a scan matched at ``pose`` at ``stamp``: the mean velocity of
+        the interval since the last scan, which is the interval its beams were taken in."""
+        return self.interval_twist(stamp, pose)
+
+    def ahead_twist(self, stamp: float, pose: Pose, lead: float) -> Twist | None:
+        """The mean velocity over the ``lead`` seconds after ``stamp``, for a scan matched
+        at ``pose`` there: the interval's mean velocity belongs to the interval's middle,
+        so it is carried on by the change since the previous interval (constant
+        acceleration). At the start and the end of a turn this keeps the pose reported
+        at the end of a scan from lagging the turn by half a scan."""
+        new = self.interval_twist(stamp, pose)
+        if new is None or self.stamp is None or not self.last_dt:
+            return new
+        dt = stamp - self.stamp
+        k = (0.5 * dt + 0.5 * lead) / (0.5 * dt + 0.5 * self.last_dt)
+        old = self.twist
+        ahead = tuple(n + k * (n - o) for n, o in zip(new, old, strict=True))
+        c = self.config
+        return _clamp_twist(ahead, c.max_speed, c.max_turn_rate)  # type: ignore[arg-type]
+
     def predict(self, stamp: float, odometry: Pose | None = None) -> Prediction:
         c = self.config
         if self.stamp is None:
@@ -69,30 +108,16 @@ class MotionModel:
         h = max(0.0, min(dt, c.max_extrapolation))
         if c.motion_model == "constant_step" and self.last_dt:
             h = self.last_dt  # the same motion as between the last two scans
-        vx, vy, wz = self.twist
-        pose = compose(self.pose, (vx * h, vy * h, wz * h))
+        pose = compose(self.pose, exp_twist(self.twist, h))
         info = np.diag([c.prior_sigma_xy**-2, c.prior_sigma_xy**-2, c.prior_sigma_theta**-2])
         return Prediction(pose, self.twist, Prior(pose, info), c.motion_model)
 
-    def correct(
-        self,
-        stamp: float,
-        pose: Pose,
-        odometry: Pose | None = None,
-        twist: Twist | None = None,
-    ) -> None:
-        """The matched pose of the scan at ``stamp``, and the velocity the scan itself
-        showed if it was estimated (else it is the motion since the last scan)."""
-        c = self.config
+    def correct(self, stamp: float, pose: Pose, odometry: Pose | None = None) -> None:
+        """The matched pose of the scan at ``stamp``; the velocity becomes the motion since
+        the last scan (unchanged for a repeated stamp)."""
+        twist = self.interval_twist(stamp, pose)
         if twist is not None:
-            self.twist = _clamp_twist(twist, c.max_speed, c.max_turn_rate)
-        elif self.stamp is not None:
-            dt = stamp - self.stamp
-            if dt > 1e-6:
-                d = relative(self.pose, pose)
-                self.twist = _clamp_twist(
-                    (d[0] / dt, d[1] / dt, d[2] / dt), c.max_speed, c.max_turn_rate
-                )
+            self.twist = twist
         if self.stamp is not None:
             self.last_dt = stamp - self.stamp
         self.pose = pose

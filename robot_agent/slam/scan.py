@@ -76,6 +76,20 @@ class Points:
     def __len__(self) -> int:
         return int(self.xy.shape[1])
 
+    @property
+    def centre(self) -> float:
+        """Seconds from the middle of the beams' time span to the stamp (0: no times)."""
+        return 0.0 if self.dt is None else -0.5 * float(self.dt.max() + self.dt.min())
+
+    def recentred(self) -> Points:
+        """The same points with times relative to the middle of their span (the instant
+        whose pose a wrong velocity guess biases least: a scan de-skewed there is only
+        bent by it, symmetrically, not shifted)."""
+        lead = self.centre
+        if self.dt is None or lead == 0.0:
+            return self
+        return Points(self.xy, self.dt + lead, self.origin)
+
     def deskewed(self, twist: tuple[float, float, float] | None) -> F64:
         """The points moved into the base frame at the stamp, for a base moving with
         ``twist`` (vx, vy, wz in its own frame): beam i was measured when the base was at
@@ -86,13 +100,17 @@ class Points:
 
 
 def deskew(xy: F64, dt: F64, twist: tuple[float, float, float]) -> F64:
-    """Rotate each point by wz*dt and shift it by (vx, vy)*dt (the small-motion pose of the
-    base at the beam's time; the exact SE(2) exponential differs by O(w v dt^2))."""
+    """Each point moved by the base's pose at its beam's time relative to the stamp: the
+    SE(2) exponential of ``twist * dt`` (constant body velocity, exactly: an arc)."""
     vx, vy, wz = twist
     th = wz * dt
     c, s = np.cos(th), np.sin(th)
+    if wz == 0.0:
+        a, b = dt, np.zeros_like(dt)
+    else:  # V(th) (vx, vy) dt: the arc's chord; sin(th)/w and (1 - cos(th))/w
+        a, b = s / wz, (1.0 - c) / wz
     x, y = xy[0], xy[1]
-    return np.stack((c * x - s * y + vx * dt, s * x + c * y + vy * dt))
+    return np.stack((c * x - s * y + a * vx - b * vy, s * x + c * y + b * vx + a * vy))
 
 
 def scan_points(scan: Scan, min_range: float, max_range: float, sensor: Pose) -> Points:

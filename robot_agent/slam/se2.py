@@ -11,7 +11,15 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Pose", "compose", "inverse", "relative", "transform_points", "wrap_angle"]
+__all__ = [
+    "Pose",
+    "compose",
+    "exp_twist",
+    "inverse",
+    "relative",
+    "transform_points",
+    "wrap_angle",
+]
 
 Pose = tuple[float, float, float]
 
@@ -26,6 +34,17 @@ def compose(a: Pose, b: Pose) -> Pose:
     """``a ⊕ b``: the pose ``b`` (given in frame ``a``) expressed in ``a``'s parent frame."""
     c, s = math.cos(a[2]), math.sin(a[2])
     return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap_angle(a[2] + b[2]))
+
+
+def exp_twist(twist: tuple[float, float, float], dt: float) -> Pose:
+    """The pose reached after ``dt`` seconds at the constant body velocity ``twist``
+    (vx, vy, wz), relative to the start: an arc, not a chord."""
+    vx, vy, wz = twist
+    th = wz * dt
+    if abs(th) < 1e-9:
+        return (vx * dt, vy * dt, th)
+    a, b = math.sin(th) / wz, (1.0 - math.cos(th)) / wz
+    return (a * vx - b * vy, b * vx + a * vy, wrap_angle(th))
 
 
 def inverse(a: Pose) -> Pose:

@@ -9,7 +9,7 @@ import pytest
 
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.maps import MultiResolutionMap
-from robot_agent.slam.matcher import Prior, Steps, match_level, match_levels
+from robot_agent.slam.matcher import Steps, match_level, match_levels
 from robot_agent.slam.scan import scan_points
 from robot_agent.slam.se2 import transform_points
 from tests.unit.slam.world import lidar_scan, office
@@ -101,38 +101,3 @@ def test_iteration_budget_and_convergence_test(
     free = match_level(office_map.levels[0], points, start, Steps(50, 0.0025, 1e-3, 0.1, 0.2))
     assert free.converged and free.iterations < 50
     assert math.dist(free.pose[:2], one.pose[:2]) > 0.0025  # one step was not enough
-
-
-def test_estimates_the_velocity_that_skewed_the_scan(office_map: MultiResolutionMap) -> None:
-    """A scan taken while turning at 1.5 rad/s (0.27 rad during the turn), predicted at
-    1.0 rad/s (the turn is speeding up): matching with beam times recovers the turn rate
-    and the pose; the same scan de-skewed with the prediction and matched rigidly does not."""
-    s = lidar_scan(
-        office(),
-        TRUE,
-        noise=0.005,
-        rng=np.random.default_rng(2),
-        stamp=10.0,
-        twist=(0.3, 0.0, 1.5),
-        period=0.18,
-    )
-    pts = scan_points(s, 0.15, 12.0, (0.0, 0.0, 0.0))
-    assert pts.dt is not None
-    info = np.zeros((6, 6))
-    info[3, 3] = info[4, 4] = 0.03**-2  # the linear velocity stays near the prediction
-    info[5, 5] = 1.0
-    guess = (0.3, 0.0, 1.0)
-    joint = match_level(
-        office_map.levels[0],
-        pts.xy,
-        TRUE,
-        STEPS[0],
-        Prior(TRUE, info, guess),
-        dt=pts.dt,
-        twist=guess,
-    )
-    rigid = match_level(office_map.levels[0], pts.deskewed(guess), TRUE, STEPS[0])
-    assert joint.twist is not None
-    assert joint.twist[2] == pytest.approx(1.5, abs=0.1)
-    assert _error(joint.pose)[0] < TOL and _error(joint.pose)[1] < 0.005
-    assert _error(rigid.pose)[1] > 3 * _error(joint.pose)[1]
