@@ -173,7 +173,7 @@ def _write_configs(
         "# written by fleetmap demo\n[server]\n"
         f'state_dir = "{out / "server"}"\nreference = "r1"\nsave_interval_s = 10.0\n'
         f"[zenoh]\nlisten = {_toml_list([endpoint])}\nshared_memory = false\n"
-        "[merging]\ninterval_s = 1.0\nmin_new_cells = 150\n"
+        "[merging]\nmin_new_cells = 150\n"
     )
     robots = []
     for i in range(n):

@@ -50,8 +50,12 @@ class ServerSection:
 class MergingSection:
     """``[merging]``: when to re-estimate, plus the engine's tuning."""
 
-    interval_s: float = 1.0  # at most one merge per interval
-    min_new_cells: int = 200  # re-estimate a robot only after this many newly known cells
+    interval_s: float = 0.5  # at most one merge (fuse, maybe re-estimate) per interval
+    min_new_cells: int = 200  # merge a robot's map again after this many newly known cells
+    reestimate_growth: float = 0.25  # re-estimate a placed robot's transform when its known
+    # area grew by this fraction since the last estimate ...
+    reestimate_interval_s: float = 10.0  # ... or this long after it (with new cells);
+    # between estimates its newer maps are fused at the kept transform
     snapshot_retry_s: float = 2.0
     # known initial poses: {r2 = [x, y, theta]} is r2's map frame in the reference's (m, rad)
     initial_poses: dict[str, tuple[float, float, float]] = field(default_factory=dict)
@@ -62,6 +66,10 @@ class MergingSection:
             raise ValueError("interval_s must be > 0")
         if self.min_new_cells < 0:
             raise ValueError("min_new_cells must be >= 0")
+        if not self.reestimate_growth >= 0:
+            raise ValueError("reestimate_growth must be >= 0")
+        if not self.reestimate_interval_s > 0:
+            raise ValueError("reestimate_interval_s must be > 0")
         for rid, pose in self.initial_poses.items():
             validate_robot_id(rid)
             if not all(math.isfinite(v) for v in pose):

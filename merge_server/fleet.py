@@ -7,6 +7,7 @@ robot, nothing yet) turns into a snapshot request that is retried until it is an
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 from protocol.errors import DecodeError, SequenceGap
@@ -28,6 +29,8 @@ class RobotRecord:
     merged_seq: int = -1  # map seq the last merge used
     merged_map_id: str | None = None
     known_at_merge: int = 0  # known cells at the last merge
+    known_at_estimate: int = 0  # ... and at the last re-estimation of its placement
+    estimated_at: float | None = None  # monotonic time of that re-estimation
     pose: Pose | None = None
     last_map_stamp: float = 0.0  # robot's stamp of the newest map update applied
     counters: dict[str, int] = field(default_factory=dict)
@@ -121,20 +124,46 @@ class FleetState:
             out.append(rec.robot_id)
         return out
 
+    def changed(self, rec: RobotRecord) -> bool:
+        """Whether the robot's map changed since the last merge used it."""
+        if rec.grid is None:
+            return False
+        return rec.merged_map_id != rec.receiver.map_id or rec.merged_seq != rec.receiver.seq
+
     def changed_enough(self, rec: RobotRecord, min_new_cells: int) -> bool:
-        """Whether the robot's map changed enough since the last merge to re-estimate."""
+        """Whether the robot's map changed enough since the last merge to merge again."""
         grid = rec.grid
-        if grid is None:
+        if grid is None or not self.changed(rec):
             return False
         if rec.merged_map_id != rec.receiver.map_id:
             return True
-        if rec.merged_seq == rec.receiver.seq:
-            return False
         known = int((grid.data >= 0).sum())
         return known - rec.known_at_merge >= min_new_cells
 
-    def mark_merged(self, rec: RobotRecord) -> None:
+    def worth_estimating(
+        self, rec: RobotRecord, now: float, growth: float, interval_s: float, min_new_cells: int
+    ) -> bool:
+        """Whether to re-estimate the robot's placement rather than only fuse its map: a new
+        map (id), a map whose known area grew by ``growth`` (a fraction) since the last
+        estimate, or ``interval_s`` since it and at least ``min_new_cells`` new cells."""
+        grid = rec.grid
+        if grid is None:
+            return False
+        if rec.estimated_at is None or rec.merged_map_id != rec.receiver.map_id:
+            return True
+        known = int((grid.data >= 0).sum())
+        new = known - rec.known_at_estimate
+        if new >= growth * max(rec.known_at_estimate, 1):
+            return True
+        return now - rec.estimated_at >= interval_s and new >= min_new_cells
+
+    def mark_merged(
+        self, rec: RobotRecord, estimated: bool = True, now: float | None = None
+    ) -> None:
         grid = rec.grid
         rec.merged_seq = rec.receiver.seq
         rec.merged_map_id = rec.receiver.map_id
         rec.known_at_merge = int((grid.data >= 0).sum()) if grid is not None else 0
+        if estimated:
+            rec.known_at_estimate = rec.known_at_merge
+            rec.estimated_at = now if now is not None else time.monotonic()

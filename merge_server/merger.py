@@ -24,8 +24,10 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class MergeJob:
-    grids: dict[str, OccupancyGrid]  # robots whose map changed enough, latest grid each
+    grids: dict[str, OccupancyGrid]  # robots whose map changed, latest grid each
     stamps: dict[str, float]  # each robot's newest map stamp included (for latency)
+    reestimate: frozenset[str] = frozenset()  # of those, whose placement to re-estimate
+    # (the others are fused where they are)
 
 
 @dataclass(frozen=True)
@@ -73,7 +75,7 @@ class MergeWorker:
         """One merge on the caller's thread (used before start, e.g. after a restore)."""
         t0 = time.perf_counter()
         for rid, robot_grid in sorted(job.grids.items()):  # deterministic first reference
-            self.engine.update(rid, from_occupancy(robot_grid))
+            self.engine.update(rid, from_occupancy(robot_grid), reestimate=rid in job.reestimate)
         t1 = time.perf_counter()
         placements = self.engine.solve()
         t2 = time.perf_counter()

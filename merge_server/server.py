@@ -262,21 +262,37 @@ class MergeServer:
             self._save.put(self._state_snapshot())
 
     def _schedule_merge(self, now: float) -> None:
-        if self.worker.busy or now - self._last_merge < self.cfg.merging.interval_s:
+        """Every ``interval_s`` the robots whose maps gained ``min_new_cells`` go to the
+        worker; only those whose map grew a lot (or that are not placed) are re-estimated,
+        the others are fused at their kept transform: fusing costs milliseconds, pair
+        estimation up to a second, and the global map's latency is what the user sees."""
+        m = self.cfg.merging
+        if self.worker.busy or now - self._last_merge < m.interval_s:
             return
         changed = {
             rid: rec
             for rid, rec in self.fleet.robots.items()
-            if self.fleet.changed_enough(rec, self.cfg.merging.min_new_cells)
+            if self.fleet.changed_enough(rec, m.min_new_cells)
         }
         if not changed:
             return
         grids = {rid: rec.grid for rid, rec in changed.items() if rec.grid is not None}
         stamps = {rid: rec.last_map_stamp for rid, rec in changed.items()}
-        for rec in changed.values():
-            self.fleet.mark_merged(rec)
+        placed = {rid for rid, p in self.placements.items() if p.placed}
+        estimate = frozenset(
+            rid
+            for rid, rec in changed.items()
+            if rid not in placed
+            or self.fleet.worth_estimating(
+                rec, now, m.reestimate_growth, m.reestimate_interval_s, m.min_new_cells
+            )
+        )
+        for rid, rec in changed.items():
+            self.fleet.mark_merged(rec, rid in estimate, now)
         self._last_merge = now
-        self.worker.submit(MergeJob(grids, stamps))
+        key = "merges_estimated" if estimate else "merges_fused"
+        self.counters[key] = self.counters.get(key, 0) + 1
+        self.worker.submit(MergeJob(grids, stamps, estimate))
 
     def _on_result(self, r: MergeResult, now: float, wall: float) -> None:
         before = {k: (p.placed, p.transform) for k, p in self.placements.items()}

@@ -2,6 +2,7 @@
 
     engine = MergeEngine(reference="robot1")
     engine.update("robot2", grid)            # whenever a robot's map changed enough
+    engine.update("robot2", grid, reestimate=False)  # grew a little: fuse, keep its placement
     placements = engine.solve()              # {robot_id: Placement}
     merged = engine.fuse()                   # FusedMap in robot1's map frame
     saved = engine.state(); MergeEngine(...).load_state(saved)   # across restarts
@@ -77,13 +78,26 @@ class MergeEngine:
     def robots(self) -> list[str]:
         return list(self._grids)
 
-    def update(self, robot_id: str, grid: GridMap) -> None:
-        """A robot's latest map (replaces the previous one; work happens in :meth:`solve`)."""
+    def update(self, robot_id: str, grid: GridMap, *, reestimate: bool = True) -> None:
+        """A robot's latest map (replaces the previous one; work happens in :meth:`solve`).
+
+        With ``reestimate=False`` the map is only fused at the robot's current placement
+        (a map that grew by a few scans does not move; the next re-estimation, on the
+        newest map, still can): :meth:`solve` then costs no pair work for it. A robot
+        that is not placed yet, or new, is always re-estimated."""
         if self._reference is None:
             self._reference = robot_id
+        new = robot_id not in self._grids
         self._grids[robot_id] = grid
         self._prepared.pop(robot_id, None)
-        self._dirty.add(robot_id)
+        placed = self._placements.get(robot_id)
+        if reestimate or new or placed is None or not placed.placed:
+            self._dirty.add(robot_id)
+
+    def needs_estimate(self, robot_id: str) -> bool:
+        """Whether ``robot_id``'s next update must be re-estimated (new or not placed)."""
+        p = self._placements.get(robot_id)
+        return robot_id not in self._grids or p is None or not p.placed
 
     def set_initial_pose(self, robot_id: str, pose: Rigid2) -> None:
         """Known pose of ``robot_id``'s map frame in the reference map frame (metres, rad)."""

@@ -56,6 +56,33 @@ def test_reference_frame_and_transforms_stay_put_while_maps_grow() -> None:
     np.testing.assert_allclose(shift / 0.05, np.round(shift / 0.05), atol=1e-9)
 
 
+def test_a_fuse_only_update_keeps_the_placement_and_grows_the_global_map() -> None:
+    p = willow_pair(0.6, 12)
+    eng = MergeEngine()
+    eng.update("a", grid(p.a))
+    eng.update("b", _grown(grid(p.b), 0.6), reestimate=False)  # new: estimated anyway
+    t1 = eng.solve()["b"].transform
+    f1 = eng.fuse()
+    assert t1 is not None and f1 is not None
+    eng.update("b", grid(p.b), reestimate=False)
+    assert not eng.needs_estimate("b")
+    out = eng.solve()
+    f2 = eng.fuse()
+    assert f2 is not None and out["b"].transform == t1  # not moved, not re-estimated
+    assert (f2.grid.data >= 0).sum() > (f1.grid.data >= 0).sum()  # but b's new part is in
+
+
+def test_an_unplaced_robot_is_estimated_even_when_asked_to_fuse_only() -> None:
+    eng = MergeEngine()
+    p = willow_pair(0.6, 11)
+    eng.update("a", grid(p.a))
+    eng.update("b", featureless())
+    assert not eng.solve()["b"].placed
+    assert eng.needs_estimate("b")
+    eng.update("b", grid(p.b), reestimate=False)
+    assert eng.solve()["b"].placed
+
+
 def test_a_worse_estimate_never_replaces_a_better_one() -> None:
     p = willow_pair(0.6, 13)
     eng = MergeEngine()

@@ -65,6 +65,25 @@ def test_changed_enough_tracks_new_known_cells() -> None:
     assert fleet.changed_enough(rec, 100)
 
 
+def test_worth_estimating_on_growth_or_after_the_interval() -> None:
+    fleet = FleetState()
+    enc = MapStreamEncoder("r1", "00000000000000a1")
+    fleet.on_alive("r1", 0.0)
+    fleet.on_snapshot("r1", enc.update(_grid(10), 1.0), 0.0)  # type: ignore[arg-type]
+    rec = fleet.robots["r1"]
+    assert fleet.worth_estimating(rec, 0.0, 0.25, 10.0, 100)  # never estimated
+    fleet.mark_merged(rec, True, 0.0)  # 800 known cells
+    fleet.on_delta("r1", enc.update(_grid(12), 2.0), 0.0)  # type: ignore[arg-type]
+    assert fleet.changed(rec)
+    assert not fleet.worth_estimating(rec, 1.0, 0.25, 10.0, 100)  # +160 cells, 20 %
+    fleet.mark_merged(rec, False, 1.0)  # fused only: the estimate's baseline stays
+    assert not fleet.changed(rec)
+    fleet.on_delta("r1", enc.update(_grid(13), 3.0), 0.0)  # type: ignore[arg-type]
+    assert fleet.worth_estimating(rec, 2.0, 0.25, 10.0, 100)  # +240 cells since, 30 %
+    assert not fleet.worth_estimating(rec, 2.0, 0.5, 10.0, 100)
+    assert fleet.worth_estimating(rec, 11.0, 0.5, 10.0, 100)  # the interval passed
+
+
 def test_empty_snapshot_means_no_map_yet() -> None:
     fleet = FleetState()
     fleet.on_alive("r1", 0.0)
