@@ -63,7 +63,7 @@ class LidarSection:
     model: str = "A1"
     baud: int = 0  # 0: the model's baud
     autobaud: bool = False
-    scan_mode: str = "auto"
+    scan_mode: str = "auto"  # the typical mode (A1: Express); the simulated A1: Standard
     motor: str = "auto"
     mounting_yaw_deg: float = 0.0
     inverted: bool = False

@@ -46,14 +46,14 @@ def bundled_world(name: str = "small_house") -> Path:
     return path
 
 
-def _rplidar(cfg: AgentConfig, port: str) -> RPLidar:
+def _rplidar(cfg: AgentConfig, port: str, scan_mode: str | None = None) -> RPLidar:
     c = cfg.lidar
     return RPLidar(
         port,
         model=c.model,
         baud=c.baud or None,
         autobaud=c.autobaud,
-        scan_mode=c.scan_mode,
+        scan_mode=scan_mode or c.scan_mode,
         mounting_yaw=math.radians(c.mounting_yaw_deg),
         inverted=c.inverted,
         min_range=c.min_range,
@@ -82,6 +82,8 @@ def build_hardware(cfg: AgentConfig, stack: ExitStack) -> Hardware:
             control="external",
             base=BaseSpec(geometry=cfg.drive.geometry()),
             route=RouteSpec(limits=limits),
+            # through the emulator the device model casts the beams, sample by sample
+            with_lidar=cfg.sim.lidar_link != "emulator",
         )
         rt = RealtimeSimulation(sim, tick=1.0 / cfg.sim.physics_hz)
         rt.start()
@@ -89,11 +91,16 @@ def build_hardware(cfg: AgentConfig, stack: ExitStack) -> Hardware:
         x, y, th = sim.start_pose
         where = f"simulated {world_path.name} from ({x:.2f}, {y:.2f}, {th:.2f})"
         if cfg.sim.lidar_link == "emulator":
-            # 40 ms spans: one ray-casting call per span (per-sample times keep the motion
-            # exact); the bytes arrive <= 40 ms late, like through a USB-serial adapter
-            emu = EmulatedRPLidar(cfg.lidar.model, rt.scene(), scene_span=0.04)
+            # 100 ms spans: one ray-casting call per span (per-sample times keep the motion
+            # exact; casting cost is per call more than per beam); the bytes arrive
+            # <= 100 ms late, which the SLAM does not see (it uses the samples' times)
+            emu = EmulatedRPLidar(cfg.lidar.model, rt.scene(), scene_span=0.1)
             stack.callback(emu.close)
-            lidar: LidarDriver = _rplidar(cfg, emu.url)
+            # the simulated lidar models the A1 in Standard mode (360 samples per turn at
+            # 5.5 Hz, as the direct link); "auto" would pick the device's typical mode
+            # (Express, 4000 samples/s), which a config can still ask for by name
+            mode = "Standard" if cfg.lidar.scan_mode == "auto" else cfg.lidar.scan_mode
+            lidar: LidarDriver = _rplidar(cfg, emu.url, mode)
             desc = f"{where}; RPLIDAR {cfg.lidar.model} emulator on the real driver"
         else:
             lidar = rt.lidar()
