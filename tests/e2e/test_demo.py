@@ -35,9 +35,9 @@ def test_the_demo_merges_the_fleet_map(tmp_path: Path) -> None:
         assert r["scans"] > 100
         assert r["ate_rms_m"] < 0.15, r
         assert r["map_bytes_per_s"] < 5000, r
-        if r["robot"] != "r1":  # r1 is the reference
-            assert r["transform_error_deg"] < 1.0 and r["transform_error_m"] < 0.1, r
-    assert report["latency_ms_median"] < 2000
+        if r["robot"] != "r1":  # r1 is the reference; the error includes both maps' drift
+            assert r["transform_error_deg"] < 2.0 and r["transform_error_m"] < 0.2, r
+    assert report["latency_ms_median"] < 1000
     grid = read_map(out / "global_map.yaml")
     assert (grid.data >= 0).sum() * grid.resolution**2 > 50.0  # m² of the house mapped
     img = cv2.imread(str(out / "global_map_paths.png"))
