@@ -171,11 +171,11 @@ class HectorSlam:
         levels = self._map.levels
         prior = pred.prior
         blind = self._blind_axis(xy, start) if prior is not None else None
-        if search and c.heading_search > 0.0:
+        fits = c.coarse_skip < 1.0 and agreement(levels[0], xy, start).fraction >= c.coarse_skip
+        if search and c.heading_search > 0.0 and not fits:  # a fitting prediction is right
             start = heading_search(levels[-1], xy, start, c.heading_search)
-        fine_only = (
-            c.coarse_skip < 1.0 and agreement(levels[0], xy, start).fraction >= c.coarse_skip
-        )
+            fits = c.coarse_skip < 1.0 and agreement(levels[0], xy, start).fraction >= c.coarse_skip
+        fine_only = fits
         top = 0 if fine_only else coarsest
         m, n = match_levels(levels, xy, start, self._steps, prior, top, 0, blind)
         return _Match(m, xy, twist, n, blind)

@@ -26,30 +26,42 @@ def house() -> World:
     return World.from_map(bundled_world("small_house"))
 
 
-def _run(world: World, seed: int, spec: LidarSpec, cfg: SlamConfig) -> tuple[float, HectorSlam]:
+def _run(
+    world: World, seed: int, spec: LidarSpec, cfg: SlamConfig, seconds: float = 30.0
+) -> tuple[float, float, HectorSlam]:
+    """(aligned ATE in m, heading drift in degrees, the SLAM): the drift is how far the
+    median heading error of the last third of the run is from that of scans 10-30 (the map
+    frame's own rotation, which an aligned ATE hides but a fleet frame does not; medians,
+    so the transients at the starts and ends of turns do not count)."""
     sim = Simulation(world, None, seed, lidar=spec)
     slam = HectorSlam(cfg)
     est, true = [], []
-    for rev in sim.run(30.0):
+    for rev in sim.run(seconds):
         r = slam.update(Scan(rev.angles, rev.ranges, rev.times, rev.t_last))
         est.append(r.pose)
         true.append(sim.truth_at(rev.t_last))
     sim.autopilot.close()
-    assert len(est) > 150  # 5.5 Hz for 30 s
-    return ate_rms(np.array(est), np.array(true)), slam
+    assert len(est) > 5 * seconds  # 5.5 Hz
+    e, t = np.array(est), np.array(true)
+    heading = np.degrees(np.remainder(e[:, 2] - t[:, 2] + math.pi, math.tau) - math.pi)
+    heading = np.degrees(np.unwrap(np.radians(heading)))
+    drift = abs(float(np.median(heading[-len(heading) // 3 :]) - np.median(heading[10:30])))
+    return ate_rms(e, t), drift, slam
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_noisy_clockwise_lidar_is_tracked_within_5_cm(house: World, seed: int) -> None:
     spec = LidarSpec()
     assert spec.clockwise and spec.range_sigma_rel > 0 and spec.dropout > 0
-    ate, slam = _run(house, seed, spec, SlamConfig())
+    ate, drift, slam = _run(house, seed, spec, SlamConfig())
     assert ate < 0.05, ate
+    assert drift < 1.5, drift  # degrees
     assert slam.map_updates > 10
 
 
-def test_without_deskew_the_same_run_is_worse(house: World) -> None:
-    """The 1.5 rad/s turns bend a 0.18 s scan by up to 15 degrees: de-skewing matters."""
-    with_deskew, _ = _run(house, 0, LidarSpec(), SlamConfig())
-    without, _ = _run(house, 0, LidarSpec(), replace(SlamConfig(), deskew=False))
-    assert without > 1.5 * with_deskew or not math.isfinite(without)
+def test_without_deskew_the_map_frame_turns(house: World) -> None:
+    """The 1.5 rad/s turns bend a 0.18 s scan by up to 15 degrees: without de-skewing the
+    map still fits itself, but its frame turns away from the world's."""
+    _, with_deskew, _ = _run(house, 1, LidarSpec(), SlamConfig(), 60.0)
+    _, without, _ = _run(house, 1, LidarSpec(), replace(SlamConfig(), deskew=False), 60.0)
+    assert without > 2.0 * with_deskew, (with_deskew, without)
