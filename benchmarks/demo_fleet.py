@@ -8,7 +8,8 @@ report.json is read: per-robot ATE and merge transform error against the simulat
 time until every robot was placed, map bytes per robot per second, robot -> global map
 latency, and the merge server's CPU share and peak memory. Medians over robots.
 Targets: every robot placed within 60 s of overlapping another's map, ATE < 5 cm, transform
-errors < 1 deg and 5 cm, latency < 1 s, map streams < 5 KB/s per robot.
+errors < 1 deg and 5 cm, latency < 1 s, map streams < 5 KB/s per robot. Transform errors
+leave out the reference robot (zero by definition); "worst" columns are the largest robot's.
 """
 
 from __future__ import annotations
@@ -48,8 +49,18 @@ def main(argv: list[str] | None = None) -> int:
         robots = report["robots"]
 
         def med(key: str, robots: list[dict[str, float]] = robots) -> float:
-            vals = [r[key] for r in robots if r.get(key) is not None]
+            """Median over robots; transform errors without the reference (0 by definition)."""
+            vals = [
+                r[key]
+                for r in robots
+                if r.get(key) is not None
+                and not (key.startswith("transform") and r.get("method") == "reference")
+            ]
             return round(statistics.median(vals), 3) if vals else float("nan")
+
+        def worst(key: str, robots: list[dict[str, float]] = robots) -> float:
+            vals = [r[key] for r in robots if r.get(key) is not None]
+            return round(max(vals), 3) if vals else float("nan")
 
         server = report.get("processes", {}).get("merge-server", {})
         rows.append(
@@ -59,7 +70,9 @@ def main(argv: list[str] | None = None) -> int:
                 report["merged"],
                 report["all_placed_after_s"],
                 med("ate_rms_m"),
+                worst("ate_rms_m"),
                 med("transform_error_deg"),
+                worst("transform_error_deg"),
                 med("transform_error_m"),
                 med("map_bytes_per_s"),
                 report["latency_ms_median"],
@@ -73,7 +86,9 @@ def main(argv: list[str] | None = None) -> int:
         "merged",
         "all placed s",
         "ATE m",
+        "worst ATE m",
         "tf err deg",
+        "worst tf deg",
         "tf err m",
         "map B/s",
         "latency ms",

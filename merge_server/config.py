@@ -56,6 +56,12 @@ class MergingSection:
     # area grew by this fraction since the last estimate ...
     reestimate_interval_s: float = 10.0  # ... or this long after it (with new cells);
     # between estimates its newer maps are fused at the kept transform
+    max_estimates: int = 1  # robots (re-)estimated per merge, unplaced and longest waiting
+    # first; each costs a pair estimate against every other robot, so this bounds a merge's
+    # time (and the global map's latency) as the fleet grows
+    estimate_share: float = 0.5  # at most this share of the merge worker's time goes to
+    # estimating merges (a robot never estimated yet is not held back); fuse-only merges
+    # keep the global map current in between
     snapshot_retry_s: float = 2.0
     # known initial poses: {r2 = [x, y, theta]} is r2's map frame in the reference's (m, rad)
     initial_poses: dict[str, tuple[float, float, float]] = field(default_factory=dict)
@@ -70,6 +76,10 @@ class MergingSection:
             raise ValueError("reestimate_growth must be >= 0")
         if not self.reestimate_interval_s > 0:
             raise ValueError("reestimate_interval_s must be > 0")
+        if self.max_estimates < 1:
+            raise ValueError("max_estimates must be >= 1")
+        if not 0.0 < self.estimate_share <= 1.0:
+            raise ValueError("estimate_share must be in (0, 1]")
         for rid, pose in self.initial_poses.items():
             validate_robot_id(rid)
             if not all(math.isfinite(v) for v in pose):

@@ -7,15 +7,31 @@ robot, nothing yet) turns into a snapshot request that is retried until it is an
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from protocol.errors import DecodeError, SequenceGap
 from protocol.grid import OccupancyGrid
 from protocol.gridcodec import MapReceiver
 from protocol.messages import MapDelta, MapSnapshot, Pose
 
-__all__ = ["FleetState", "RobotRecord"]
+__all__ = ["EstimatePolicy", "FleetState", "RobotRecord"]
+
+
+class EstimatePolicy(Protocol):
+    """When to re-estimate (the server's ``[merging]`` section has these fields)."""
+
+    @property
+    def min_new_cells(self) -> int: ...
+    @property
+    def reestimate_growth(self) -> float: ...
+    @property
+    def reestimate_interval_s(self) -> float: ...
+    @property
+    def max_estimates(self) -> int: ...
 
 
 @dataclass
@@ -156,6 +172,41 @@ class FleetState:
         if new >= growth * max(rec.known_at_estimate, 1):
             return True
         return now - rec.estimated_at >= interval_s and new >= min_new_cells
+
+    def choose_estimates(
+        self,
+        changed: Mapping[str, RobotRecord],
+        placed: Collection[str],
+        now: float,
+        policy: EstimatePolicy,
+        *,
+        throttled: bool = False,
+    ) -> frozenset[str]:
+        """Which of the ``changed`` robots the next merge re-estimates (the others are
+        fused at their kept transforms): those not ``placed`` and those
+        :meth:`worth_estimating`, unplaced first, then the longest since their last
+        estimate, at most ``policy.max_estimates``. ``throttled`` (estimates used their
+        share of the worker lately): only robots never estimated yet."""
+        wanted = [
+            rid
+            for rid, rec in changed.items()
+            if rid not in placed
+            or self.worth_estimating(
+                rec,
+                now,
+                policy.reestimate_growth,
+                policy.reestimate_interval_s,
+                policy.min_new_cells,
+            )
+        ]
+        if throttled:
+            wanted = [rid for rid in wanted if changed[rid].estimated_at is None]
+
+        def waited(rid: str) -> tuple[bool, float, str]:
+            at = changed[rid].estimated_at
+            return (rid in placed, -math.inf if at is None else at, rid)
+
+        return frozenset(sorted(wanted, key=waited)[: policy.max_estimates])
 
     def mark_merged(
         self, rec: RobotRecord, estimated: bool = True, now: float | None = None

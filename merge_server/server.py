@@ -116,6 +116,8 @@ class MergeServer:
         self.counters: dict[str, int] = {}
         self._t0 = clock()
         self._last_merge = -math.inf
+        self._estimating_since: float | None = None  # the job in the worker estimates
+        self._next_estimate = -math.inf  # no estimating job before this (estimate_share)
         self._last_save = clock()
         self._last_status = -math.inf
         self._last_transforms = -math.inf
@@ -263,9 +265,11 @@ class MergeServer:
 
     def _schedule_merge(self, now: float) -> None:
         """Every ``interval_s`` the robots whose maps gained ``min_new_cells`` go to the
-        worker; only those whose map grew a lot (or that are not placed) are re-estimated,
-        the others are fused at their kept transform: fusing costs milliseconds, pair
-        estimation up to a second, and the global map's latency is what the user sees."""
+        worker. Of those that want an estimate (not placed, or grown a lot since their
+        last one) at most ``max_estimates`` get it; all others are fused at their kept
+        transform: fusing costs milliseconds, estimating one robot a pair estimate
+        against every other robot (up to a second), and the global map's latency is what
+        the user sees."""
         m = self.cfg.merging
         if self.worker.busy or now - self._last_merge < m.interval_s:
             return
@@ -279,14 +283,12 @@ class MergeServer:
         grids = {rid: rec.grid for rid, rec in changed.items() if rec.grid is not None}
         stamps = {rid: rec.last_map_stamp for rid, rec in changed.items()}
         placed = {rid for rid, p in self.placements.items() if p.placed}
-        estimate = frozenset(
-            rid
-            for rid, rec in changed.items()
-            if rid not in placed
-            or self.fleet.worth_estimating(
-                rec, now, m.reestimate_growth, m.reestimate_interval_s, m.min_new_cells
-            )
+        # estimates get at most estimate_share of the worker's time: fuse-only merges keep
+        # the global map current in between
+        estimate = self.fleet.choose_estimates(
+            changed, placed, now, m, throttled=now < self._next_estimate
         )
+        self._estimating_since = now if estimate else None
         for rid, rec in changed.items():
             self.fleet.mark_merged(rec, rid in estimate, now)
         self._last_merge = now
@@ -295,6 +297,11 @@ class MergeServer:
         self.worker.submit(MergeJob(grids, stamps, estimate))
 
     def _on_result(self, r: MergeResult, now: float, wall: float) -> None:
+        if self._estimating_since is not None:
+            took = now - self._estimating_since
+            share = self.cfg.merging.estimate_share
+            self._next_estimate = now + took * (1.0 - share) / share
+            self._estimating_since = None
         before = {k: (p.placed, p.transform) for k, p in self.placements.items()}
         self.placements = r.placements
         self._engine_state = dict(r.engine_state)

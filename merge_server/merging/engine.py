@@ -83,15 +83,14 @@ class MergeEngine:
 
         With ``reestimate=False`` the map is only fused at the robot's current placement
         (a map that grew by a few scans does not move; the next re-estimation, on the
-        newest map, still can): :meth:`solve` then costs no pair work for it. A robot
-        that is not placed yet, or new, is always re-estimated."""
+        newest map, still can), or stays unplaced until then: :meth:`solve` costs no pair
+        work for it. A new robot is always estimated."""
         if self._reference is None:
             self._reference = robot_id
         new = robot_id not in self._grids
         self._grids[robot_id] = grid
         self._prepared.pop(robot_id, None)
-        placed = self._placements.get(robot_id)
-        if reestimate or new or placed is None or not placed.placed:
+        if reestimate or new:
             self._dirty.add(robot_id)
 
     def needs_estimate(self, robot_id: str) -> bool:

@@ -72,15 +72,17 @@ def test_a_fuse_only_update_keeps_the_placement_and_grows_the_global_map() -> No
     assert (f2.grid.data >= 0).sum() > (f1.grid.data >= 0).sum()  # but b's new part is in
 
 
-def test_an_unplaced_robot_is_estimated_even_when_asked_to_fuse_only() -> None:
+def test_an_unplaced_robot_waits_for_its_estimate() -> None:
     eng = MergeEngine()
     p = willow_pair(0.6, 11)
     eng.update("a", grid(p.a))
     eng.update("b", featureless())
     assert not eng.solve()["b"].placed
     assert eng.needs_estimate("b")
-    eng.update("b", grid(p.b), reestimate=False)
-    assert eng.solve()["b"].placed
+    eng.update("b", grid(p.b), reestimate=False)  # a fuse-only update: no pair work
+    assert not eng.solve()["b"].placed
+    eng.update("b", grid(p.b))
+    assert eng.solve()["b"].placed and not eng.needs_estimate("b")
 
 
 def test_a_worse_estimate_never_replaces_a_better_one() -> None:

@@ -84,6 +84,32 @@ def test_worth_estimating_on_growth_or_after_the_interval() -> None:
     assert fleet.worth_estimating(rec, 11.0, 0.5, 10.0, 100)  # the interval passed
 
 
+def test_choose_estimates_unplaced_first_then_longest_waiting_and_bounded() -> None:
+    from merge_server.config import MergingSection
+
+    fleet = FleetState()
+    for i, rid in enumerate(("r1", "r2", "r3", "r4")):
+        enc = MapStreamEncoder(rid, f"00000000000000a{i}")
+        fleet.on_alive(rid, 0.0)
+        fleet.on_snapshot(rid, enc.update(_grid(10), 1.0), 0.0)  # type: ignore[arg-type]
+    recs = fleet.robots
+    for rid, at in (("r1", 5.0), ("r2", 1.0), ("r3", 3.0)):
+        fleet.mark_merged(recs[rid], True, at)
+    policy = MergingSection(reestimate_interval_s=2.0, min_new_cells=0, max_estimates=1)
+    placed = {"r1", "r2", "r3"}
+    # r4 was never estimated: first, even throttled
+    assert fleet.choose_estimates(recs, placed, 10.0, policy) == {"r4"}
+    assert fleet.choose_estimates(recs, placed, 10.0, policy, throttled=True) == {"r4"}
+    fleet.mark_merged(recs["r4"], True, 9.0)
+    # all placed and due: the longest since its estimate (r2 at t=1)
+    assert fleet.choose_estimates(recs, {*placed, "r4"}, 10.0, policy) == {"r2"}
+    two = MergingSection(reestimate_interval_s=2.0, min_new_cells=0, max_estimates=2)
+    assert fleet.choose_estimates(recs, {*placed, "r4"}, 10.0, two) == {"r2", "r3"}
+    assert fleet.choose_estimates(recs, {*placed, "r4"}, 10.0, two, throttled=True) == set()
+    # not due yet (2 s since r4's estimate not passed) and unplaced: r4 comes first
+    assert fleet.choose_estimates(recs, {"r1", "r2", "r3"}, 10.0, two) == {"r4", "r2"}
+
+
 def test_empty_snapshot_means_no_map_yet() -> None:
     fleet = FleetState()
     fleet.on_alive("r1", 0.0)
