@@ -26,7 +26,14 @@ from typing import IO, Any
 import numpy as np
 import zenoh
 
-from fleetmap.report import RobotTruth, ate_rms, merge_error, read_truth, render_report
+from fleetmap.report import (
+    RobotTruth,
+    ate_aligned_rms,
+    ate_rms,
+    merge_error,
+    read_truth,
+    render_report,
+)
 from merge_server.render import render_paths
 from protocol.errors import DecodeError, KeyExprError, SequenceGap
 from protocol.gridcodec import MapReceiver
@@ -375,7 +382,8 @@ def _report(
         entry: dict[str, Any] = {
             "robot": rid,
             "scans": len(tr.t),
-            "ate_rms_m": round(ate_rms(tr), 4),
+            "ate_rms_m": round(ate_rms(tr), 4),  # in the true start frame: drift counts
+            "ate_aligned_m": round(ate_aligned_rms(tr), 4),  # SE(2)-aligned (TUM's ATE)
             "placed": bool(tf and tf.placed),
             "method": tf.method if tf else "",
             "placed_after_s": round(placed_at[rid], 1) if rid in placed_at else None,

@@ -12,8 +12,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from protocol.messages import Transform
+from robot_agent.slam.evaluation import ate_rms as slam_ate
 
-__all__ = ["RobotTruth", "ate_rms", "merge_error", "read_truth", "render_report"]
+__all__ = [
+    "RobotTruth",
+    "ate_aligned_rms",
+    "ate_rms",
+    "merge_error",
+    "read_truth",
+    "render_report",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,6 +68,15 @@ def ate_rms(tr: RobotTruth) -> float:
     return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
 
 
+def ate_aligned_rms(tr: RobotTruth) -> float:
+    """ATE (m) after the least-squares SE(2) alignment of the estimated to the true
+    trajectory (Horn's method, as the TUM benchmark defines ATE): the map's own shape, with
+    a slow rotation of its frame taken out."""
+    if len(tr.t) < 2:
+        return math.nan
+    return float(slam_ate(_compose(tr.start, tr.est), tr.true))
+
+
 def merge_error(tf: Transform, ref: RobotTruth, robot: RobotTruth) -> tuple[float, float]:
     """(rotation error in degrees, translation error in m) of a published transform (robot
     map frame -> reference map frame) against the truth inv(start_ref) * start_robot."""
@@ -75,7 +92,7 @@ def merge_error(tf: Transform, ref: RobotTruth, robot: RobotTruth) -> tuple[floa
 
 def render_report(r: dict[str, Any]) -> str:
     rows = [
-        f"{'robot':<6} {'scans':>6} {'ATE m':>7} {'placed':>7} {'after s':>8} "
+        f"{'robot':<6} {'scans':>6} {'ATE m':>7} {'aligned':>7} {'placed':>7} {'after s':>8} "
         f"{'rot err':>8} {'pos err m':>9} {'map B/s':>8} {'all B/s':>8}"
     ]
     for e in r["robots"]:
@@ -85,6 +102,7 @@ def render_report(r: dict[str, Any]) -> str:
 
         rows.append(
             f"{e['robot']:<6} {e['scans']:>6} {f(e['ate_rms_m'], '%.3f'):>7} "
+            f"{f(e.get('ate_aligned_m'), '%.3f'):>7} "
             f"{'yes' if e['placed'] else 'no':>7} {f(e['placed_after_s'], '%.1f'):>8} "
             f"{f(e.get('transform_error_deg'), '%.2f°'):>8} "
             f"{f(e.get('transform_error_m'), '%.3f'):>9} "
