@@ -11,27 +11,14 @@ import math
 import time
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
 
+from merge_server.config import MergingSection
 from protocol.errors import DecodeError, SequenceGap
 from protocol.grid import OccupancyGrid
 from protocol.gridcodec import MapReceiver
 from protocol.messages import MapDelta, MapSnapshot, Pose
 
-__all__ = ["EstimatePolicy", "FleetState", "RobotRecord"]
-
-
-class EstimatePolicy(Protocol):
-    """When to re-estimate (the server's ``[merging]`` section has these fields)."""
-
-    @property
-    def min_new_cells(self) -> int: ...
-    @property
-    def reestimate_growth(self) -> float: ...
-    @property
-    def reestimate_interval_s(self) -> float: ...
-    @property
-    def max_estimates(self) -> int: ...
+__all__ = ["FleetState", "RobotRecord"]
 
 
 @dataclass
@@ -50,10 +37,19 @@ class RobotRecord:
     pose: Pose | None = None
     last_map_stamp: float = 0.0  # robot's stamp of the newest map update applied
     counters: dict[str, int] = field(default_factory=dict)
+    _known: tuple[str | None, int, int] = (None, -1, 0)  # (map id, seq, known cells)
 
     @property
     def grid(self) -> OccupancyGrid | None:
         return self.receiver.grid
+
+    def known_cells(self) -> int:
+        """Known cells of the current map, counted once per map version."""
+        version = (self.receiver.map_id, self.receiver.seq)
+        if self._known[:2] != version:
+            grid = self.grid
+            self._known = (*version, int((grid.data >= 0).sum()) if grid is not None else 0)
+        return self._known[2]
 
     def count(self, name: str, n: int = 1) -> None:
         self.counters[name] = self.counters.get(name, 0) + n
@@ -153,7 +149,7 @@ class FleetState:
             return False
         if rec.merged_map_id != rec.receiver.map_id:
             return True
-        known = int((grid.data >= 0).sum())
+        known = rec.known_cells()
         return known - rec.known_at_merge >= min_new_cells
 
     def worth_estimating(
@@ -167,7 +163,7 @@ class FleetState:
             return False
         if rec.estimated_at is None or rec.merged_map_id != rec.receiver.map_id:
             return True
-        known = int((grid.data >= 0).sum())
+        known = rec.known_cells()
         new = known - rec.known_at_estimate
         if new >= growth * max(rec.known_at_estimate, 1):
             return True
@@ -178,7 +174,7 @@ class FleetState:
         changed: Mapping[str, RobotRecord],
         placed: Collection[str],
         now: float,
-        policy: EstimatePolicy,
+        policy: MergingSection,
         *,
         throttled: bool = False,
     ) -> frozenset[str]:
@@ -211,10 +207,9 @@ class FleetState:
     def mark_merged(
         self, rec: RobotRecord, estimated: bool = True, now: float | None = None
     ) -> None:
-        grid = rec.grid
         rec.merged_seq = rec.receiver.seq
         rec.merged_map_id = rec.receiver.map_id
-        rec.known_at_merge = int((grid.data >= 0).sum()) if grid is not None else 0
+        rec.known_at_merge = rec.known_cells()
         if estimated:
             rec.known_at_estimate = rec.known_at_merge
             rec.estimated_at = now if now is not None else time.monotonic()

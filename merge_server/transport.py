@@ -31,8 +31,10 @@ from protocol.messages import (
 )
 from protocol.session import (
     ZenohSettings,
+    answer_query,
     close_quietly,
     declare_publisher,
+    drain,
     finish_query,
     open_session,
 )
@@ -199,21 +201,12 @@ class ServerTransport:
         return done
 
     def pending_map_queries(self) -> list[zenoh.Query]:
-        out = []
-        while (q := self._map_queries.try_recv()) is not None:
-            out.append(q)
-        return out
+        return drain(self._map_queries)
 
     def answer_map_query(self, query: zenoh.Query, payload: bytes | None) -> None:
-        try:
-            if payload is None:
-                query.reply_err("no global map yet")
-            else:
-                query.reply(self.keys.key("global.map"), payload, encoding="application/msgpack")
-        except zenoh.ZError as e:
-            self._ratelog(logging.WARNING, "map-query", "could not answer a map query: %s", e)
-        finally:
-            finish_query(query)
+        err = answer_query(query, self.keys.key("global.map"), payload, "no global map yet")
+        if err is not None:
+            self._ratelog(logging.WARNING, "map-query", "could not answer a map query: %s", err)
 
     def pending_commands(self) -> list[tuple[str, zenoh.Query]]:
         """``(verb, query)`` of command queries; answer each with :meth:`answer_command`."""

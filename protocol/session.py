@@ -15,7 +15,7 @@ import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Protocol, TypeVar
 
 import zenoh
 
@@ -23,11 +23,14 @@ from protocol.errors import ConfigError
 from protocol.keys import STREAMS, Keys, Stream
 
 __all__ = [
+    "Receiver",
     "SessionError",
     "ZenohSettings",
+    "answer_query",
     "build_config",
     "close_quietly",
     "declare_publisher",
+    "drain",
     "finish_query",
     "init_zenoh_logging",
     "open_session",
@@ -152,6 +155,45 @@ def close_quietly(session: zenoh.Session) -> None:
 def finish_query(query: zenoh.Query) -> None:
     """Finalise a query (the querier's ``get`` ends now instead of at its timeout)."""
     query.drop()  # type: ignore[no-untyped-call]
+
+
+_T_co = TypeVar("_T_co", covariant=True)
+
+
+class Receiver(Protocol[_T_co]):
+    """A subscriber's or queryable's channel, polled by the owning loop."""
+
+    def try_recv(self) -> _T_co | None: ...
+
+
+def drain(source: Receiver[_T_co]) -> list[_T_co]:
+    """Everything waiting in ``source`` now, oldest first (never blocks)."""
+    out = []
+    while (item := source.try_recv()) is not None:
+        out.append(item)
+    return out
+
+
+def answer_query(
+    query: zenoh.Query,
+    key: str,
+    payload: bytes | None,
+    missing: str,
+    encoding: str = "application/msgpack",
+) -> zenoh.ZError | None:
+    """Reply ``payload`` on ``key`` (or an error reply saying ``missing`` when there is
+    none) and finish the query; returns the zenoh error if the reply could not be sent
+    (the caller logs it, rate-limited)."""
+    try:
+        if payload is None:
+            query.reply_err(missing)
+        else:
+            query.reply(key, payload, encoding=encoding)
+        return None
+    except zenoh.ZError as e:
+        return e
+    finally:
+        finish_query(query)
 
 
 def qos(stream: Stream | str) -> dict[str, Any]:

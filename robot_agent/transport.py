@@ -29,8 +29,10 @@ from protocol.messages import (
 )
 from protocol.session import (
     ZenohSettings,
+    answer_query,
     close_quietly,
     declare_publisher,
+    drain,
     finish_query,
     open_session,
 )
@@ -163,27 +165,16 @@ class AgentTransport:
         return newest
 
     def pending_map_queries(self) -> list[zenoh.Query]:
-        out = []
-        while (q := self._map_queries.try_recv()) is not None:
-            out.append(q)
-        return out
+        return drain(self._map_queries)
 
     def answer_map_query(self, query: zenoh.Query, snapshot: MapSnapshot | None) -> None:
-        try:
-            if snapshot is None:
-                query.reply_err("no map yet")
-            else:
-                payload = snapshot.encode()
-                query.reply(
-                    self.keys.key("robot.map", self.robot_id),
-                    payload,
-                    encoding="application/msgpack",
-                )
-                self._count_bytes("map_query", payload)
-        except zenoh.ZError as e:
-            self._ratelog(logging.WARNING, "map-query", "could not answer a map query: %s", e)
-        finally:
-            finish_query(query)
+        payload = None if snapshot is None else snapshot.encode()
+        key = self.keys.key("robot.map", self.robot_id)
+        err = answer_query(query, key, payload, "no map yet")
+        if err is not None:
+            self._ratelog(logging.WARNING, "map-query", "could not answer a map query: %s", err)
+        elif payload is not None:
+            self._count_bytes("map_query", payload)
 
     def pending_commands(self) -> list[CommandRequest]:
         """Command queries for the main loop. The verb is the query's last chunk, so a

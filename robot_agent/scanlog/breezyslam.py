@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from robot_agent.scanlog.errors import ScanLogError
 from robot_agent.scanlog.record import ScanRecord
-from robot_agent.scanlog.text import text_lines
+from robot_agent.scanlog.text import is_number, text_lines
 
 __all__ = ["Rover", "read_breezyslam"]
 
@@ -83,7 +83,7 @@ def read_breezyslam(
                 return
             msg = str(e)
             if "could not convert" in msg:
-                bad = next(t for t in tokens[: FIRST_RANGE + BEAMS] if not _is_number(t))
+                bad = next(t for t in tokens[: FIRST_RANGE + BEAMS] if not is_number(t))
                 msg = f"field {tokens.index(bad) + 1} is not a number: {bad!r}"
             raise ScanLogError(msg, path=str(p), line=lineno) from None
         if not np.all(np.isfinite(values)):
@@ -103,17 +103,9 @@ def read_breezyslam(
         yield ScanRecord(t, angles, ranges, odometry=(x, y, th), times=t + beam_dt)
 
 
-def _is_number(t: str) -> bool:
-    try:
-        float(t)
-    except ValueError:
-        return False
-    return True
-
-
 def is_breezyslam(head: bytes) -> bool:
     lines = head.decode("latin-1").splitlines()
     if not lines:
         return False
     tokens = lines[0].split()
-    return len(tokens) >= FIRST_RANGE + BEAMS and all(_is_number(t) for t in tokens[:40])
+    return len(tokens) >= FIRST_RANGE + BEAMS and all(is_number(t) for t in tokens[:40])

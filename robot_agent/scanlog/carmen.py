@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from robot_agent.scanlog.errors import ScanLogError
 from robot_agent.scanlog.record import Pose, ScanRecord
-from robot_agent.scanlog.text import text_lines
+from robot_agent.scanlog.text import is_number, text_lines
 
 __all__ = ["carmen_angles", "read_carmen"]
 
@@ -79,17 +79,9 @@ def _ranges(tokens: list[str], start: int, n: int) -> NDArray[np.float64]:
     try:
         r = np.array(tokens[start : start + n], dtype=np.float64)
     except ValueError:
-        bad = next(t for t in tokens[start : start + n] if not _is_number(t))
+        bad = next(t for t in tokens[start : start + n] if not is_number(t))
         raise _Bad(f"range {bad!r} is not a number") from None
     return r
-
-
-def _is_number(t: str) -> bool:
-    try:
-        float(t)
-    except ValueError:
-        return False
-    return True
 
 
 def _pose(tokens: list[str], i: int, what: str) -> Pose:

@@ -12,7 +12,7 @@ from typing import IO
 
 from robot_agent.scanlog.errors import ScanLogError
 
-__all__ = ["Line", "is_gzip", "read_head", "text_lines"]
+__all__ = ["Line", "is_gzip", "is_number", "read_head", "text_lines"]
 
 log = logging.getLogger(__name__)
 
@@ -68,3 +68,12 @@ def text_lines(path: str | os.PathLike[str]) -> Iterator[Line]:
                 yield n, raw.decode("latin-1").rstrip("\r\n"), complete
         except (EOFError, zlib.error, gzip.BadGzipFile) as e:
             log.warning("%s: compressed stream ends early after line %d (%s)", p, n, e)
+
+
+def is_number(token: str) -> bool:
+    """Whether a whitespace-separated token of a text log parses as a float."""
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True

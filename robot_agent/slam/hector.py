@@ -189,7 +189,7 @@ class HectorSlam:
         reach = float(np.sqrt((pts.xy * pts.xy).sum(axis=0)).max())
         tol = _SKEW_TOLERANCE * c.resolution
         for _ in range(c.deskew_iterations):
-            twist = self._motion.scan_twist(stamp, match.level.pose)
+            twist = self._motion.interval_twist(stamp, match.level.pose)
             if twist is None:
                 break
             old = match.twist or (0.0, 0.0, 0.0)
@@ -313,8 +313,9 @@ class HectorSlam:
                 self._cov = np.asarray(np.linalg.inv(pred.prior.information), dtype=np.float64)
             deg = None
         t_ref = stamp - lead
-        twist = self._motion.scan_twist(t_ref, pose) or pred.twist
-        ahead = self._motion.ahead_twist(t_ref, pose, lead) or twist
+        interval = self._motion.interval_twist(t_ref, pose)
+        twist = interval or pred.twist
+        ahead = twist if interval is None else self._motion.ahead_twist(t_ref, interval, lead)
         self._motion.correct(t_ref, pose, odometry)
         self._pose = compose(pose, exp_twist(ahead, lead))
         self.scans += 1

@@ -67,19 +67,14 @@ class MotionModel:
         c = self.config
         return _clamp_twist((d[0] / dt, d[1] / dt, d[2] / dt), c.max_speed, c.max_turn_rate)
 
-    def scan_twist(self, stamp: float, pose: Pose) -> Twist | None:
-        """The velocity for a scan matched at ``pose`` at ``stamp``: the mean velocity of
-        the interval since the last scan, which is the interval its beams were taken in."""
-        return self.interval_twist(stamp, pose)
-
-    def ahead_twist(self, stamp: float, pose: Pose, lead: float) -> Twist | None:
-        """The mean velocity over the ``lead`` seconds after ``stamp``, for a scan matched
-        at ``pose`` there: the interval's mean velocity belongs to the interval's middle,
-        so it is carried on by the change since the previous interval (constant
-        acceleration). At the start and the end of a turn this keeps the pose reported
-        at the end of a scan from lagging the turn by half a scan."""
-        new = self.interval_twist(stamp, pose)
-        if new is None or self.stamp is None or not self.last_dt:
+    def ahead_twist(self, stamp: float, new: Twist, lead: float) -> Twist:
+        """The mean velocity over the ``lead`` seconds after ``stamp``, from ``new``, the
+        :meth:`interval_twist` of the scan matched there: the interval's mean velocity
+        belongs to the interval's middle, so it is carried on by the change since the
+        previous interval (constant acceleration). At the start and the end of a turn
+        this keeps the pose reported at the end of a scan from lagging the turn by half a
+        scan."""
+        if self.stamp is None or not self.last_dt:
             return new
         dt = stamp - self.stamp
         k = (0.5 * dt + 0.5 * lead) / (0.5 * dt + 0.5 * self.last_dt)
