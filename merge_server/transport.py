@@ -11,14 +11,11 @@ from __future__ import annotations
 
 import json
 import logging
-import threading
-from collections import Counter
 from dataclasses import dataclass
 from typing import Any
 
 import zenoh
 
-from protocol.daemon import RateLimitedLog
 from protocol.errors import DecodeError, KeyExprError
 from protocol.keys import Keys
 from protocol.messages import (
@@ -30,6 +27,7 @@ from protocol.messages import (
     decode_map_message,
 )
 from protocol.session import (
+    SessionTransport,
     ZenohSettings,
     answer_query,
     close_quietly,
@@ -57,13 +55,9 @@ class MapUpdate:
     size: int
 
 
-class ServerTransport:
+class ServerTransport(SessionTransport):
     def __init__(self, session: zenoh.Session, keys: Keys) -> None:
-        self.session = session
-        self.keys = keys
-        self.counters: Counter[str] = Counter()
-        self._lock = threading.Lock()
-        self._ratelog = RateLimitedLog(log, interval=10.0)
+        super().__init__(session, keys, log)
         k = keys
         self._alive = session.liveliness().declare_subscriber(
             k.wildcard("robot.alive"), zenoh.handlers.FifoChannel(256), history=True
@@ -95,14 +89,6 @@ class ServerTransport:
         except BaseException:
             close_quietly(session)
             raise
-
-    def close(self) -> None:
-        close_quietly(self.session)
-
-    def _bad(self, what: str, err: Exception) -> None:
-        with self._lock:
-            self.counters[f"bad_{what}"] += 1
-        self._ratelog(logging.WARNING, f"bad-{what}", "dropped malformed %s: %s", what, err)
 
     def _robot_of(self, key: str, stream: str) -> str:
         got, rid = self.keys.parse(key)
@@ -266,10 +252,6 @@ class ServerTransport:
         with self._lock:
             self.counters[f"{what}_out_msgs"] += 1
             self.counters[f"{what}_out_bytes"] += len(payload)
-
-    def snapshot_counters(self) -> dict[str, int]:
-        with self._lock:
-            return dict(self.counters)
 
 
 def json_reply(ok: bool, **fields: object) -> str:

@@ -12,6 +12,7 @@ import contextlib
 import json
 import logging
 import threading
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -19,12 +20,14 @@ from typing import Any, Literal, Protocol, TypeVar
 
 import zenoh
 
+from protocol.daemon import RateLimitedLog
 from protocol.errors import ConfigError
 from protocol.keys import STREAMS, Keys, Stream
 
 __all__ = [
     "Receiver",
     "SessionError",
+    "SessionTransport",
     "ZenohSettings",
     "answer_query",
     "build_config",
@@ -155,6 +158,32 @@ def close_quietly(session: zenoh.Session) -> None:
 def finish_query(query: zenoh.Query) -> None:
     """Finalise a query (the querier's ``get`` ends now instead of at its timeout)."""
     query.drop()  # type: ignore[no-untyped-call]
+
+
+class SessionTransport:
+    """What both daemons' zenoh transports share: the session, the key table, counters
+    (thread-safe; :meth:`snapshot_counters` for status) and rate-limited logging of what
+    was dropped."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, logger: logging.Logger) -> None:
+        self.session = session
+        self.keys = keys
+        self.counters: Counter[str] = Counter()
+        self._lock = threading.Lock()
+        self._ratelog = RateLimitedLog(logger, interval=10.0)
+
+    def close(self) -> None:
+        close_quietly(self.session)
+
+    def snapshot_counters(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.counters)
+
+    def _bad(self, what: str, err: Exception) -> None:
+        """A malformed message on a subscribed key: counted, logged (rate-limited), dropped."""
+        with self._lock:
+            self.counters[f"bad_{what}"] += 1
+        self._ratelog(logging.WARNING, f"bad-{what}", "dropped malformed %s: %s", what, err)
 
 
 _T_co = TypeVar("_T_co", covariant=True)

@@ -10,13 +10,10 @@ from __future__ import annotations
 
 import json
 import logging
-import threading
-from collections import Counter
 from dataclasses import dataclass
 
 import zenoh
 
-from protocol.daemon import RateLimitedLog
 from protocol.errors import DecodeError, KeyExprError
 from protocol.keys import COMMAND_VERBS, Keys
 from protocol.messages import (
@@ -28,6 +25,7 @@ from protocol.messages import (
     VelocityCommand,
 )
 from protocol.session import (
+    SessionTransport,
     ZenohSettings,
     answer_query,
     close_quietly,
@@ -60,16 +58,12 @@ class CommandRequest:
             finish_query(self.query)
 
 
-class AgentTransport:
+class AgentTransport(SessionTransport):
     """Publishers, subscribers, queryables and the liveliness token of one robot."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, robot_id: str) -> None:
-        self.session = session
-        self.keys = keys
+        super().__init__(session, keys, log)
         self.robot_id = robot_id
-        self.counters: Counter[str] = Counter()
-        self._lock = threading.Lock()
-        self._ratelog = RateLimitedLog(log, interval=10.0)
         k = keys
         self._pose = declare_publisher(session, k, "robot.pose", robot_id)
         self._status = declare_publisher(session, k, "robot.status", robot_id)
@@ -96,10 +90,6 @@ class AgentTransport:
         except BaseException:
             close_quietly(session)
             raise
-
-    def close(self) -> None:
-        """Undeclare the token and close the session (zenoh last, after the motors)."""
-        close_quietly(self.session)
 
     # --- outgoing -------------------------------------------------------------------------
 
@@ -131,11 +121,6 @@ class AgentTransport:
         self._count_bytes(what, payload)
 
     # --- incoming -------------------------------------------------------------------------
-
-    def _bad(self, what: str, err: Exception) -> None:
-        with self._lock:
-            self.counters[f"bad_{what}"] += 1
-        self._ratelog(logging.WARNING, f"bad-{what}", "dropped malformed %s: %s", what, err)
 
     def latest_command(self) -> VelocityCommand | None:
         """The newest valid velocity command received since the last call (or None)."""
