@@ -56,6 +56,8 @@ class MapUpdate:
 
 
 class ServerTransport(SessionTransport):
+    SENT_SUFFIX = "_out"  # the server also counts what it receives: map_msgs, map_bytes
+
     def __init__(self, session: zenoh.Session, keys: Keys) -> None:
         super().__init__(session, keys, log)
         k = keys
@@ -240,18 +242,6 @@ class ServerTransport(SessionTransport):
 
     def publish_status(self, status: ServerStatus) -> None:
         self._put(self._status, status.to_json(), "status")
-
-    def _put(self, pub: zenoh.Publisher, payload: bytes, what: str) -> None:
-        try:
-            pub.put(payload)
-        except zenoh.ZError as e:
-            with self._lock:
-                self.counters["publish_errors"] += 1
-            self._ratelog(logging.WARNING, f"put-{what}", "publishing %s failed: %s", what, e)
-            return
-        with self._lock:
-            self.counters[f"{what}_out_msgs"] += 1
-            self.counters[f"{what}_out_bytes"] += len(payload)
 
 
 def json_reply(ok: bool, **fields: object) -> str:

@@ -165,6 +165,8 @@ class SessionTransport:
     (thread-safe; :meth:`snapshot_counters` for status) and rate-limited logging of what
     was dropped."""
 
+    SENT_SUFFIX = ""  # counter names of what was published: <what><suffix>_msgs / _bytes
+
     def __init__(self, session: zenoh.Session, keys: Keys, logger: logging.Logger) -> None:
         self.session = session
         self.keys = keys
@@ -178,6 +180,23 @@ class SessionTransport:
     def snapshot_counters(self) -> dict[str, int]:
         with self._lock:
             return dict(self.counters)
+
+    def _count_bytes(self, what: str, payload: bytes) -> None:
+        with self._lock:
+            self.counters[f"{what}_msgs"] += 1
+            self.counters[f"{what}_bytes"] += len(payload)
+
+    def _put(self, pub: zenoh.Publisher, payload: bytes, what: str) -> None:
+        """Publish; a failure is counted and logged (rate-limited), a success counted as
+        ``<what><SENT_SUFFIX>_msgs`` / ``_bytes``."""
+        try:
+            pub.put(payload)
+        except zenoh.ZError as e:
+            with self._lock:
+                self.counters["publish_errors"] += 1
+            self._ratelog(logging.WARNING, f"put-{what}", "publishing %s failed: %s", what, e)
+            return
+        self._count_bytes(what + self.SENT_SUFFIX, payload)
 
     def _bad(self, what: str, err: Exception) -> None:
         """A malformed message on a subscribed key: counted, logged (rate-limited), dropped."""

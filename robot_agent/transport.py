@@ -93,11 +93,6 @@ class AgentTransport(SessionTransport):
 
     # --- outgoing -------------------------------------------------------------------------
 
-    def _count_bytes(self, what: str, payload: bytes) -> None:
-        with self._lock:
-            self.counters[f"{what}_msgs"] += 1
-            self.counters[f"{what}_bytes"] += len(payload)
-
     def publish_pose(self, pose: Pose) -> None:
         payload = pose.to_json()
         self._put(self._pose, payload, "pose")
@@ -109,16 +104,6 @@ class AgentTransport(SessionTransport):
     def publish_map(self, msg: MapDelta | MapSnapshot) -> None:
         """Blocking (congestion control BLOCK): call from the map publisher thread only."""
         self._put(self._map, msg.encode(), "map")
-
-    def _put(self, pub: zenoh.Publisher, payload: bytes, what: str) -> None:
-        try:
-            pub.put(payload)
-        except zenoh.ZError as e:
-            with self._lock:
-                self.counters["publish_errors"] += 1
-            self._ratelog(logging.WARNING, f"put-{what}", "publishing %s failed: %s", what, e)
-            return
-        self._count_bytes(what, payload)
 
     # --- incoming -------------------------------------------------------------------------
 
