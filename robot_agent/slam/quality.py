@@ -90,9 +90,9 @@ def surface_information(xy: F64, max_gap: float = 0.5) -> F64:
     if not ok.any():
         return np.zeros((2, 2))
     nx, ny = -ty[ok] / length[ok], tx[ok] / length[ok]
-    return np.array([[np.dot(nx, nx), np.dot(nx, ny)], [np.dot(nx, ny), np.dot(ny, ny)]]) / float(
-        ok.sum()
-    )
+    sxx, sxy, syy = float(np.dot(nx, nx)), float(np.dot(nx, ny)), float(np.dot(ny, ny))
+    info: F64 = np.array([[sxx, sxy], [sxy, syy]]) / float(ok.sum())
+    return info
 
 
 def surface_degeneracy(xy: F64) -> tuple[float, tuple[float, float]]:
