@@ -56,6 +56,7 @@ $(TOOLS)/bin/uv: requirements/tools.txt
 lock: $(TOOLS)/bin/uv
 	$(COMPILE) pyproject.toml requirements/build.in --extra dev --extra view -o requirements/dev.txt
 	$(COMPILE) pyproject.toml requirements/build.in --extra pi -o requirements/robot.txt
+	$(COMPILE) pyproject.toml requirements/build.in -o requirements/runtime.txt
 	$(COMPILE) pyproject.toml requirements/build.in --extra view -o requirements/server.txt
 	$(COMPILE) requirements/tools.in -o requirements/tools.txt
 

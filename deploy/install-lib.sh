@@ -15,6 +15,7 @@ DRY_RUN=0
 FROM=""
 PYTHON=python3
 PIP_ARGS=()
+LOCK=""
 VENV_ARGS=()
 CERTS=""
 ENABLE=1
@@ -51,7 +52,11 @@ Options:
   --dry-run                print every action without doing any of them
   --from PATH              source checkout or wheel to install (default: this checkout)
   --python PYTHON          interpreter for the venv (default python3; needs >= 3.11)
-  --pip-arg ARG            extra argument for pip install (repeatable), e.g. offline:
+  --lock FILE              the locked requirements (exact versions with hashes) to install
+                           the dependencies from (default: the checkout's requirements/,
+                           robot.txt, runtime.txt without the pi extra, server.txt)
+  --pip-arg ARG            extra argument for pip install (repeatable), e.g. offline from a
+                           wheelhouse made by deploy/wheelhouse.sh:
                            --pip-arg=--no-index --pip-arg=--find-links=/media/usb/wheels
   --system-site-packages   let the venv see the system's Python packages (apt's)
   --certs DIR              install a make-fleet-certs.sh bundle (ca.pem, cert.pem, key.pem)
@@ -76,6 +81,8 @@ parse_common() {
             --from=*) FROM="${1#*=}"; shift ;;
             --python) PYTHON="${2:?--python needs an interpreter}"; shift 2 ;;
             --python=*) PYTHON="${1#*=}"; shift ;;
+            --lock) LOCK="${2:?--lock needs a file}"; shift 2 ;;
+            --lock=*) LOCK="${1#*=}"; shift ;;
             --pip-arg) PIP_ARGS+=("${2:?--pip-arg needs a value}"); shift 2 ;;
             --pip-arg=*) PIP_ARGS+=("${1#*=}"); shift ;;
             --system-site-packages) VENV_ARGS+=(--system-site-packages); shift ;;
@@ -171,12 +178,19 @@ ensure_venv() {
     fi
 }
 
-pip_install() {  # extras (comma-separated, may be empty)
-    local spec="$FROM"
+pip_install() {  # extras (comma-separated, may be empty) and the default lock file
+    local spec="$FROM" lock="${LOCK:-$2}"
     [ -z "$1" ] || spec="${FROM}[$1]"
+    [ -f "$lock" ] || die "--lock $lock: no such file"
+    step "install the locked dependencies into $VENV from $lock"
+    run "$(at "$VENV")/bin/python" -m pip install --no-input --require-hashes \
+        ${PIP_ARGS[@]+"${PIP_ARGS[@]}"} -r "$lock"
+    # the project itself: no dependency resolution (the lock is the truth) and no build
+    # isolation (the build backend, setuptools, comes from the lock too, so an offline
+    # wheelhouse needs nothing else)
     step "install fleetmap into $VENV from $FROM${1:+ (extras: $1)}"
-    run "$(at "$VENV")/bin/python" -m pip install --upgrade --no-input \
-        ${PIP_ARGS[@]+"${PIP_ARGS[@]}"} "$spec"
+    run "$(at "$VENV")/bin/python" -m pip install --upgrade --no-input --no-deps \
+        --no-build-isolation ${PIP_ARGS[@]+"${PIP_ARGS[@]}"} "$spec"
 }
 
 # install_config SRC DEST MODE [GROUP]: a configuration file the administrator edits.

@@ -8,7 +8,8 @@
 # Does, each step only when needed (safe to re-run; re-running upgrades fleetmap):
 #   1. checks Python >= 3.11 with venv;
 #   2. creates the system user fleetmap, in the dialout (lidar) and gpio (motors) groups;
-#   3. creates the venv /opt/fleetmap/venv (--prefix) and pip-installs fleetmap[pi] into it;
+#   3. creates the venv /opt/fleetmap/venv (--prefix), installs the locked dependencies
+#      (requirements/robot.txt, exact versions and hashes) and fleetmap[pi] into it;
 #   4. copies deploy/config/*.toml (all but server*.toml) and the robot zenoh configs into
 #      /etc/fleetmap, never overwriting local changes (a changed shipped version lands as
 #      FILE.new);
@@ -44,7 +45,11 @@ header robot
 check_python
 ensure_user "dialout gpio"
 ensure_venv
-pip_install "$EXTRAS"
+case ",$EXTRAS," in
+    *,pi,*) ROBOT_LOCK="$SOURCE_DIR/requirements/robot.txt" ;;
+    *) ROBOT_LOCK="$SOURCE_DIR/requirements/runtime.txt" ;;
+esac
+pip_install "$EXTRAS" "$ROBOT_LOCK"
 install_configs robot robot-lan.json5 robot-tls.json5
 install_certs
 

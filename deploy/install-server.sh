@@ -9,7 +9,8 @@
 # Does, each step only when needed (safe to re-run; re-running upgrades fleetmap):
 #   1. checks Python >= 3.11 with venv;
 #   2. creates the system user fleetmap;
-#   3. creates the venv /opt/fleetmap/venv (--prefix) and pip-installs fleetmap into it;
+#   3. creates the venv /opt/fleetmap/venv (--prefix), installs the locked dependencies
+#      (requirements/server.txt, exact versions and hashes) and fleetmap into it;
 #   4. copies deploy/config/server*.toml and the router, operator and viewer zenoh configs
 #      into /etc/fleetmap, never overwriting local changes (a changed shipped version lands
 #      as FILE.new); the router's users.txt and TLS key are made readable by fleetmap only;
@@ -36,7 +37,7 @@ header server
 check_python
 ensure_user ""
 ensure_venv
-pip_install ""
+pip_install "" "$SOURCE_DIR/requirements/server.txt"
 install_configs server router-lan.json5 router-tls.json5 \
     operator-lan.json5 operator-tls.json5 viewer-lan.json5 viewer-tls.json5
 install_certs
