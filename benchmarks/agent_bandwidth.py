@@ -23,10 +23,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from protocol.grid import OccupancyGrid
 from protocol.gridcodec import MapStreamEncoder
 from protocol.progress import Progress
-from robot_agent.hardware import bundled_world
 from robot_agent.mapview import TrinaryView
 from robot_agent.sim.simulation import Simulation
 from robot_agent.sim.world import World
+from robot_agent.sim.worlds import bundled_world
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.hector import HectorSlam
 from robot_agent.slam.scan import Scan

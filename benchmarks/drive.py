@@ -32,9 +32,9 @@ from robot_agent.drive.config import DriveConfig
 from robot_agent.drive.controller import DriveController
 from robot_agent.drive.kinematics import Twist
 from robot_agent.drivetrain import DriveTrain
-from robot_agent.hw.fake_gpio import FakeLgpio
-from robot_agent.hw.gpio_motors import GpioMotors
-from robot_agent.hw.motor_config import GpioMotorConfig
+from robot_agent.hw.motors.config import GpioMotorConfig
+from robot_agent.hw.motors.gpio import GpioMotors
+from robot_agent.sim.devices.fake_gpio import FakeLgpio
 
 PINS = GpioMotorConfig(pwm_pins=(12, 13, 18), dir_pins=(22, 23, 24), heartbeat_pin=26)
 TWISTS = [Twist(0.3, 0.1, 0.5), Twist(-0.2, 0.3, -1.0), Twist(0.5, 0.0, 2.0)]

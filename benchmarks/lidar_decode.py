@@ -35,11 +35,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import median_time
 from protocol.progress import Progress
-from robot_agent.hw.emulator import EmulatedRPLidar, ModeSpec, SmoothScene
-from robot_agent.hw.emulator.encoders import encode_dense, encode_express, encode_nodes
-from robot_agent.hw.rplidar import RPLidar
-from robot_agent.hw.rplidar_decode import CapsuleDecoder, StandardNodeDecoder
-from robot_agent.hw.rplidar_protocol import AnswerType, express_scan_request
+from robot_agent.hw.rplidar.decode import CapsuleDecoder, StandardNodeDecoder
+from robot_agent.hw.rplidar.driver import RPLidar
+from robot_agent.hw.rplidar.protocol import AnswerType, express_scan_request
+from robot_agent.sim.devices.rplidar import EmulatedRPLidar, ModeSpec, SmoothScene
+from robot_agent.sim.devices.rplidar.encoders import encode_dense, encode_express, encode_nodes
 
 S2_RATE = 32_000
 CHUNK = 4096

@@ -36,10 +36,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.common import ROOT, SHARED
 from protocol.mapfile import write_png
 from protocol.progress import Progress
-from robot_agent.sim.coverage import CoverageMap
+from robot_agent.nav.coverage import CoverageMap
+from robot_agent.nav.routes import RouteSpec
 from robot_agent.sim.raycast import RayCaster, march_one
 from robot_agent.sim.render import draw_paths
-from robot_agent.sim.routes import RouteSpec
 from robot_agent.sim.simulation import Simulation
 from robot_agent.sim.world import World
 

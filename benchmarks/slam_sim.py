@@ -51,11 +51,11 @@ from benchmarks.common import SHARED
 from benchmarks.slam_logs import hector_baseline
 from merge_server.render import render_paths
 from protocol.progress import Progress
-from robot_agent.hardware import bundled_world
-from robot_agent.sim.follower import FollowerLimits
-from robot_agent.sim.routes import RouteSpec
+from robot_agent.nav.follower import FollowerLimits
+from robot_agent.nav.routes import RouteSpec
 from robot_agent.sim.simulation import Simulation
 from robot_agent.sim.world import World
+from robot_agent.sim.worlds import bundled_world
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.evaluation import align
 from robot_agent.slam.hector import HectorSlam

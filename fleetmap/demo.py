@@ -43,9 +43,9 @@ from protocol.messages import MapSnapshot, ServerStatus, Transform, decode_map_m
 from protocol.procstat import ProcUsage, proc_usage
 from protocol.progress import Progress
 from protocol.session import ZenohSettings, close_quietly, open_session
-from robot_agent.hardware import bundled_world
 from robot_agent.sim.simulation import random_start_poses
 from robot_agent.sim.world import World
+from robot_agent.sim.worlds import bundled_world
 
 __all__ = ["add_arguments", "run"]
 

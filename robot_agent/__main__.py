@@ -21,7 +21,7 @@ from protocol.session import init_zenoh_logging
 from protocol.systemd import Notifier
 from robot_agent import __version__
 from robot_agent.config import load_config
-from robot_agent.hw.motor_errors import MotorError
+from robot_agent.hw.motors.errors import MotorError
 from robot_agent.runtime import AgentRuntime
 
 log = logging.getLogger("robot_agent")

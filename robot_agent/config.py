@@ -15,7 +15,7 @@ from protocol import tomlconfig
 from protocol.keys import DEFAULT_PREFIX, validate_prefix, validate_robot_id
 from protocol.session import ZenohSettings
 from robot_agent.drive.config import DriveConfig
-from robot_agent.hw.motor_config import MotorsConfig
+from robot_agent.hw.motors.config import MotorsConfig
 from robot_agent.slam.config import SlamConfig
 
 __all__ = ["AgentConfig", "load_config"]

@@ -28,7 +28,7 @@ from protocol.daemon import Pacer, RateLimitedLog
 from robot_agent.drive.controller import DriveController, DriveStatus
 from robot_agent.drive.kinematics import Twist
 from robot_agent.hw.interfaces import MotorDriver
-from robot_agent.hw.motor_errors import MotorError
+from robot_agent.hw.motors.errors import MotorError
 
 __all__ = ["DriveTrain"]
 

@@ -9,22 +9,22 @@ import logging
 import math
 from contextlib import ExitStack
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 from robot_agent.config import AgentConfig
-from robot_agent.hw.emulator.emulated import EmulatedRPLidar
 from robot_agent.hw.interfaces import LidarDriver, MotorDriver
-from robot_agent.hw.motors import make_motors
-from robot_agent.hw.rplidar import RPLidar
+from robot_agent.hw.motors.registry import make_motors
+from robot_agent.hw.rplidar.driver import RPLidar
+from robot_agent.nav.follower import FollowerLimits
+from robot_agent.nav.routes import RouteSpec
 from robot_agent.sim.base import BaseSpec
-from robot_agent.sim.follower import FollowerLimits
+from robot_agent.sim.devices.rplidar.emulated import EmulatedRPLidar
 from robot_agent.sim.realtime import RealtimeSimulation
-from robot_agent.sim.routes import RouteSpec
 from robot_agent.sim.simulation import Simulation
 from robot_agent.sim.world import World
+from robot_agent.sim.worlds import bundled_world
 
-__all__ = ["Hardware", "build_hardware", "bundled_world", "sim_truth_at"]
+__all__ = ["Hardware", "build_hardware", "sim_truth_at"]
 
 log = logging.getLogger(__name__)
 
@@ -36,14 +36,6 @@ class Hardware:
     sim: RealtimeSimulation | None
     description: str
     emulator: EmulatedRPLidar | None = None  # the simulated device behind the real driver
-
-
-def bundled_world(name: str = "small_house") -> Path:
-    """A world shipped with fleetmap (fleetmap/data/worlds): small_house or bookstore."""
-    path = Path(str(resources.files("fleetmap") / "data" / "worlds" / f"{name}.yaml"))
-    if not path.is_file():
-        raise FileNotFoundError(f"no bundled world {name!r} at {path}")
-    return path
 
 
 def _rplidar(cfg: AgentConfig, port: str, scan_mode: str | None = None) -> RPLidar:

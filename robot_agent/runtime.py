@@ -28,12 +28,12 @@ from robot_agent.config import AgentConfig
 from robot_agent.drive.controller import DriveController
 from robot_agent.drivetrain import DriveTrain
 from robot_agent.hardware import Hardware, build_hardware, sim_truth_at
-from robot_agent.hw.motors import motor_guard, stop_quietly
+from robot_agent.hw.motors.registry import motor_guard, stop_quietly
 from robot_agent.mappub import MapPublisher
 from robot_agent.scanlog.fleetmap_log import ScanLogWriter
+from robot_agent.sim.truthlog import write_truth
 from robot_agent.slam.hector import HectorSlam
 from robot_agent.transport import AgentTransport
-from robot_agent.truthlog import write_truth
 
 __all__ = ["AgentRuntime", "open_transport", "resume_slam"]
 

@@ -15,10 +15,10 @@ import sys
 import time
 from typing import Any
 
-from robot_agent.hw.rplidar import RPLidar
-from robot_agent.hw.rplidar_link import LidarError
-from robot_agent.hw.rplidar_models import MODELS
-from robot_agent.hw.rplidar_protocol import HEALTH_NAMES
+from robot_agent.hw.rplidar.driver import RPLidar
+from robot_agent.hw.rplidar.errors import LidarError
+from robot_agent.hw.rplidar.models import MODELS
+from robot_agent.hw.rplidar.protocol import HEALTH_NAMES
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

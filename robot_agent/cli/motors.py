@@ -29,11 +29,11 @@ from robot_agent.drive.config import DriveConfig
 from robot_agent.drive.controller import DriveController
 from robot_agent.drive.kinematics import Twist
 from robot_agent.drivetrain import DriveTrain
-from robot_agent.hw.fake_gpio import FakeLgpio
-from robot_agent.hw.gpio_motors import GpioMotors
-from robot_agent.hw.motor_config import MotorsConfig
-from robot_agent.hw.motor_errors import MotorError
-from robot_agent.hw.motors import motor_guard
+from robot_agent.hw.motors.config import MotorsConfig
+from robot_agent.hw.motors.errors import MotorError
+from robot_agent.hw.motors.gpio import GpioMotors
+from robot_agent.hw.motors.registry import motor_guard
+from robot_agent.sim.devices.fake_gpio import FakeLgpio
 
 __all__ = ["add_arguments", "run"]
 

@@ -26,12 +26,12 @@ from protocol.errors import DecodeError
 from protocol.mapfile import write_png
 from protocol.progress import Progress
 from robot_agent.hw.interfaces import Revolution
+from robot_agent.nav.follower import FollowerLimits
+from robot_agent.nav.routes import RouteSpec
 from robot_agent.scanlog.errors import ScanLogError
 from robot_agent.scanlog.fleetmap_log import ScanLogWriter
 from robot_agent.scanlog.record import ScanRecord
-from robot_agent.sim.follower import FollowerLimits
 from robot_agent.sim.render import draw_paths
-from robot_agent.sim.routes import RouteSpec
 from robot_agent.sim.simulation import Simulation
 from robot_agent.sim.world import World, WorldError
 

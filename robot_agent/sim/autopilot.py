@@ -1,9 +1,9 @@
 """The autopilot: drives a simulated robot along automatic routes, nobody scripts them.
 
 Every control period :meth:`Autopilot.command` updates the coverage seen from the robot,
-appends the next route (:class:`~robot_agent.sim.routes.CoverageExplorer`) shortly before
+appends the next route (:class:`~robot_agent.nav.routes.CoverageExplorer`) shortly before
 the current one ends, re-plans when the robot is stuck or touches a wall, and returns the
-:class:`~robot_agent.sim.follower.PathFollower`'s body :class:`Twist`.
+:class:`~robot_agent.nav.follower.PathFollower`'s body :class:`Twist`.
 
 Choosing a goal in a big building takes up to a few hundred milliseconds of A* in Python.
 On the virtual clock that is invisible; in real time it would stall the simulation thread,
@@ -21,11 +21,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robot_agent.drive.kinematics import Twist
-from robot_agent.sim.coverage import CoverageMap
-from robot_agent.sim.follower import PathFollower
-from robot_agent.sim.planner import GridPlanner
+from robot_agent.nav.coverage import CoverageMap
+from robot_agent.nav.follower import PathFollower
+from robot_agent.nav.planner import GridPlanner
+from robot_agent.nav.routes import CoverageExplorer, RouteSpec
 from robot_agent.sim.raycast import RayCaster
-from robot_agent.sim.routes import CoverageExplorer, RouteSpec
 from robot_agent.sim.world import World
 
 __all__ = ["Autopilot"]

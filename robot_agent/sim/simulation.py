@@ -24,12 +24,12 @@ from numpy.typing import NDArray
 
 from robot_agent.drive.kinematics import Twist
 from robot_agent.hw.interfaces import Revolution
+from robot_agent.nav.planner import GridPlanner
+from robot_agent.nav.routes import RouteSpec
 from robot_agent.sim.autopilot import Autopilot
 from robot_agent.sim.base import BaseSpec, OmniBase
 from robot_agent.sim.lidar import LidarScene, LidarSpec, SimulatedLidar, lidar_pose
-from robot_agent.sim.planner import GridPlanner
 from robot_agent.sim.raycast import RayCaster
-from robot_agent.sim.routes import RouteSpec
 from robot_agent.sim.trajectory import PoseHistory
 from robot_agent.sim.world import World, WorldError
 

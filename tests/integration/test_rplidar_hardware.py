@@ -11,7 +11,7 @@ import os
 import numpy as np
 import pytest
 
-from robot_agent.hw.rplidar import RPLidar
+from robot_agent.hw.rplidar.driver import RPLidar
 from tests.support import wait_until
 
 PORT = os.environ.get("FLEETMAP_LIDAR_PORT")

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from robot_agent.hw.clock import VirtualClock
-from robot_agent.hw.emulator import EmulatedRPLidar
 from robot_agent.hw.interfaces import Revolution
-from robot_agent.hw.rplidar import RPLidar
+from robot_agent.hw.rplidar.driver import RPLidar
+from robot_agent.sim.devices.rplidar import EmulatedRPLidar
 from robot_agent.sim.realtime import RealtimeSimulation
 from robot_agent.sim.simulation import Simulation
 from robot_agent.sim.world import World

@@ -11,10 +11,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from robot_agent.hardware import bundled_world
 from robot_agent.sim.lidar import LidarSpec
 from robot_agent.sim.simulation import Simulation
 from robot_agent.sim.world import World
+from robot_agent.sim.worlds import bundled_world
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.evaluation import ate_rms
 from robot_agent.slam.hector import HectorSlam

@@ -97,9 +97,9 @@ def violations(path: Path) -> list[str]:
     if "zenoh" in tops and not zenoh_ok:
         out.append(f"{r} imports zenoh outside session/transport code")
     if {"serial", "lgpio", "gpiozero", "RPi", "pigpio"} & tops and not r.startswith(
-        "robot_agent/hw/"
+        ("robot_agent/hw/", "robot_agent/sim/devices/")
     ):
-        out.append(f"{r} imports a serial/GPIO library outside robot_agent/hw/")
+        out.append(f"{r} imports a serial/GPIO library outside hw/ and sim/devices/")
     if r.startswith("robot_agent/") and "merge_server" in tops:
         out.append(f"{r} imports merge_server")
     if r.startswith("merge_server/") and "robot_agent" in tops:

@@ -20,10 +20,10 @@ from robot_agent.drive.config import DriveConfig
 from robot_agent.drive.controller import DriveController
 from robot_agent.drive.kinematics import Twist
 from robot_agent.drivetrain import DriveTrain
-from robot_agent.hw.fake_gpio import FakeLgpio
-from robot_agent.hw.gpio_motors import GpioMotors
-from robot_agent.hw.motor_config import GpioMotorConfig
-from robot_agent.hw.motors import motor_guard
+from robot_agent.hw.motors.config import GpioMotorConfig
+from robot_agent.hw.motors.gpio import GpioMotors
+from robot_agent.hw.motors.registry import motor_guard
+from robot_agent.sim.devices.fake_gpio import FakeLgpio
 
 PINS = GpioMotorConfig(pwm_pins=(12, 13, 18), dir_pins=(5, 6, 26), enable_pin=17, heartbeat_pin=27)
 TWIST = Twist(0.3, 0.0, 0.8)

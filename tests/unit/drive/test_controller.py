@@ -12,9 +12,9 @@ from robot_agent.drive.config import DriveConfig
 from robot_agent.drive.controller import COUNTERS, DriveController
 from robot_agent.drive.kinematics import Twist
 from robot_agent.drivetrain import DriveTrain
-from robot_agent.hw.fake_gpio import FakeLgpio
-from robot_agent.hw.gpio_motors import GpioMotors
-from robot_agent.hw.motor_config import GpioMotorConfig
+from robot_agent.hw.motors.config import GpioMotorConfig
+from robot_agent.hw.motors.gpio import GpioMotors
+from robot_agent.sim.devices.fake_gpio import FakeLgpio
 from tests.unit.drive.clock import FakeClock
 
 PWM = (12, 13, 18)

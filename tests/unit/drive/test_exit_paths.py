@@ -23,10 +23,10 @@ from robot_agent.drive.config import DriveConfig
 from robot_agent.drive.controller import DriveController
 from robot_agent.drive.kinematics import Twist
 from robot_agent.drivetrain import DriveTrain
-from robot_agent.hw.fake_gpio import FakeLgpio, read_state
-from robot_agent.hw.gpio_motors import GpioMotors
-from robot_agent.hw.motor_errors import MotorError
-from robot_agent.hw.motors import motor_guard
+from robot_agent.hw.motors.errors import MotorError
+from robot_agent.hw.motors.gpio import GpioMotors
+from robot_agent.hw.motors.registry import motor_guard
+from robot_agent.sim.devices.fake_gpio import FakeLgpio, read_state
 from tests.support import wait_until
 from tests.unit.drive.clock import FakeClock
 from tests.unit.drive.drive_process import PINS

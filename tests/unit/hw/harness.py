@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 
 from robot_agent.hw.clock import VirtualClock
-from robot_agent.hw.emulator import EmulatedRPLidar, Faults, SmoothScene
 from robot_agent.hw.interfaces import Revolution
-from robot_agent.hw.rplidar import RPLidar
+from robot_agent.hw.rplidar.driver import RPLidar
+from robot_agent.sim.devices.rplidar import EmulatedRPLidar, Faults, SmoothScene
 from tests.support import wait_until
 
 SCENE = SmoothScene()

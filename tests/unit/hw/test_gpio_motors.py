@@ -8,10 +8,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from robot_agent.hw.fake_gpio import FakeLgpio
-from robot_agent.hw.gpio_motors import GpioMotors, import_lgpio
-from robot_agent.hw.motor_config import GpioMotorConfig
-from robot_agent.hw.motor_errors import MotorError, MotorSetupError
+from robot_agent.hw.motors.config import GpioMotorConfig
+from robot_agent.hw.motors.errors import MotorError, MotorSetupError
+from robot_agent.hw.motors.gpio import GpioMotors, import_lgpio
+from robot_agent.sim.devices.fake_gpio import FakeLgpio
 
 DIR_PWM = GpioMotorConfig(
     pwm_pins=(12, 13, 18),

@@ -12,7 +12,7 @@ import sys
 import pytest
 
 from fleetmap.cli import main
-from robot_agent.hw.emulator import EmulatedRPLidar, Faults
+from robot_agent.sim.devices.rplidar import EmulatedRPLidar, Faults
 
 
 def test_info_json(capsys: pytest.CaptureFixture[str]) -> None:

@@ -12,13 +12,13 @@ import pytest
 from protocol.errors import ConfigError
 from protocol.tomlconfig import load
 from robot_agent.drive.config import DriveConfig
-from robot_agent.hw.fake_gpio import FakeLgpio
-from robot_agent.hw.gpio_motors import GpioMotors
 from robot_agent.hw.interfaces import MotorDriver, WheelBase
-from robot_agent.hw.motor_config import MOTOR_BACKENDS, GpioMotorConfig, MotorsConfig
-from robot_agent.hw.motor_errors import MotorError, MotorSetupError
-from robot_agent.hw.motors import BACKENDS, make_motors, motor_guard
-from robot_agent.hw.sim_motors import SimMotors
+from robot_agent.hw.motors.config import MOTOR_BACKENDS, GpioMotorConfig, MotorsConfig
+from robot_agent.hw.motors.errors import MotorError, MotorSetupError
+from robot_agent.hw.motors.gpio import GpioMotors
+from robot_agent.hw.motors.registry import BACKENDS, make_motors, motor_guard
+from robot_agent.hw.motors.sim import SimMotors
+from robot_agent.sim.devices.fake_gpio import FakeLgpio
 
 
 class Base:

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from robot_agent.hw.rplidar import RPLidar
-from robot_agent.hw.rplidar_link import LidarError
-from robot_agent.hw.rplidar_modes import ScanMode, choose_mode
+from robot_agent.hw.rplidar.driver import RPLidar
+from robot_agent.hw.rplidar.errors import LidarError
+from robot_agent.hw.rplidar.modes import ScanMode, choose_mode
 
 A1 = [
     ScanMode(0, "Standard", 0x81, 500.0, 12.0),

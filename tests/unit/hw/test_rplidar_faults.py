@@ -11,8 +11,8 @@ import math
 
 import pytest
 
-from robot_agent.hw.emulator import Faults, RoomScene
-from robot_agent.hw.rplidar_protocol import AnswerType, Command
+from robot_agent.hw.rplidar.protocol import AnswerType, Command
+from robot_agent.sim.devices.rplidar import Faults, RoomScene
 from tests.support import wait_until
 from tests.unit.hw.harness import Run, bogus, finish, start, well_formed
 
@@ -262,7 +262,7 @@ def test_15_close_while_unplugged_is_prompt() -> None:
 def test_16_second_exclusive_open_is_refused() -> None:
     run = start("A1", "express")
     assert run.wait(2)
-    from robot_agent.hw.rplidar import RPLidar
+    from robot_agent.hw.rplidar.driver import RPLidar
 
     other = RPLidar(run.emu.url, model="A1", clock=run.clock)
     other.start()

@@ -5,15 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from robot_agent.hw.emulator.encoders import encode_dense, encode_express, encode_nodes
-from robot_agent.hw.rplidar_decode import CapsuleDecoder, Samples, StandardNodeDecoder
-from robot_agent.hw.rplidar_protocol import (
+from robot_agent.hw.rplidar.decode import CapsuleDecoder, Samples, StandardNodeDecoder
+from robot_agent.hw.rplidar.errors import ProtocolViolation
+from robot_agent.hw.rplidar.protocol import (
     AnswerType,
     Command,
     ConfKey,
     DeviceHealth,
     DeviceInfo,
-    ProtocolViolation,
     conf_request,
     encode_descriptor,
     express_scan_request,
@@ -21,6 +20,7 @@ from robot_agent.hw.rplidar_protocol import (
     parse_descriptor,
     request,
 )
+from robot_agent.sim.devices.rplidar.encoders import encode_dense, encode_express, encode_nodes
 
 
 @pytest.mark.parametrize(

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from robot_agent.hw.clock import VirtualClock
-from robot_agent.hw.emulator import EmulatedRPLidar, RoomScene
 from robot_agent.hw.interfaces import LidarDriver
-from robot_agent.hw.rplidar import RPLidar
-from robot_agent.hw.rplidar_protocol import AnswerType
+from robot_agent.hw.rplidar.driver import RPLidar
+from robot_agent.hw.rplidar.protocol import AnswerType
+from robot_agent.sim.devices.rplidar import EmulatedRPLidar, RoomScene
 from tests.unit.hw.harness import bogus, finish, start, well_formed
 
 

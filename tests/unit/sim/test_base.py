@@ -8,7 +8,7 @@ import pytest
 
 from robot_agent.drive.kinematics import KiwiGeometry, Twist, integrate
 from robot_agent.hw.interfaces import WheelBase
-from robot_agent.hw.sim_motors import SimMotors
+from robot_agent.hw.motors.sim import SimMotors
 from robot_agent.sim.base import BaseSpec, OmniBase
 from robot_agent.sim.world import World, WorldError
 from tests.unit.sim.worlds import room

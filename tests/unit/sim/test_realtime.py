@@ -8,7 +8,7 @@ import pytest
 
 from robot_agent.drive.kinematics import KiwiGeometry, Twist
 from robot_agent.hw.interfaces import LidarDriver, WheelBase
-from robot_agent.hw.sim_motors import SimMotors
+from robot_agent.hw.motors.sim import SimMotors
 from robot_agent.sim.realtime import RealtimeSimulation
 from robot_agent.sim.simulation import Simulation
 from tests.support import wait_until
