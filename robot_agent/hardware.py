@@ -18,7 +18,7 @@ from robot_agent.hw.rplidar.driver import RPLidar
 from robot_agent.nav.follower import FollowerLimits
 from robot_agent.nav.routes import RouteSpec
 from robot_agent.sim.base import BaseSpec
-from robot_agent.sim.devices.rplidar.emulated import EmulatedRPLidar
+from robot_agent.sim.devices.rplidar.emulated import SCHEME, EmulatedRPLidar, register_url_handler
 from robot_agent.sim.realtime import RealtimeSimulation
 from robot_agent.sim.simulation import Simulation
 from robot_agent.sim.world import World
@@ -40,6 +40,8 @@ class Hardware:
 
 def _rplidar(cfg: AgentConfig, port: str, scan_mode: str | None = None) -> RPLidar:
     c = cfg.lidar
+    if port.startswith(f"{SCHEME}://"):  # a config may name an emulator's URL as the port
+        register_url_handler()
     return RPLidar(
         port,
         model=c.model,

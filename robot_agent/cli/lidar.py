@@ -19,6 +19,7 @@ from robot_agent.hw.rplidar.driver import RPLidar
 from robot_agent.hw.rplidar.errors import LidarError
 from robot_agent.hw.rplidar.models import MODELS
 from robot_agent.hw.rplidar.protocol import HEALTH_NAMES
+from robot_agent.sim.devices.rplidar.emulated import SCHEME, register_url_handler
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -59,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
     if args.action == "scan" and args.revolutions < 1:
         _err("fleetmap lidar: --revolutions must be >= 1")
         return 2
+    if args.port.startswith(f"{SCHEME}://"):
+        register_url_handler()
     try:
         lidar = RPLidar(
             args.port,

@@ -100,6 +100,8 @@ def violations(path: Path) -> list[str]:
         ("robot_agent/hw/", "robot_agent/sim/devices/")
     ):
         out.append(f"{r} imports a serial/GPIO library outside hw/ and sim/devices/")
+    if r.startswith("robot_agent/hw/") and any(n.startswith("robot_agent.sim") for n in names):
+        out.append(f"{r} (a real driver) imports the simulation")
     if r.startswith("robot_agent/") and "merge_server" in tops:
         out.append(f"{r} imports merge_server")
     if r.startswith("merge_server/") and "robot_agent" in tops:
@@ -124,6 +126,8 @@ def test_the_checker_catches_violations(tmp_path: Path, monkeypatch: pytest.Monk
         "protocol/bad.py": "import cv2\n",
         "robot_agent/agent2.py": "import merge_server.server\n",
         "merge_server/server2.py": "import serial\n",
+        "robot_agent/hw/rplidar/bad.py": "import robot_agent.sim.devices.rplidar\n",
+        "robot_agent/sim/bad.py": "import serial\n",
     }
     for name, text in cases.items():
         p = fake_root / name
@@ -135,3 +139,5 @@ def test_the_checker_catches_violations(tmp_path: Path, monkeypatch: pytest.Monk
     assert any("zenoh" in v for v in found["robot_agent/slam/bad.py"])
     assert any("serial" in v for v in found["robot_agent/slam/bad.py"])
     assert any("sleeps" in v for v in found["merge_server/merging/bad.py"])
+    assert any("simulation" in v for v in found["robot_agent/hw/rplidar/bad.py"])
+    assert any("serial" in v for v in found["robot_agent/sim/bad.py"])

@@ -51,7 +51,6 @@ from robot_agent.hw.rplidar.protocol import (
 
 __all__ = [
     "DISCONNECT_ERRORS",
-    "EMULATOR_SCHEME",
     "RPLidarLink",
 ]
 
@@ -60,7 +59,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 DISCONNECT_ERRORS = (serial.SerialException, OSError, termios.error)
-EMULATOR_SCHEME = "rplidaremu://"
 
 
 @dataclass
@@ -91,8 +89,6 @@ class RPLidarLink:
         exclusive: bool = True,
         stats: LinkStats | None = None,
     ) -> RPLidarLink:
-        if port.startswith(EMULATOR_SCHEME):
-            import robot_agent.sim.devices.rplidar  # noqa: F401  (registers the URL handler)
         try:
             ser = serial.serial_for_url(
                 port,

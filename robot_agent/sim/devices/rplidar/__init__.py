@@ -7,16 +7,14 @@
 The scene contract: ``scene(angles, t) -> distances``; ``angles`` a float64 array of
 REP-103 angles (rad, counter-clockwise, lidar frame, x = the device's 0° mark), ``t`` a
 float (s, emulator clock: the middle sample of a span of at most 10 ms), distances in
-metres (0, inf or nan = no return). Importing this package registers the ``rplidaremu://``
-pyserial URL handler.
+metres (0, inf or nan = no return). Building an :class:`EmulatedRPLidar` registers the
+``rplidaremu://`` pyserial URL handler (:func:`register_url_handler` does it alone).
 """
 
 from __future__ import annotations
 
-import serial
-
 from robot_agent.sim.devices.rplidar.device import DeviceModel, DeviceState, RequestRecord, Scene
-from robot_agent.sim.devices.rplidar.emulated import SCHEME, EmulatedRPLidar
+from robot_agent.sim.devices.rplidar.emulated import SCHEME, EmulatedRPLidar, register_url_handler
 from robot_agent.sim.devices.rplidar.faults import Faults
 from robot_agent.sim.devices.rplidar.profiles import PROFILES, DeviceProfile, ModeSpec, profile
 from robot_agent.sim.devices.rplidar.scene import RoomScene, SmoothScene
@@ -35,7 +33,5 @@ __all__ = [
     "Scene",
     "SmoothScene",
     "profile",
+    "register_url_handler",
 ]
-
-if __name__ not in serial.protocol_handler_packages:
-    serial.protocol_handler_packages.append(__name__)

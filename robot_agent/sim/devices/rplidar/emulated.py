@@ -33,15 +33,23 @@ from robot_agent.sim.devices.rplidar.scene import RoomScene, SmoothScene
 if TYPE_CHECKING:
     from robot_agent.sim.devices.rplidar.ptylink import PtyLink
 
-__all__ = ["SCHEME", "EmulatedRPLidar", "resolve_url"]
+__all__ = ["SCHEME", "EmulatedRPLidar", "register_url_handler", "resolve_url"]
 
 SCHEME = "rplidaremu"
 _REGISTRY: weakref.WeakValueDictionary[str, EmulatedRPLidar] = weakref.WeakValueDictionary()
 _names = itertools.count(1)
+HANDLER_PACKAGE = "robot_agent.sim.devices.rplidar"  # holds protocol_rplidaremu.py
 DISCONNECTED = (
     "device reports readiness to read but returned no data "
     "(device disconnected or multiple access on port?)"
 )
+
+
+def register_url_handler() -> None:
+    """Make ``serial.serial_for_url`` open ``rplidaremu://`` URLs (idempotent). Building an
+    :class:`EmulatedRPLidar` does it; so does a command line given such a URL."""
+    if HANDLER_PACKAGE not in serial.protocol_handler_packages:
+        serial.protocol_handler_packages.append(HANDLER_PACKAGE)
 
 
 class EmulatedRPLidar:
@@ -74,6 +82,7 @@ class EmulatedRPLidar:
         self.ports: list[tuple[int, bool]] = []  # (generation, exclusive) of open ports
         self.bytes_to_host = 0
         _REGISTRY[self.name] = self
+        register_url_handler()
 
     @property
     def url(self) -> str:

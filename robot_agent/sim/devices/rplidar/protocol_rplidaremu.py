@@ -1,7 +1,7 @@
 """pyserial URL handler ``rplidaremu://``: a serial port wired to an emulated RPLIDAR.
 
 Found by ``serial.serial_for_url`` once ``robot_agent.sim.devices.rplidar`` is on
-``serial.protocol_handler_packages`` (importing :mod:`robot_agent.sim.devices.rplidar` does that).
+``serial.protocol_handler_packages`` (:func:`~.emulated.register_url_handler` puts it there).
 It implements the pyserial API the driver uses: ``read`` honouring ``timeout``, ``write``,
 ``in_waiting``, ``reset_input_buffer``, ``dtr`` (reaching the device: this is the transport
 where DTR motor control is real), ``baudrate`` (a mismatch garbles the line), ``exclusive``.

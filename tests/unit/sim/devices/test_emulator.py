@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import serial
 
-import robot_agent.sim.devices.rplidar  # noqa: F401  (registers rplidaremu://)
 from robot_agent.hw.clock import VirtualClock
 from robot_agent.hw.rplidar.protocol import Command, express_scan_request, request
 from robot_agent.sim.devices.rplidar import (
