@@ -52,7 +52,6 @@ class Presence:
 class MapUpdate:
     robot_id: str
     msg: MapDelta | MapSnapshot
-    size: int
 
 
 class ServerTransport(SessionTransport):
@@ -126,7 +125,7 @@ class ServerTransport(SessionTransport):
             with self._lock:
                 self.counters["map_msgs"] += 1
                 self.counters["map_bytes"] += len(raw)
-            out.append(MapUpdate(rid, msg, len(raw)))
+            out.append(MapUpdate(rid, msg))
         return out
 
     def poses(self) -> dict[str, Pose]:

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from protocol.errors import DecodeError, SequenceGap
-from protocol.grid import UNKNOWN, OccupancyGrid
+from protocol.grid import OccupancyGrid
 from protocol.messages import MAX_CELLS, MapDelta, MapSnapshot
 
 __all__ = [
@@ -295,14 +295,3 @@ class MapReceiver:
         self.grid = apply_delta(self.grid, msg)
         self.seq = msg.seq
         return True
-
-
-def unknown_like(grid: OccupancyGrid) -> OccupancyGrid:
-    """An all-unknown grid with the geometry of ``grid``."""
-    return OccupancyGrid(
-        np.full_like(grid.data, UNKNOWN),
-        grid.resolution,
-        grid.origin_x,
-        grid.origin_y,
-        grid.origin_yaw,
-    )

@@ -93,11 +93,6 @@ class MergeEngine:
         if reestimate or new:
             self._dirty.add(robot_id)
 
-    def needs_estimate(self, robot_id: str) -> bool:
-        """Whether ``robot_id``'s next update must be re-estimated (new or not placed)."""
-        p = self._placements.get(robot_id)
-        return robot_id not in self._grids or p is None or not p.placed
-
     def set_initial_pose(self, robot_id: str, pose: Rigid2) -> None:
         """Known pose of ``robot_id``'s map frame in the reference map frame (metres, rad)."""
         self._init[robot_id] = pose

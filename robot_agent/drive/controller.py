@@ -170,9 +170,6 @@ class DriveController:
         self._halt()
         return True
 
-    def reset_odometry(self, pose: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
-        self.odometry.reset(pose)
-
     # -- the control step ------------------------------------------------------------------
 
     def step(self) -> NDArray[np.float64]:

@@ -43,9 +43,3 @@ class Odometry:
             self.distance += math.hypot(self.twist.vx, self.twist.vy) * dt
             self.rotation += abs(self.twist.wz) * dt
         return self.pose
-
-    def reset(self, pose: Pose2 = (0.0, 0.0, 0.0)) -> None:
-        self.pose = pose
-        self.twist = Twist()
-        self.distance = 0.0
-        self.rotation = 0.0

@@ -135,11 +135,6 @@ class OmniBase:
         return np.array(self._command[0])
 
     @property
-    def commanded_twist(self) -> Twist:
-        """Forward kinematics of the commanded wheel rates (what odometry integrates)."""
-        return self._command[1]
-
-    @property
     def wheel_rates(self) -> NDArray[np.float64]:
         """Actual wheel rates (after the motor response, before slip)."""
         return np.array(self._rates)

@@ -157,11 +157,6 @@ class SimulatedLidar:
         phase = float(self._rng.random()) if sp.random_phase else 0.0
         return period, phase
 
-    @property
-    def next_turn_end(self) -> float:
-        """Simulation time at which the turn now in progress will be complete."""
-        return self._next_start + self._next_period
-
     def poll(self, t_now: float) -> list[Revolution]:
         sp = self.spec
         n = sp.samples_per_turn

@@ -170,10 +170,6 @@ class DeviceInfo:
     def major(self) -> int:
         return self.model >> 4
 
-    @property
-    def firmware_version(self) -> int:
-        return (self.firmware[0] << 8) | self.firmware[1]
-
     @classmethod
     def parse(cls, data: bytes) -> DeviceInfo:
         if len(data) != 20:

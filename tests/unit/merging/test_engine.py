@@ -65,7 +65,6 @@ def test_a_fuse_only_update_keeps_the_placement_and_grows_the_global_map() -> No
     f1 = eng.fuse()
     assert t1 is not None and f1 is not None
     eng.update("b", grid(p.b), reestimate=False)
-    assert not eng.needs_estimate("b")
     out = eng.solve()
     f2 = eng.fuse()
     assert f2 is not None and out["b"].transform == t1  # not moved, not re-estimated
@@ -78,11 +77,10 @@ def test_an_unplaced_robot_waits_for_its_estimate() -> None:
     eng.update("a", grid(p.a))
     eng.update("b", featureless())
     assert not eng.solve()["b"].placed
-    assert eng.needs_estimate("b")
     eng.update("b", grid(p.b), reestimate=False)  # a fuse-only update: no pair work
     assert not eng.solve()["b"].placed
     eng.update("b", grid(p.b))
-    assert eng.solve()["b"].placed and not eng.needs_estimate("b")
+    assert eng.solve()["b"].placed
 
 
 def test_a_worse_estimate_never_replaces_a_better_one() -> None:
