@@ -1,6 +1,6 @@
-"""The shipped zenoh json5 configs: zenoh parses each one, and each carries the settings the
-research notes found necessary. The example ACL blocks are exactly what ``fleetmap acl``
-generates for robots r1 and r2 (so they never drift from the generator)."""
+"""The shipped zenoh json5 configs: zenoh parses each one, and each carries the common
+settings, the short robot lease and the locked-down router. The example ACL blocks are exactly
+what ``fleetmap acl`` generates for robots r1 and r2 (so they never drift from the generator)."""
 
 from __future__ import annotations
 
