@@ -20,9 +20,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from fleetmap.devtools.progress import Progress
 from protocol.grid import OccupancyGrid
 from protocol.gridcodec import MapStreamEncoder
-from protocol.progress import Progress
 from robot_agent.mapview import TrinaryView
 from robot_agent.sim.simulation import Simulation
 from robot_agent.sim.world import World

@@ -29,8 +29,8 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from protocol.procstat import proc_usage
-from protocol.progress import Progress
+from fleetmap.devtools.procstat import proc_usage
+from fleetmap.devtools.progress import Progress
 from protocol.session import ZenohSettings, close_quietly, open_session
 
 

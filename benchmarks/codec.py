@@ -30,6 +30,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import median_time, real_maps
+from fleetmap.devtools.progress import progress
 from protocol.grid import OccupancyGrid
 from protocol.gridcodec import (
     apply_delta,
@@ -39,7 +40,6 @@ from protocol.gridcodec import (
 )
 from protocol.mapfile import read_map
 from protocol.messages import MapDelta, MapSnapshot
-from protocol.progress import progress
 
 MAP_ID = "0123456789abcdef"
 

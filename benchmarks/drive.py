@@ -27,7 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from protocol.progress import progress
+from fleetmap.devtools.progress import progress
 from robot_agent.drive.config import DriveConfig
 from robot_agent.drive.controller import DriveController
 from robot_agent.drive.kinematics import Twist

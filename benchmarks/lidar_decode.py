@@ -34,7 +34,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import median_time
-from protocol.progress import Progress
+from fleetmap.devtools.progress import Progress
 from robot_agent.hw.rplidar.decode import CapsuleDecoder, StandardNodeDecoder
 from robot_agent.hw.rplidar.driver import RPLidar
 from robot_agent.hw.rplidar.protocol import AnswerType, express_scan_request

@@ -41,10 +41,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import ROOT
 from fleetmap.cli import main as fleetmap_main
+from fleetmap.devtools.progress import progress
 from fleetmap.user_dictionary import read_users
 from protocol.keys import Keys
 from protocol.messages import Pose, VelocityCommand
-from protocol.progress import progress
 from protocol.session import ZenohSettings, close_quietly, open_session, qos
 
 ZENOH = ROOT / "deploy" / "zenoh"

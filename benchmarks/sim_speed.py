@@ -34,8 +34,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import ROOT, SHARED
+from fleetmap.devtools.progress import Progress
 from protocol.mapfile import write_png
-from protocol.progress import Progress
 from robot_agent.nav.coverage import CoverageMap
 from robot_agent.nav.routes import RouteSpec
 from robot_agent.sim.raycast import RayCaster, march_one

@@ -43,7 +43,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import SHARED
-from protocol.progress import Progress
+from fleetmap.devtools.progress import Progress
 from robot_agent.replay import replay, slam_config_for, write_outputs
 from robot_agent.scanlog import ScanRecord, open_log
 from robot_agent.slam.config import SlamConfig

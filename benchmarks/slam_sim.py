@@ -49,8 +49,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import SHARED
 from benchmarks.slam_logs import hector_baseline
+from fleetmap.devtools.progress import Progress
 from merge_server.render import render_paths
-from protocol.progress import Progress
 from robot_agent.nav.follower import FollowerLimits
 from robot_agent.nav.routes import RouteSpec
 from robot_agent.sim.simulation import Simulation

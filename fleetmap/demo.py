@@ -26,6 +26,8 @@ from typing import IO, Any
 import numpy as np
 import zenoh
 
+from fleetmap.devtools.procstat import ProcUsage, proc_usage
+from fleetmap.devtools.progress import Progress
 from fleetmap.report import (
     RobotTruth,
     ate_aligned_rms,
@@ -40,8 +42,6 @@ from protocol.gridcodec import MapReceiver
 from protocol.keys import Keys
 from protocol.mapfile import read_map, write_map, write_png
 from protocol.messages import MapSnapshot, ServerStatus, Transform, decode_map_message
-from protocol.procstat import ProcUsage, proc_usage
-from protocol.progress import Progress
 from protocol.session import ZenohSettings, close_quietly, open_session
 from robot_agent.sim.simulation import random_start_poses
 from robot_agent.sim.world import World

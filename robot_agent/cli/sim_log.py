@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 
+from fleetmap.devtools.progress import Progress
 from protocol.errors import DecodeError
 from protocol.mapfile import write_png
-from protocol.progress import Progress
 from robot_agent.hw.interfaces import Revolution
 from robot_agent.nav.follower import FollowerLimits
 from robot_agent.nav.routes import RouteSpec

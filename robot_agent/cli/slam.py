@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from fleetmap.devtools.progress import Progress
 from protocol.errors import ConfigError
-from protocol.progress import Progress
 from robot_agent.slam.config import SlamConfig
 
 __all__ = ["add_arguments", "run"]

@@ -100,6 +100,11 @@ def violations(path: Path) -> list[str]:
         ("robot_agent/hw/", "robot_agent/sim/devices/")
     ):
         out.append(f"{r} imports a serial/GPIO library outside hw/ and sim/devices/")
+    daemon_side = r.startswith(("robot_agent/", "merge_server/"))
+    cli = r.startswith(("robot_agent/cli/", "merge_server/cli/"))
+    for n in sorted(n for n in names if daemon_side and top(n) == "fleetmap"):
+        if not (cli and n.startswith("fleetmap.devtools")):
+            out.append(f"{r} imports {n} (only the CLI subcommands use fleetmap.devtools)")
     if r.startswith("robot_agent/hw/") and any(n.startswith("robot_agent.sim") for n in names):
         out.append(f"{r} (a real driver) imports the simulation")
     if r.startswith("robot_agent/") and "merge_server" in tops:
@@ -128,6 +133,7 @@ def test_the_checker_catches_violations(tmp_path: Path, monkeypatch: pytest.Monk
         "merge_server/server2.py": "import serial\n",
         "robot_agent/hw/rplidar/bad.py": "import robot_agent.sim.devices.rplidar\n",
         "robot_agent/sim/bad.py": "import serial\n",
+        "robot_agent/agent3.py": "from fleetmap.devtools.progress import Progress\n",
     }
     for name, text in cases.items():
         p = fake_root / name
@@ -141,3 +147,4 @@ def test_the_checker_catches_violations(tmp_path: Path, monkeypatch: pytest.Monk
     assert any("sleeps" in v for v in found["merge_server/merging/bad.py"])
     assert any("simulation" in v for v in found["robot_agent/hw/rplidar/bad.py"])
     assert any("serial" in v for v in found["robot_agent/sim/bad.py"])
+    assert any("fleetmap.devtools" in v for v in found["robot_agent/agent3.py"])
