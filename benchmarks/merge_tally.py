@@ -30,9 +30,10 @@ from merge_server.merging.config import MergeConfig
 from merge_server.merging.pairwise import PairResult, rivalry, to_pixels
 from merge_server.merging.prepared import PreparedMap
 from merge_server.merging.refine import refine
-from merge_server.merging.se2 import Rigid2, angle_diff
+from merge_server.merging.se2 import Rigid2
 from merge_server.merging.verify import Verification, verify
 from protocol.grid import OccupancyGrid
+from protocol.se2 import wrap
 
 __all__ = ["OUTCOMES", "Outcome", "Tally", "classify", "errors", "truth_check"]
 
@@ -48,7 +49,7 @@ def errors(
         [b.origin_x + b.width * b.resolution / 2, b.origin_y + b.height * b.resolution / 2, 1.0]
     )
     d = (est @ c)[:2] - (truth.matrix() @ c)[:2]
-    rot = math.degrees(abs(angle_diff(math.atan2(est[1, 0], est[0, 0]), truth.theta)))
+    rot = math.degrees(abs(wrap(math.atan2(est[1, 0], est[0, 0]) - truth.theta)))
     return rot, float(np.hypot(*d)) / a.resolution
 
 

@@ -35,7 +35,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse
 import dataclasses
 import json
-import math
 import statistics
 import sys
 import time
@@ -51,6 +50,7 @@ from benchmarks.common import SHARED
 from benchmarks.slam_logs import hector_baseline
 from fleetmap.devtools.progress import Progress
 from merge_server.render import render_paths
+from protocol.se2 import wrap_array
 from robot_agent.nav.follower import FollowerLimits
 from robot_agent.nav.routes import RouteSpec
 from robot_agent.sim.simulation import Simulation
@@ -98,7 +98,7 @@ def run_once(
         e = np.array(est[name], dtype=F)
         al = align(e, true)
         d = np.hypot(al[:, 0] - true[:, 0], al[:, 1] - true[:, 1])
-        h = np.degrees(np.remainder(al[:, 2] - true[:, 2] + math.pi, math.tau) - math.pi)
+        h = np.degrees(wrap_array(al[:, 2] - true[:, 2]))
         h = np.abs(h - np.median(h))
         ms = 1000.0 * np.array(times[name])
         out[name] = {

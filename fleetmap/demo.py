@@ -42,6 +42,7 @@ from protocol.gridcodec import MapReceiver
 from protocol.keys import Keys
 from protocol.mapfile import read_map, write_map, write_png
 from protocol.messages import MapSnapshot, ServerStatus, Transform, decode_map_message
+from protocol.se2 import transform_points
 from protocol.session import ZenohSettings, close_quietly, open_session
 from robot_agent.sim.simulation import random_start_poses
 from robot_agent.sim.world import World
@@ -421,8 +422,6 @@ def _fleet_paths(
         tf = transforms.get(rid)
         if tf is None or not tf.placed or len(tr.t) == 0:
             continue
-        c, s = math.cos(tf.theta), math.sin(tf.theta)
-        x = tf.x + c * tr.est[:, 0] - s * tr.est[:, 1]
-        y = tf.y + s * tr.est[:, 0] + c * tr.est[:, 1]
+        x, y = transform_points((tf.x, tf.y, tf.theta), tr.est[:, 0], tr.est[:, 1])
         out[rid] = np.stack([x, y], axis=1)
     return out

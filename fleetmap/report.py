@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol import se2
 from protocol.messages import Transform
 from robot_agent.slam.evaluation import ate_rms as slam_ate
 
@@ -51,19 +52,12 @@ def read_truth(path: Path) -> RobotTruth:
     return RobotTruth((sx, sy, sth), a[:, 0], a[:, 1:4], a[:, 4:7])
 
 
-def _compose(a: tuple[float, float, float], b: NDArray[np.float64]) -> NDArray[np.float64]:
-    c, s = math.cos(a[2]), math.sin(a[2])
-    x = a[0] + c * b[:, 0] - s * b[:, 1]
-    y = a[1] + s * b[:, 0] + c * b[:, 1]
-    return np.stack([x, y, b[:, 2] + a[2]], axis=1)
-
-
 def ate_rms(tr: RobotTruth) -> float:
     """Absolute trajectory error (RMS of position error, m) of the estimate placed in the
     world by the robot's true start pose: no fitted alignment, so drift counts fully."""
     if len(tr.t) == 0:
         return math.nan
-    est_world = _compose(tr.start, tr.est)
+    est_world = se2.compose_many(tr.start, tr.est)
     d = est_world[:, :2] - tr.true[:, :2]
     return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
 
@@ -74,19 +68,14 @@ def ate_aligned_rms(tr: RobotTruth) -> float:
     a slow rotation of its frame taken out."""
     if len(tr.t) < 2:
         return math.nan
-    return float(slam_ate(_compose(tr.start, tr.est), tr.true))
+    return float(slam_ate(se2.compose_many(tr.start, tr.est), tr.true))
 
 
 def merge_error(tf: Transform, ref: RobotTruth, robot: RobotTruth) -> tuple[float, float]:
     """(rotation error in degrees, translation error in m) of a published transform (robot
     map frame -> reference map frame) against the truth inv(start_ref) * start_robot."""
-    rx, ry, rth = ref.start
-    sx, sy, sth = robot.start
-    c, s = math.cos(rth), math.sin(rth)
-    dx, dy = sx - rx, sy - ry
-    tx, ty = c * dx + s * dy, -s * dx + c * dy
-    tth = sth - rth
-    rot = math.degrees(abs(math.atan2(math.sin(tf.theta - tth), math.cos(tf.theta - tth))))
+    tx, ty, tth = se2.relative(ref.start, robot.start)
+    rot = math.degrees(abs(se2.wrap(tf.theta - tth)))
     return rot, math.hypot(tf.x - tx, tf.y - ty)
 
 

@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 
 from protocol.grid import OccupancyGrid
 from protocol.mapfile import grid_to_image
+from protocol.se2 import compose
 
 __all__ = ["PALETTE", "crop_known", "render_paths"]
 
@@ -39,15 +40,12 @@ def crop_known(grid: OccupancyGrid, margin_cells: int = 20) -> OccupancyGrid:
         max(0, int(cols.min()) - margin_cells),
         min(grid.width, int(cols.max()) + 1 + margin_cells),
     )
-    x, y = grid.origin_x, grid.origin_y
-    c, s = np.cos(grid.origin_yaw), np.sin(grid.origin_yaw)
-    dx, dy = c0 * grid.resolution, r0 * grid.resolution
+    x, y, _ = compose(
+        (grid.origin_x, grid.origin_y, grid.origin_yaw),
+        (c0 * grid.resolution, r0 * grid.resolution, 0.0),
+    )
     return OccupancyGrid(
-        np.ascontiguousarray(grid.data[r0:r1, c0:c1]),
-        grid.resolution,
-        float(x + c * dx - s * dy),
-        float(y + s * dx + c * dy),
-        grid.origin_yaw,
+        np.ascontiguousarray(grid.data[r0:r1, c0:c1]), grid.resolution, x, y, grid.origin_yaw
     )
 
 

@@ -31,6 +31,7 @@ from merge_server.merging.se2 import Rigid2
 from merge_server.render import render_paths
 from merge_server.state import load_fleet_state, save_fleet_state
 from merge_server.transport import ServerTransport
+from protocol import se2
 from protocol.daemon import Mailbox, Pacer
 from protocol.gridcodec import MapStreamEncoder
 from protocol.keys import Keys
@@ -58,10 +59,8 @@ class _Track:
 
 def to_fleet(tf: Rigid2, pose: Pose) -> Pose:
     """A robot's pose in its own map frame -> the fleet frame (covariance rotated)."""
+    x, y, th = se2.compose(tf.pose, (pose.x, pose.y, pose.theta))
     c, s = math.cos(tf.theta), math.sin(tf.theta)
-    x = tf.x + c * pose.x - s * pose.y
-    y = tf.y + s * pose.x + c * pose.y
-    th = math.atan2(math.sin(pose.theta + tf.theta), math.cos(pose.theta + tf.theta))
     cov = np.asarray(pose.covariance, dtype=np.float64).reshape(3, 3)
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     cov_f = rot @ cov @ rot.T

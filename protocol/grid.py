@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.se2 import transform_points
+
 __all__ = ["FREE", "OCCUPIED", "UNKNOWN", "OccupancyGrid"]
 
 UNKNOWN = -1
@@ -92,10 +94,9 @@ class OccupancyGrid:
         self, col: NDArray[np.int64] | int, row: NDArray[np.int64] | int
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(col, row) -> map-frame metres of the cell centre."""
-        c, s = math.cos(self.origin_yaw), math.sin(self.origin_yaw)
         u = (np.asarray(col, dtype=np.float64) + 0.5) * self.resolution
         v = (np.asarray(row, dtype=np.float64) + 0.5) * self.resolution
-        return self.origin_x + c * u - s * v, self.origin_y + s * u + c * v
+        return transform_points((self.origin_x, self.origin_y, self.origin_yaw), u, v)
 
     def placed_into(
         self, width: int, height: int, col_offset: int, row_offset: int

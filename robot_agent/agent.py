@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from protocol import se2
 from protocol.daemon import Mailbox, RateLimitedLog
 from protocol.grid import OccupancyGrid
 from protocol.mapfile import write_map
@@ -213,22 +214,16 @@ class Agent:
         return self.view.update(grid) if self.view is not None else grid
 
     def _pose_at(self, now: float) -> tuple[float, float, float]:
-        """The SLAM pose extrapolated to ``now`` with the scan's velocity (at most 0.3 s)."""
+        """The SLAM pose extrapolated to ``now`` with the scan's velocity (at most 0.3 s),
+        along the arc that a constant body velocity drives."""
         assert self._prev_pose is not None
-        t, (x, y, th) = self._prev_pose
+        t, pose = self._prev_pose
         res = self.last_result
         dt = min(max(now - t, 0.0), 0.3)
         if res is None:
-            return x, y, th
+            return pose
         tw = res.twist
-        c, s = math.cos(th), math.sin(th)
-        vx, vy, wz = float(tw[0]), float(tw[1]), float(tw[2])
-        nth = th + wz * dt
-        return (
-            x + (c * vx - s * vy) * dt,
-            y + (s * vx + c * vy) * dt,
-            math.atan2(math.sin(nth), math.cos(nth)),
-        )
+        return se2.compose(pose, se2.exp((float(tw[0]), float(tw[1]), float(tw[2])), dt))
 
     def _publish_pose(self, now: float) -> None:
         x, y, th = self._pose_at(now)
@@ -339,14 +334,7 @@ class Agent:
         fleet_pose = None
         if self.transform is not None and self.transform.placed and self._prev_pose is not None:
             tf = self.transform
-            x, y, th = self._pose_at(now)
-            c, s = math.cos(tf.theta), math.sin(tf.theta)
-            fth = th + tf.theta
-            fleet_pose = (
-                tf.x + c * x - s * y,
-                tf.y + s * x + c * y,
-                math.atan2(math.sin(fth), math.cos(fth)),
-            )
+            fleet_pose = se2.compose((tf.x, tf.y, tf.theta), self._pose_at(now))
         return RobotStatus(
             self.robot_id,
             now + self._wall_offset,

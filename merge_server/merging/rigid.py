@@ -7,6 +7,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.se2 import wrap_array
+
 __all__ = ["fit_rigid", "guided_ransac"]
 
 
@@ -25,10 +27,6 @@ def fit_rigid(
     c, sn = np.cos(th), np.sin(th)
     t = cd - np.array([c * cs[0] - sn * cs[1], sn * cs[0] + c * cs[1]])
     return np.array([[c, -sn, t[0]], [sn, c, t[1]], [0.0, 0.0, 1.0]])
-
-
-def _wrap(a: NDArray[np.float64]) -> NDArray[np.float64]:
-    return np.asarray((a + np.pi) % (2 * np.pi) - np.pi, dtype=np.float64)
 
 
 def guided_ransac(
@@ -66,8 +64,8 @@ def guided_ransac(
     ok = np.flatnonzero((lb > 4 * threshold) & (np.abs(la - lb) < threshold) & (i != j))
     i, j = i[ok], j[ok]
     th = np.arctan2(vay[ok], vax[ok]) - np.arctan2(vby[ok], vbx[ok])
-    ok2 = (np.abs(_wrap(turn[i] - th)) < angle_tolerance) & (
-        np.abs(_wrap(turn[j] - th)) < angle_tolerance
+    ok2 = (np.abs(wrap_array(turn[i] - th)) < angle_tolerance) & (
+        np.abs(wrap_array(turn[j] - th)) < angle_tolerance
     )
     i, th = i[ok2], th[ok2]
     if len(i) == 0:

@@ -1,4 +1,5 @@
-"""Rigid 2-D transforms (SE(2)): rotation by ``theta`` then translation by ``(x, y)``."""
+"""Rigid 2-D transforms (SE(2)) as a typed, validated value: rotation by ``theta`` then
+translation by ``(x, y)``. The math is :mod:`protocol.se2`'s."""
 
 from __future__ import annotations
 
@@ -8,17 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Rigid2", "angle_diff", "rigid_from_matrix"]
+from protocol.se2 import Pose, compose, inverse, transform_points, wrap
 
-
-def angle_diff(a: float, b: float) -> float:
-    """``a - b`` wrapped to ``(-pi, pi]``."""
-    d = math.fmod(a - b, 2 * math.pi)
-    if d > math.pi:
-        d -= 2 * math.pi
-    elif d <= -math.pi:
-        d += 2 * math.pi
-    return d
+__all__ = ["Rigid2", "rigid_from_matrix"]
 
 
 @dataclass(frozen=True)
@@ -37,29 +30,24 @@ class Rigid2:
         c, s = math.cos(self.theta), math.sin(self.theta)
         return np.array([[c, -s, self.x], [s, c, self.y], [0.0, 0.0, 1.0]])
 
+    @property
+    def pose(self) -> Pose:
+        return (self.x, self.y, self.theta)
+
     def __matmul__(self, other: Rigid2) -> Rigid2:
-        c, s = math.cos(self.theta), math.sin(self.theta)
-        return Rigid2(
-            self.x + c * other.x - s * other.y,
-            self.y + s * other.x + c * other.y,
-            angle_diff(self.theta + other.theta, 0.0),
-        )
+        return Rigid2(*compose(self.pose, other.pose))
 
     def inverse(self) -> Rigid2:
-        c, s = math.cos(self.theta), math.sin(self.theta)
-        return Rigid2(-(c * self.x + s * self.y), s * self.x - c * self.y, -self.theta)
+        return Rigid2(*inverse(self.pose))
 
     def apply(self, pts: NDArray[np.float64]) -> NDArray[np.float64]:
         """Transform an ``(N, 2)`` array of points."""
-        c, s = math.cos(self.theta), math.sin(self.theta)
         p = np.asarray(pts, dtype=np.float64)
-        return np.stack((c * p[:, 0] - s * p[:, 1] + self.x, s * p[:, 0] + c * p[:, 1] + self.y), 1)
+        return np.stack(transform_points(self.pose, p[:, 0], p[:, 1]), 1)
 
     def distance_to(self, other: Rigid2) -> tuple[float, float]:
         """(translation distance, absolute rotation difference in radians)."""
-        return math.hypot(self.x - other.x, self.y - other.y), abs(
-            angle_diff(self.theta, other.theta)
-        )
+        return math.hypot(self.x - other.x, self.y - other.y), abs(wrap(self.theta - other.theta))
 
 
 def rigid_from_matrix(m: NDArray[np.float64]) -> Rigid2:

@@ -9,11 +9,12 @@ tangential counter-clockwise, t_i = (-sin phi_i, cos phi_i), so its rim speed is
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+
+from protocol.se2 import compose, exp
 
 __all__ = ["KiwiGeometry", "Twist", "integrate"]
 
@@ -77,14 +78,4 @@ def integrate(
 ) -> tuple[float, float, float]:
     """Advance a world-frame pose (x, y, theta) by a body twist held for ``dt`` seconds
     (exact for constant twist: the arc, not the chord)."""
-    x, y, th = pose
-    dth = twist.wz * dt
-    if abs(dth) < 1e-9:
-        dx_b, dy_b = twist.vx * dt, twist.vy * dt
-    else:
-        s, c = math.sin(dth), math.cos(dth)
-        dx_b = (twist.vx * s - twist.vy * (1 - c)) / twist.wz
-        dy_b = (twist.vx * (1 - c) + twist.vy * s) / twist.wz
-    ct, st = math.cos(th), math.sin(th)
-    nth = math.atan2(math.sin(th + dth), math.cos(th + dth))
-    return x + ct * dx_b - st * dy_b, y + st * dx_b + ct * dy_b, nth
+    return compose(pose, exp((twist.vx, twist.vy, twist.wz), dt))

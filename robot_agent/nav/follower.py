@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.se2 import wrap, wrap_array
 from robot_agent.drive.kinematics import Twist
 
 __all__ = ["FollowerLimits", "PathFollower"]
@@ -48,10 +49,6 @@ def _checked(path: NDArray[np.float64]) -> NDArray[np.float64]:
     if len(p) == 0 or not np.all(np.isfinite(p)):
         raise ValueError("a path needs at least one finite (x, y) point")
     return p
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 class PathFollower:
@@ -92,7 +89,7 @@ class PathFollower:
         if len(p) > 2:
             d = np.diff(p, axis=0)
             a = np.arctan2(d[:, 1], d[:, 0])
-            turn[1:-1] = np.abs((np.diff(a) + math.pi) % (2 * math.pi) - math.pi)
+            turn[1:-1] = np.abs(wrap_array(np.diff(a)))
         self._turn = turn
 
     @property
@@ -167,7 +164,7 @@ class PathFollower:
             d, dist = goal - xy, to_goal
         direction = d / max(dist, 1e-9)
         heading = math.atan2(direction[1], direction[0])
-        err = _wrap(heading - th)
+        err = wrap(heading - th)
         stop_speed = math.sqrt(2.0 * lim.max_accel * max(self.remaining, to_goal))
         speed = min(lim.max_speed, stop_speed, self._corner_speed())
         speed *= max(0.15, math.cos(err)) ** 2

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.se2 import wrap
 from robot_agent.scanlog.errors import ScanLogError
 from robot_agent.scanlog.record import ScanRecord
 from robot_agent.scanlog.text import is_number, text_lines
@@ -97,7 +98,7 @@ def read_breezyslam(
             dth = (dr - dl) / rover.half_axle
             x += d * math.cos(th + 0.5 * dth)
             y += d * math.sin(th + 0.5 * dth)
-            th = math.remainder(th + dth, math.tau)
+            th = wrap(th + dth)
         last_ticks = (left, right)
         ranges = values[FIRST_RANGE:] * 1e-3
         yield ScanRecord(t, angles, ranges, odometry=(x, y, th), times=t + beam_dt)

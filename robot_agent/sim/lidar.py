@@ -23,9 +23,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.se2 import wrap_array
 from robot_agent.hw.interfaces import Revolution
 from robot_agent.sim.raycast import RayCaster
-from robot_agent.sim.trajectory import PoseHistory, wrap_angle
+from robot_agent.sim.trajectory import PoseHistory
 
 __all__ = ["LidarScene", "LidarSpec", "SimulatedLidar", "lidar_pose"]
 
@@ -92,7 +93,7 @@ def lidar_pose(
     bx, by, bth = base
     mx, my, myaw = mount
     c, s = np.cos(bth), np.sin(bth)
-    return bx + c * mx - s * my, by + s * mx + c * my, wrap_angle(bth + myaw)
+    return bx + c * mx - s * my, by + s * mx + c * my, wrap_array(bth + myaw)
 
 
 class _Beams:
@@ -175,7 +176,7 @@ class SimulatedLidar:
         frac = (k[None, :] + np.asarray(phases)[:, None]) / n  # (turns, n) in [0, 1)
         times = np.asarray(starts)[:, None] + frac * np.asarray(periods)[:, None]
         spin = -1.0 if sp.clockwise else 1.0
-        angles = wrap_angle(spin * 2.0 * math.pi * frac)
+        angles = wrap_array(spin * 2.0 * math.pi * frac)
         ranges = self._beams.measure(angles, times, self._rng).reshape(angles.shape)
         revs = []
         for i in range(len(starts)):

@@ -8,20 +8,16 @@ emulator's scene runs on the emulator's thread).
 
 from __future__ import annotations
 
-import math
 import threading
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["PoseHistory", "wrap_angle"]
+from protocol.se2 import wrap, wrap_array
+
+__all__ = ["PoseHistory"]
 
 FloatArray = NDArray[np.float64]
-
-
-def wrap_angle(a: FloatArray | float) -> FloatArray:
-    """Angles wrapped into [-pi, pi)."""
-    return np.asarray((np.asarray(a, dtype=np.float64) + math.pi) % (2 * math.pi) - math.pi)
 
 
 class PoseHistory:
@@ -52,7 +48,7 @@ class PoseHistory:
                 n = self._n
             if n:
                 prev = float(self._data[n - 1, 3])
-                theta = prev + (theta - prev + math.pi) % (2 * math.pi) - math.pi
+                theta = prev + wrap(theta - prev)
             self._data[n] = (t, x, y, theta)
             self._n = n + 1
 
@@ -74,13 +70,13 @@ class PoseHistory:
             if not self._n:
                 raise LookupError("no poses recorded yet")
             t, x, y, th = self._data[self._n - 1].tolist()
-        return t, x, y, float(wrap_angle(th))
+        return t, x, y, wrap(th)
 
     def arrays(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Copies of (t, x, y, theta) with theta wrapped into [-pi, pi)."""
+        """Copies of (t, x, y, theta) with theta wrapped into (-pi, pi]."""
         with self._lock:
             d = self._data[: self._n].copy()
-        return d[:, 0], d[:, 1], d[:, 2], wrap_angle(d[:, 3])
+        return d[:, 0], d[:, 1], d[:, 2], wrap_array(d[:, 3])
 
     def at(self, times: FloatArray | float) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(x, y, theta) at ``times`` (any shape). Before the first sample: the first pose;
@@ -102,4 +98,4 @@ class PoseHistory:
             ahead = np.clip(tq - t[-1], 0.0, self.max_extrapolation)
             rate = (d[-1, 1:] - d[-2, 1:]) / (t[-1] - t[-2])
             out = [o + ahead * rate[k] for k, o in enumerate(out)]
-        return out[0], out[1], wrap_angle(out[2])
+        return out[0], out[1], wrap_array(out[2])

@@ -4,11 +4,11 @@ demo and the benchmarks read to compute ATE and merge errors against the simulat
 from __future__ import annotations
 
 import io
-import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from protocol.persist import atomic_write_bytes
+from protocol.se2 import compose, inverse
 
 if TYPE_CHECKING:
     from robot_agent.agent import Agent
@@ -41,11 +41,4 @@ def _map_frame(
     true: tuple[float, float, float], est: tuple[float, float, float]
 ) -> tuple[float, float, float]:
     """T_world_map = T_world_base * inv(T_map_base)."""
-    ex, ey, eth = est
-    th = true[2] - eth
-    c, s = math.cos(th), math.sin(th)
-    return (
-        true[0] - (c * ex - s * ey),
-        true[1] - (s * ex + c * ey),
-        math.atan2(math.sin(th), math.cos(th)),
-    )
+    return compose(true, inverse(est))

@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 
 from protocol.grid import OccupancyGrid
 from protocol.mapfile import read_map
+from protocol.se2 import transform_points
 
 __all__ = ["World", "WorldError"]
 
@@ -152,10 +153,9 @@ class World:
     ) -> tuple[FloatArray, FloatArray]:
         """Inverse of :meth:`to_cells`."""
         g = self.grid
-        c, s = math.cos(g.origin_yaw), math.sin(g.origin_yaw)
         uu = np.asarray(u, dtype=np.float64) * g.resolution
         vv = np.asarray(v, dtype=np.float64) * g.resolution
-        return g.origin_x + c * uu - s * vv, g.origin_y + s * uu + c * vv
+        return transform_points((g.origin_x, g.origin_y, g.origin_yaw), uu, vv)
 
     def cell_index(
         self, x: FloatArray | float, y: FloatArray | float

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from robot_agent.slam.se2 import relative
+from protocol.se2 import relative, wrap_array
 
 __all__ = ["RelativeError", "align", "ate_rms", "relative_errors"]
 
@@ -51,7 +51,7 @@ def align(est: F64, truth: F64) -> F64:
     rot = np.array([[c, -s], [s, c]])
     out = e.copy()
     out[:, :2] = a @ rot.T + mt
-    out[:, 2] = np.remainder(e[:, 2] + ang + math.pi, 2 * math.pi) - math.pi
+    out[:, 2] = wrap_array(e[:, 2] + ang)
     return out
 
 

@@ -17,8 +17,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.se2 import Pose, wrap
 from robot_agent.slam.grid import LogOddsGrid
-from robot_agent.slam.se2 import Pose, wrap_angle
 
 __all__ = ["heading_search", "heading_step"]
 
@@ -59,4 +59,4 @@ def heading_search(grid: LogOddsGrid, pts: F64, start: Pose, window: float) -> P
         curve = lo - 2.0 * mid + hi
         if curve > 0.0:
             best += 0.5 * step * (lo - hi) / curve
-    return (start[0], start[1], wrap_angle(start[2] + best))
+    return (start[0], start[1], wrap(start[2] + best))

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.se2 import Pose, compose, exp, relative, transform_points, wrap
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.heading import heading_search
 from robot_agent.slam.maps import MultiResolutionMap
@@ -43,7 +44,6 @@ from robot_agent.slam.quality import (
 from robot_agent.slam.recovery import correlative_search
 from robot_agent.slam.result import SlamResult
 from robot_agent.slam.scan import Points, Scan, scan_points
-from robot_agent.slam.se2 import Pose, compose, exp_twist, relative, transform_points
 
 __all__ = ["HectorSlam", "SlamResult"]
 
@@ -282,7 +282,7 @@ class HectorSlam:
         cost = fit_cost(self._map.levels[0], m.xy, m.level.pose, sigma2) / sigma2
         if pred.prior is not None:
             p, mu = m.level.pose, pred.prior.mean
-            e = np.array([p[0] - mu[0], p[1] - mu[1], math.remainder(p[2] - mu[2], math.tau)])
+            e = np.array([p[0] - mu[0], p[1] - mu[1], wrap(p[2] - mu[2])])
             cost += float(e @ pred.prior.information @ e)
         return cost
 
@@ -317,7 +317,7 @@ class HectorSlam:
         twist = interval or pred.twist
         ahead = twist if interval is None else self._motion.ahead_twist(t_ref, interval, lead)
         self._motion.correct(t_ref, pose, odometry)
-        self._pose = compose(pose, exp_twist(ahead, lead))
+        self._pose = compose(pose, exp(ahead, lead))
         self.scans += 1
         self.recoveries += int(recovered)
         updated = False

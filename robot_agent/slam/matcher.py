@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.se2 import Pose, wrap
 from robot_agent.slam.grid import LogOddsGrid
-from robot_agent.slam.se2 import Pose, wrap_angle
 
 __all__ = [
     "LevelMatch",
@@ -180,7 +180,7 @@ def match_level(
                 [
                     prior.mean[0] - pose[0],
                     prior.mean[1] - pose[1],
-                    wrap_angle(prior.mean[2] - pose[2]),
+                    wrap(prior.mean[2] - pose[2]),
                 ]
             )
         step = _solve(lin.h, lin.b, lam, err, project)
@@ -200,7 +200,7 @@ def match_level(
         pose = (
             pose[0] + float(step[0]),
             pose[1] + float(step[1]),
-            wrap_angle(pose[2] + float(step[2])),
+            wrap(pose[2] + float(step[2])),
         )
         done = bool(np.abs(step * scale).max() < steps.converge_xy) or (turned and small)
         if done or it == steps.iterations:

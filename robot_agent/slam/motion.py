@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 
+from protocol.se2 import Pose, compose, exp, relative
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.matcher import Prior
-from robot_agent.slam.se2 import Pose, compose, exp_twist, relative
 
 __all__ = ["MotionModel", "Prediction"]
 
@@ -103,7 +103,7 @@ class MotionModel:
         h = max(0.0, min(dt, c.max_extrapolation))
         if c.motion_model == "constant_step" and self.last_dt:
             h = self.last_dt  # the same motion as between the last two scans
-        pose = compose(self.pose, exp_twist(self.twist, h))
+        pose = compose(self.pose, exp(self.twist, h))
         info = np.diag([c.prior_sigma_xy**-2, c.prior_sigma_xy**-2, c.prior_sigma_theta**-2])
         return Prediction(pose, self.twist, Prior(pose, info), c.motion_model)
 

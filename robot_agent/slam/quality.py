@@ -9,9 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.se2 import Pose
 from robot_agent.slam.grid import LogOddsGrid
 from robot_agent.slam.matcher import Prior
-from robot_agent.slam.se2 import Pose
 
 __all__ = [
     "Agreement",

@@ -17,8 +17,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.se2 import Pose, wrap
 from robot_agent.slam.grid import LogOddsGrid
-from robot_agent.slam.se2 import Pose, wrap_angle
 
 __all__ = ["Candidate", "correlative_search"]
 
@@ -126,7 +126,7 @@ def correlative_search(
         ):
             continue
         taken.append(key)
-        pose = (centre[0] + key[0] * r, centre[1] + key[1] * r, wrap_angle(float(thetas[key[2]])))
+        pose = (centre[0] + key[0] * r, centre[1] + key[1] * r, wrap(float(thetas[key[2]])))
         out.append(Candidate(pose, float(scores[i]) / pts.shape[1]))
         if len(out) >= keep:
             break

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from robot_agent.slam.se2 import Pose
+from protocol.se2 import Pose
 
 __all__ = ["SlamResult"]
 

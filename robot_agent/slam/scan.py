@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from robot_agent.slam.se2 import Pose
+from protocol.se2 import Pose
 
 __all__ = ["Points", "Scan", "scan_points"]
 

@@ -13,7 +13,6 @@ import pytest
 import zenoh
 
 from merge_server.__main__ import main
-from merge_server.merging.se2 import angle_diff
 from protocol.gridcodec import MapReceiver
 from protocol.keys import Keys
 from protocol.messages import (
@@ -24,6 +23,7 @@ from protocol.messages import (
     Transform,
     decode_map_message,
 )
+from protocol.se2 import wrap
 from tests.conftest import SessionFactory
 from tests.fleet_support import FakeRobot
 from tests.support import free_port, wait_until
@@ -136,7 +136,7 @@ def _client(open_session: SessionFactory, endpoint: str) -> zenoh.Session:
 
 def _check_truth(tf: Transform) -> None:
     t = PAIR.truth
-    assert math.degrees(abs(angle_diff(tf.theta, t.theta))) < 1.0
+    assert math.degrees(abs(wrap(tf.theta - t.theta))) < 1.0
     assert math.hypot(tf.x - t.x, tf.y - t.y) < 0.15, (tf, t)
 
 

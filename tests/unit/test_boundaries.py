@@ -33,6 +33,8 @@ IMPURE_STDLIB = {
     "tempfile",
 }
 ALGORITHMS = ("robot_agent/slam", "robot_agent/drive", "merge_server/merging")
+# the only parts of protocol/ an algorithm may use: the shared SE(2) math and grid constants
+PURE_PROTOCOL = {"protocol.se2", "protocol.grid"}
 
 
 def modules() -> list[Path]:
@@ -82,9 +84,18 @@ def violations(path: Path) -> list[str]:
             else ("merge_server.merging" if "merging" in r else "robot_agent.drive")
         )
         own = [n for n in names if n.startswith(pkg)]
+        shared = [n for n in names if n in PURE_PROTOCOL]
         allowed = (STDLIB - IMPURE_STDLIB) | {"numpy", "cv2"}
-        bad = sorted(t for t in tops - allowed if not (t == top(pkg) and own))
-        bad += sorted(n for n in names if top(n) in PACKAGES and not n.startswith(pkg))
+        bad = sorted(
+            t
+            for t in tops - allowed
+            if not (t == top(pkg) and own) and not (t == "protocol" and shared)
+        )
+        bad += sorted(
+            n
+            for n in names
+            if top(n) in PACKAGES and not n.startswith(pkg) and n not in PURE_PROTOCOL
+        )
         out += [f"{r} (pure algorithm) imports {b}" for b in bad]
         if sleeps(path):
             out.append(f"{r} (pure algorithm) sleeps")
@@ -134,6 +145,7 @@ def test_the_checker_catches_violations(tmp_path: Path, monkeypatch: pytest.Monk
         "robot_agent/hw/rplidar/bad.py": "import robot_agent.sim.devices.rplidar\n",
         "robot_agent/sim/bad.py": "import serial\n",
         "robot_agent/agent3.py": "from fleetmap.devtools.progress import Progress\n",
+        "robot_agent/slam/bad2.py": "from protocol.se2 import wrap\nimport protocol.keys\n",
     }
     for name, text in cases.items():
         p = fake_root / name
@@ -148,3 +160,6 @@ def test_the_checker_catches_violations(tmp_path: Path, monkeypatch: pytest.Monk
     assert any("simulation" in v for v in found["robot_agent/hw/rplidar/bad.py"])
     assert any("serial" in v for v in found["robot_agent/sim/bad.py"])
     assert any("fleetmap.devtools" in v for v in found["robot_agent/agent3.py"])
+    assert found["robot_agent/slam/bad2.py"] == [
+        "robot_agent/slam/bad2.py (pure algorithm) imports protocol.keys"
+    ]

@@ -11,9 +11,10 @@ import numpy as np
 from benchmarks.merge_views import CutPair, cut_pair
 from merge_server.convert import from_occupancy
 from merge_server.merging.gridmap import GridMap
-from merge_server.merging.se2 import Rigid2, angle_diff
+from merge_server.merging.se2 import Rigid2
 from protocol.grid import OccupancyGrid
 from protocol.mapfile import read_map
+from protocol.se2 import wrap
 
 DATA = Path(__file__).resolve().parents[2] / "data" / "maps"
 WILLOW = DATA / "willow_garage" / "willow-full-0.05.yaml"
@@ -44,7 +45,7 @@ def errors(est: Rigid2, truth: Rigid2, b: OccupancyGrid) -> tuple[float, float]:
         [[b.origin_x + b.width * b.resolution / 2, b.origin_y + b.height * b.resolution / 2]]
     )
     d = float(np.hypot(*(est.apply(c) - truth.apply(c))[0]))
-    return math.degrees(abs(angle_diff(est.theta, truth.theta))), d / 0.05
+    return math.degrees(abs(wrap(est.theta - truth.theta))), d / 0.05
 
 
 def grid(g: OccupancyGrid) -> GridMap:

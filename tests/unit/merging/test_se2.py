@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from merge_server.merging.se2 import Rigid2, angle_diff, rigid_from_matrix
+from merge_server.merging.se2 import Rigid2, rigid_from_matrix
 
 
 @pytest.mark.parametrize("t", [Rigid2(1.0, -2.0, 0.3), Rigid2(-5.0, 0.5, -3.0), Rigid2()])
@@ -18,9 +18,10 @@ def test_inverse_and_compose(t: Rigid2) -> None:
     np.testing.assert_allclose(rigid_from_matrix(t.matrix()).matrix(), t.matrix(), atol=1e-12)
 
 
-def test_angle_diff_wraps() -> None:
-    assert angle_diff(math.pi - 0.1, -math.pi + 0.1) == pytest.approx(-0.2)
-    assert angle_diff(0.1, 0.3) == pytest.approx(-0.2)
+def test_distance_wraps_the_rotation() -> None:
+    a, b = Rigid2(0.0, 0.0, math.pi - 0.1), Rigid2(3.0, 4.0, -math.pi + 0.1)
+    assert a.distance_to(b) == pytest.approx((5.0, 0.2))
+    assert (a @ b).theta == pytest.approx(0.0, abs=1e-12)
 
 
 def test_non_finite_rejected() -> None:

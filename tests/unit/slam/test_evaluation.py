@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
+from protocol.se2 import compose
 from robot_agent.slam.evaluation import align, ate_rms, relative_errors
-from robot_agent.slam.se2 import compose
 
 
 def _path(n: int = 50) -> np.ndarray:
