@@ -3,7 +3,9 @@
 ``data[row, col]`` is the cell whose lower-left corner is at
 ``origin + (col * resolution, row * resolution)`` in the map frame (row 0 is the bottom row,
 as in ``nav_msgs/OccupancyGrid``; images are flipped on the way to and from disk).
-Values: ``-1`` unknown, ``0..100`` occupancy probability in percent.
+Values: ``-1`` unknown, ``0..100`` occupancy probability in percent. A probability of at
+most :data:`FREE_MAX` is free, of at least :data:`OCCUPIED_MIN` occupied (:func:`classify`):
+every map the project publishes, writes, merges or simulates draws the line there.
 """
 
 from __future__ import annotations
@@ -16,11 +18,23 @@ from numpy.typing import NDArray
 
 from protocol.se2 import transform_points
 
-__all__ = ["FREE", "OCCUPIED", "UNKNOWN", "OccupancyGrid"]
+__all__ = ["FREE", "FREE_MAX", "OCCUPIED", "OCCUPIED_MIN", "UNKNOWN", "OccupancyGrid", "classify"]
 
 UNKNOWN = -1
 FREE = 0
 OCCUPIED = 100
+FREE_MAX = 25  # percent: a cell this likely occupied or less is free
+OCCUPIED_MIN = 65  # percent: a cell this likely occupied or more is occupied
+
+
+def classify(probabilities: NDArray[np.int8]) -> NDArray[np.int8]:
+    """Occupancy probabilities (-1 unknown, 0..100) -> trinary cells: :data:`FREE` at most
+    :data:`FREE_MAX`, :data:`OCCUPIED` at least :data:`OCCUPIED_MIN`, else :data:`UNKNOWN`."""
+    p = np.asarray(probabilities)
+    out = np.full(p.shape, UNKNOWN, dtype=np.int8)
+    out[(p >= 0) & (p <= FREE_MAX)] = FREE
+    out[p >= OCCUPIED_MIN] = OCCUPIED
+    return out
 
 
 @dataclass(frozen=True, eq=False)

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from protocol.errors import DecodeError
-from protocol.grid import OccupancyGrid
+from protocol.grid import FREE_MAX, OCCUPIED_MIN, OccupancyGrid
 from protocol.persist import atomic_write_bytes
 
 __all__ = ["MapMeta", "grid_to_image", "read_map", "read_map_yaml", "write_map", "write_png"]
@@ -211,7 +211,9 @@ def read_map(path: str | os.PathLike[str]) -> OccupancyGrid:
     return OccupancyGrid(data, meta.resolution, *meta.origin)
 
 
-def grid_to_image(grid: OccupancyGrid, *, occupied: int = 65, free: int = 25) -> NDArray[np.uint8]:
+def grid_to_image(
+    grid: OccupancyGrid, *, occupied: int = OCCUPIED_MIN, free: int = FREE_MAX
+) -> NDArray[np.uint8]:
     """Trinary grey image as map_saver writes it (top row = highest y): free 254,
     occupied 0, unknown 205. ``occupied``/``free`` are the percent thresholds."""
     d = grid.data

@@ -4,10 +4,10 @@ hysteresis, so that cells hovering around a threshold do not flicker in every up
 
 A published cell changes class only when the SLAM's probability crosses to the other side
 of 50 % by ``margin`` points (then it flips between free and occupied); an unknown cell
-becomes known at the usual thresholds (free <= 25, occupied >= 65); ``margin = 0`` is
-plain trinary. This cuts the map stream to a third of sending raw probabilities
-(benchmarks/agent_bandwidth.py) and keeps the published map steady while the robot sees
-the same walls again and again.
+becomes known at the project's thresholds (:func:`protocol.grid.classify`: free <= 25,
+occupied >= 65); ``margin = 0`` is plain trinary, what ``fleetmap slam`` writes. This cuts
+the map stream to a third of sending raw probabilities (benchmarks/agent_bandwidth.py) and
+keeps the published map steady while the robot sees the same walls again and again.
 """
 
 from __future__ import annotations
@@ -17,15 +17,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from protocol.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
+from protocol.grid import FREE, OCCUPIED, OccupancyGrid, classify
 
 __all__ = ["TrinaryView"]
 
 
 @dataclass
 class TrinaryView:
-    free_max: int = 25
-    occupied_min: int = 65
     margin: int = 15
     last: OccupancyGrid | None = None
 
@@ -36,9 +34,7 @@ class TrinaryView:
             shift = self.last.offset_in(probabilities)
             if shift is not None:
                 prev = self.last.placed_into(probabilities.width, probabilities.height, *shift)
-        out = np.full(p.shape, UNKNOWN, dtype=np.int8)
-        out[(p >= 0) & (p <= self.free_max)] = FREE
-        out[p >= self.occupied_min] = OCCUPIED
+        out = classify(p)
         if prev is not None and self.margin > 0:
             known = p >= 0
             was_occ = (prev == OCCUPIED) & known

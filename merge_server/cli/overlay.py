@@ -6,6 +6,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_server.merging.fuse import FusedMap
+from protocol.grid import OCCUPIED_MIN
 
 __all__ = ["PALETTE", "overlay_image"]
 
@@ -23,7 +24,7 @@ PALETTE = [
 CONFLICT = (255, 0, 255)
 
 
-def overlay_image(fused: FusedMap, occupied_min: int = 65) -> NDArray[np.uint8]:
+def overlay_image(fused: FusedMap, occupied_min: int = OCCUPIED_MIN) -> NDArray[np.uint8]:
     """BGR image, top row = highest y (as map images are stored)."""
     h, w = fused.grid.shape
     img = np.full((h, w, 3), 205, dtype=np.float32)

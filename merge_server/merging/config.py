@@ -9,14 +9,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from protocol.grid import FREE_MAX, OCCUPIED_MIN
+
 __all__ = ["MergeConfig"]
 
 
 @dataclass(frozen=True)
 class MergeConfig:
     # cell classification (percent)
-    occupied_min: int = 65
-    free_max: int = 25
+    occupied_min: int = OCCUPIED_MIN
+    free_max: int = FREE_MAX
     # search levels (powers of two): maps at most this many pixels on their longer side
     orb_size: int = 560  # ORB features
     correlation_size: int = 160  # Hough-spectrum correlation

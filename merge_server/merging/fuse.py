@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from merge_server.merging.gridmap import GridMap, pixel_to_map
 from merge_server.merging.se2 import Rigid2
+from protocol.grid import FREE_MAX, OCCUPIED_MIN
 
 __all__ = ["FusedMap", "fuse"]
 
@@ -42,8 +43,8 @@ def fuse(
     poses: dict[str, Rigid2],
     reference: str,
     *,
-    occupied_min: int = 65,
-    free_max: int = 25,
+    occupied_min: int = OCCUPIED_MIN,
+    free_max: int = FREE_MAX,
 ) -> FusedMap:
     """Fuse the grids of every robot in ``poses`` (robot map frame -> reference map frame)."""
     ref = grids[reference]

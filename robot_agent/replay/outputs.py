@@ -12,13 +12,14 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from protocol.grid import OccupancyGrid
+from protocol.grid import OccupancyGrid, classify
 from protocol.mapfile import grid_to_image, write_map, write_png
 from protocol.persist import atomic_write_bytes
 from robot_agent.replay.runner import Replay
 from robot_agent.slam.evaluation import align
+from robot_agent.slam.hector import HectorSlam
 
-__all__ = ["cropped_grid", "trajectory_image", "write_outputs"]
+__all__ = ["cropped_grid", "replayed_grid", "trajectory_image", "write_outputs"]
 
 PATH_BGR = (200, 60, 0)  # the estimated path: blue
 TRUTH_BGR = (0, 160, 0)  # ground truth (aligned): green
@@ -84,11 +85,17 @@ def write_trajectory_csv(path: Path, replay: Replay) -> None:
     atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
 
 
+def replayed_grid(slam: HectorSlam) -> OccupancyGrid:
+    """The SLAM's map classified as the robot publishes it (:func:`protocol.grid.classify`),
+    cropped to its known part."""
+    data, res, origin = slam.occupancy()
+    return cropped_grid(classify(data), res, origin)
+
+
 def write_outputs(out: Path, replay: Replay, extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """Write every output into ``out``; returns the summary (also in summary.json)."""
     out.mkdir(parents=True, exist_ok=True)
-    data, res, origin = replay.slam.occupancy(trinary=True)
-    grid = cropped_grid(data, res, origin)
+    grid = replayed_grid(replay.slam)
     write_map(out / "map.yaml", grid, png=True)
     write_trajectory_csv(out / "trajectory.csv", replay)
     write_png(out / "trajectory.png", trajectory_image(grid, replay))

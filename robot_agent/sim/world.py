@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from protocol.grid import OccupancyGrid
+from protocol.grid import FREE_MAX, OCCUPIED_MIN, OccupancyGrid
 from protocol.mapfile import read_map
 from protocol.se2 import transform_points
 
@@ -75,8 +75,8 @@ class World:
         cls,
         path: str | os.PathLike[str],
         *,
-        wall_threshold: int = 65,
-        free_threshold: int = 25,
+        wall_threshold: int = OCCUPIED_MIN,
+        free_threshold: int = FREE_MAX,
         unknown_is_wall: bool = False,
     ) -> World:
         """Load a map_server YAML (PGM or PNG image); errors name the file (DecodeError)."""
@@ -94,8 +94,8 @@ class World:
         cls,
         grid: OccupancyGrid,
         *,
-        wall_threshold: int = 65,
-        free_threshold: int = 25,
+        wall_threshold: int = OCCUPIED_MIN,
+        free_threshold: int = FREE_MAX,
         unknown_is_wall: bool = False,
         name: str = "world",
     ) -> World:

@@ -290,14 +290,9 @@ class LogOddsGrid:
             self._offsets_for = w
         return self._offsets
 
-    def occupancy(self, trinary: bool = False) -> NDArray[np.int8]:
+    def occupancy(self) -> NDArray[np.int8]:
         """int8 cells: -1 unknown (never updated, log-odds 0), else the probability in
-        percent; ``trinary``: 100 where log-odds > 0, 0 where < 0 (what hector publishes)."""
-        if trinary:
-            out = np.full(self.data.shape, -1, dtype=np.int8)
-            out[self.data > 0] = 100
-            out[self.data < 0] = 0
-            return out
+        percent (:func:`protocol.grid.classify` makes them trinary)."""
         p = np.negative(self.data)  # float32 in place: a 100 m map is 4 Mcells
         np.exp(p, out=p)
         p += np.float32(1.0)

@@ -102,13 +102,11 @@ class HectorSlam:
     def map(self) -> MultiResolutionMap:
         return self._map
 
-    def occupancy(
-        self, trinary: bool = False
-    ) -> tuple[NDArray[np.int8], float, tuple[float, float]]:
-        """The finest level as int8 (-1 unknown, else occupancy probability 0..100; with
-        ``trinary`` 0 free / 100 occupied, as hector publishes), its resolution and the
-        world position of cell (0, 0)'s lower-left corner (row 0 is the bottom row)."""
-        return self._map.occupancy(trinary)
+    def occupancy(self) -> tuple[NDArray[np.int8], float, tuple[float, float]]:
+        """The finest level as int8 (-1 unknown, else occupancy probability 0..100), its
+        resolution and the world position of cell (0, 0)'s lower-left corner (row 0 is the
+        bottom row)."""
+        return self._map.occupancy()
 
     # -- the per-scan step --------------------------------------------------------------
     def update(self, scan: Scan, odometry: Pose | None = None) -> SlamResult:

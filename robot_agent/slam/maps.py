@@ -111,11 +111,9 @@ class MultiResolutionMap:
             )
         return used
 
-    def occupancy(
-        self, trinary: bool = False
-    ) -> tuple[NDArray[np.int8], float, tuple[float, float]]:
+    def occupancy(self) -> tuple[NDArray[np.int8], float, tuple[float, float]]:
         g = self.finest
-        return g.occupancy(trinary), g.resolution, g.origin
+        return g.occupancy(), g.resolution, g.origin
 
     def nbytes(self) -> int:
         return sum(level.data.nbytes for level in self.levels)
