@@ -11,13 +11,14 @@ from collections.abc import Sequence
 
 from merge_server import __version__
 from merge_server.config import ServerConfig, load_config
+from merge_server.errors import MergeServerError
 from merge_server.server import MergeServer
 from merge_server.transport import ServerTransport
 from protocol import tomlconfig
 from protocol.daemon import configure_logging, stop_on_signals
-from protocol.errors import ConfigError
+from protocol.errors import ConfigError, ProtocolError
 from protocol.keys import Keys
-from protocol.session import SessionError, init_zenoh_logging
+from protocol.session import init_zenoh_logging
 from protocol.systemd import Notifier
 
 log = logging.getLogger("merge_server")
@@ -64,7 +65,7 @@ def main(argv: Sequence[str] | None = None, stop: threading.Event | None = None)
     notifier = Notifier()
     try:
         transport = ServerTransport.open(cfg.zenoh_settings, Keys(cfg.server.prefix))
-    except (SessionError, ConfigError) as e:
+    except (MergeServerError, ProtocolError, OSError) as e:  # SessionError is an OSError
         log.error("%s", e)
         return 1
     server = MergeServer(cfg, transport, notifier, stop=stop)

@@ -16,12 +16,12 @@ from collections.abc import Sequence
 
 from protocol import tomlconfig
 from protocol.daemon import configure_logging, stop_on_signals
-from protocol.errors import ConfigError
+from protocol.errors import ConfigError, ProtocolError
 from protocol.session import init_zenoh_logging
 from protocol.systemd import Notifier
 from robot_agent import __version__
 from robot_agent.config import load_config
-from robot_agent.hw.motors.errors import MotorError
+from robot_agent.errors import AgentError
 from robot_agent.runtime import AgentRuntime
 
 log = logging.getLogger("robot_agent")
@@ -52,7 +52,7 @@ def main(argv: Sequence[str] | None = None, stop: threading.Event | None = None)
     with stop_on_signals(stop):
         try:
             runtime = AgentRuntime.build(cfg, stop, notifier)
-        except (OSError, ValueError, RuntimeError, MotorError) as e:
+        except (AgentError, ProtocolError, OSError) as e:
             log.error("start-up failed: %s", e)
             return 1
         with runtime:

@@ -28,16 +28,13 @@ from typing import Any, TextIO
 
 from merge_server.cli.overlay import overlay_image
 from merge_server.convert import from_occupancy, to_occupancy
+from merge_server.errors import InputError
 from merge_server.merging.engine import MergeEngine
 from merge_server.merging.se2 import Rigid2
 from protocol.errors import DecodeError
 from protocol.mapfile import read_map, write_map, write_png
 
 __all__ = ["add_arguments", "run"]
-
-
-class InputError(Exception):
-    """Bad input: exit 2 with this message."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -25,6 +25,7 @@ import numpy as np
 from fleetmap.devtools.progress import Progress
 from protocol.errors import DecodeError
 from protocol.mapfile import write_png
+from robot_agent.errors import WorldError
 from robot_agent.hw.interfaces import Revolution
 from robot_agent.nav.follower import FollowerLimits
 from robot_agent.nav.routes import RouteSpec
@@ -33,7 +34,7 @@ from robot_agent.scanlog.fleetmap_log import ScanLogWriter
 from robot_agent.scanlog.record import ScanRecord
 from robot_agent.sim.render import draw_paths
 from robot_agent.sim.simulation import Simulation
-from robot_agent.sim.world import World, WorldError
+from robot_agent.sim.world import World
 
 __all__ = ["add_arguments", "run"]
 

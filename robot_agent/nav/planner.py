@@ -19,20 +19,13 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from robot_agent.errors import PlanningError, Unreachable
 from robot_agent.nav.astar import astar
 from robot_agent.sim.world import World
 
-__all__ = ["GridPlanner", "PlanningError", "Unreachable"]
+__all__ = ["GridPlanner"]
 
 COARSE = 3  # planning cells per side of a coarse (estimate) cell
-
-
-class PlanningError(Exception):
-    """No path could be planned; the message says why and names the points."""
-
-
-class Unreachable(PlanningError):
-    """The goal is not connected to the start through open space."""
 
 
 class GridPlanner:

@@ -22,9 +22,10 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from robot_agent.errors import PlanningError
 from robot_agent.nav.coverage import CoverageMap
 from robot_agent.nav.follower import FollowerLimits
-from robot_agent.nav.planner import GridPlanner, PlanningError
+from robot_agent.nav.planner import GridPlanner
 
 __all__ = ["CoverageExplorer", "RouteSpec"]
 

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from robot_agent.errors import AgentError
+
 __all__ = ["ScanLogError"]
 
 
-class ScanLogError(ValueError):
+class ScanLogError(AgentError, ValueError):
     """A log that cannot be read or written. ``str()`` names the file and the line (text
     formats) or the record index and byte offset (the fleetmap format)."""
 

@@ -26,7 +26,7 @@ from robot_agent.sim.lidar import LidarScene, LidarSpec, SimulatedLidar
 from robot_agent.sim.raycast import RayCaster
 from robot_agent.sim.realtime import RealtimeSimulation, SimLidarDriver
 from robot_agent.sim.simulation import Simulation, random_start_poses
-from robot_agent.sim.world import World, WorldError
+from robot_agent.sim.world import World
 
 __all__ = [
     "Autopilot",
@@ -41,6 +41,5 @@ __all__ = [
     "SimulatedLidar",
     "Simulation",
     "World",
-    "WorldError",
     "random_start_poses",
 ]

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robot_agent.drive.kinematics import Twist
+from robot_agent.errors import WorldError
 from robot_agent.hw.interfaces import Revolution
 from robot_agent.nav.planner import GridPlanner
 from robot_agent.nav.routes import RouteSpec
@@ -31,7 +32,7 @@ from robot_agent.sim.base import BaseSpec, OmniBase
 from robot_agent.sim.lidar import LidarScene, LidarSpec, SimulatedLidar, lidar_pose
 from robot_agent.sim.raycast import RayCaster
 from robot_agent.sim.trajectory import PoseHistory
-from robot_agent.sim.world import World, WorldError
+from robot_agent.sim.world import World
 
 __all__ = ["Simulation", "SteppingScene", "random_start_poses"]
 

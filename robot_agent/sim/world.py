@@ -31,15 +31,11 @@ from numpy.typing import NDArray
 from protocol.grid import FREE_MAX, OCCUPIED_MIN, OccupancyGrid
 from protocol.mapfile import read_map
 from protocol.se2 import transform_points
+from robot_agent.errors import WorldError
 
-__all__ = ["World", "WorldError"]
+__all__ = ["World"]
 
 FloatArray = NDArray[np.float64]
-
-
-class WorldError(ValueError):
-    """A map that cannot be simulated (no free space, bad thresholds, ...), or a pose that
-    does not fit the world; the message names the map or the pose."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from robot_agent.errors import AgentError
+
 __all__ = ["MotorError", "MotorSetupError"]
 
 
-class MotorError(Exception):
+class MotorError(AgentError):
     """A motor backend failed (a GPIO write, a closed driver); the drive latches a fault."""
 
 

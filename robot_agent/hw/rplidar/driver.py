@@ -36,6 +36,7 @@ from robot_agent.hw.rplidar.decode import (
     make_decoder,
 )
 from robot_agent.hw.rplidar.errors import (
+    LidarConfigError,
     LidarDisconnected,
     LidarError,
     LidarHealthError,
@@ -385,7 +386,7 @@ class RPLidar:
 
 def _check(ok: bool, name: str, value: object, rule: str) -> None:
     if not ok:
-        raise ValueError(f"RPLidar {name}={value!r}: {rule}")
+        raise LidarConfigError(f"RPLidar {name}={value!r}: {rule}")
 
 
 def _add_stats(total: DecodeStats, s: DecodeStats) -> None:

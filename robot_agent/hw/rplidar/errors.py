@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from robot_agent.errors import AgentError
+
 __all__ = [
+    "LidarConfigError",
     "LidarDisconnected",
     "LidarError",
     "LidarHealthError",
@@ -12,8 +15,12 @@ __all__ = [
 ]
 
 
-class LidarError(Exception):
+class LidarError(AgentError):
     """The lidar did something the driver cannot use; the message says what and where."""
+
+
+class LidarConfigError(LidarError, ValueError):
+    """A driver parameter out of range (baud, mode, range limits); names the parameter."""
 
 
 class LidarNoAnswer(LidarError):

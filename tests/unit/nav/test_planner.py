@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from robot_agent.nav.planner import GridPlanner, PlanningError, Unreachable
+from robot_agent.errors import PlanningError, Unreachable
+from robot_agent.nav.planner import GridPlanner
 from robot_agent.sim.world import World
 from tests.unit.sim.worlds import BOOKSTORE, room, two_rooms
 

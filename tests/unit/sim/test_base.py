@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 from robot_agent.drive.kinematics import KiwiGeometry, Twist, integrate
+from robot_agent.errors import WorldError
 from robot_agent.hw.interfaces import WheelBase
 from robot_agent.hw.motors.sim import SimMotors
 from robot_agent.sim.base import BaseSpec, OmniBase
-from robot_agent.sim.world import World, WorldError
+from robot_agent.sim.world import World
 from tests.unit.sim.worlds import room
 
 EXACT = replace(BaseSpec().noiseless, motor_time_constant=0.0)

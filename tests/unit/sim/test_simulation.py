@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from robot_agent.drive.kinematics import KiwiGeometry, Twist
+from robot_agent.errors import WorldError
 from robot_agent.sim.lidar import LidarSpec
 from robot_agent.sim.simulation import Simulation, random_start_poses
-from robot_agent.sim.world import World, WorldError
+from robot_agent.sim.world import World
 from tests.unit.sim.worlds import BOOKSTORE, room
 
 

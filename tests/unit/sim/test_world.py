@@ -9,7 +9,8 @@ import pytest
 from protocol.errors import DecodeError
 from protocol.grid import OccupancyGrid
 from protocol.mapfile import read_map
-from robot_agent.sim.world import World, WorldError
+from robot_agent.errors import WorldError
+from robot_agent.sim.world import World
 from tests.unit.sim.worlds import BOOKSTORE, room
 
 
