@@ -9,49 +9,46 @@ from __future__ import annotations
 
 import logging
 import math
-import statistics
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
-from protocol import se2
 from protocol.daemon import Mailbox, RateLimitedLog
 from protocol.grid import OccupancyGrid
 from protocol.mapfile import write_map
 from protocol.messages import Pose, RobotStatus, Transform
 from protocol.statefile import save_state
 from protocol.systemd import Notifier
-from robot_agent import __version__
+from robot_agent.commands import CommandArbiter, CommandSource
 from robot_agent.config import AgentConfig
 from robot_agent.drive.kinematics import Twist
 from robot_agent.drivetrain import DriveTrain
 from robot_agent.hw.interfaces import LidarDriver, Revolution
 from robot_agent.mappub import MapPublisher
 from robot_agent.mapview import TrinaryView
-from robot_agent.scanlog.fleetmap_log import ScanLogWriter
-from robot_agent.scanlog.record import ScanRecord
 from robot_agent.slam.hector import HectorSlam, SlamResult
 from robot_agent.slam.scan import Scan
+from robot_agent.status import fleet_pose, pose_at, robot_status
 from robot_agent.transport import AgentTransport, CommandRequest
 
 __all__ = ["STATE_KIND", "STATE_VERSION", "Agent"]
 
 log = logging.getLogger(__name__)
 STATE_KIND, STATE_VERSION = "robot-agent", 1
-TELEOP_HOLD_S = 2.0  # after a teleop command, the autopilot waits this long
 
 
-@dataclass
-class TruthRow:
-    t: float
-    true: tuple[float, float, float]
-    est: tuple[float, float, float]
+class ScanObserver(Protocol):
+    """Told of every scan the SLAM took (the scan recorder; for simulated robots, the truth
+    recorder the runtime installs). Never raises into the loop; counts its own failures."""
+
+    counters: dict[str, int]
+
+    def on_scan(self, rev: Revolution, result: SlamResult) -> None: ...
 
 
 class Agent:
@@ -68,9 +65,8 @@ class Agent:
         stop: threading.Event | None = None,
         clock: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
-        autopilot: Callable[[float], Twist] | None = None,
-        truth: Callable[[float], tuple[float, float, float]] | None = None,
-        recorder: ScanLogWriter | None = None,
+        command_source: CommandSource | None = None,
+        observers: Sequence[ScanObserver] = (),
     ) -> None:
         self.cfg = cfg
         self.lidar = lidar
@@ -82,9 +78,8 @@ class Agent:
         self.stop = stop or threading.Event()
         self.clock = clock
         self.wall = wall
-        self.autopilot = autopilot
-        self.truth = truth
-        self.recorder = recorder
+        self.observers = tuple(observers)
+        self.commands = CommandArbiter(command_source, cfg.drive.control_period, clock())
         self.robot_id = cfg.robot.id
         self.view = (
             TrinaryView(margin=cfg.publish.trinary_margin)
@@ -95,18 +90,15 @@ class Agent:
         self.reason = ""
         self.last_result: SlamResult | None = None
         self.transform: Transform | None = None
-        self.truth_rows: deque[TruthRow] = deque(maxlen=100_000)  # ~5 h at 5.5 Hz
         self._slam_ms: deque[float] = deque(maxlen=100)
         self._scan_times: deque[float] = deque(maxlen=20)
         self._t0 = clock()
         self._wall_offset = wall() - clock()
         self._last_rev = clock() + 3.0  # a lidar may take 3 s to spin up
-        self._last_teleop = -math.inf
         self._last_pose_pub = -math.inf
         self._last_status = -math.inf
         self._last_map = -math.inf
         self._last_save = clock()
-        self._last_autopilot = clock()
         self._map_dirty = True
         self._pose_seq = 0
         self._prev_pose: tuple[float, tuple[float, float, float]] | None = None
@@ -116,7 +108,6 @@ class Agent:
             "scans": 0,
             "slam_errors": 0,
             "save_errors": 0,
-            "record_errors": 0,
             "saves": 0,
         }
         self._saver = threading.Thread(target=self._save_loop, name="state-saver", daemon=True)
@@ -140,7 +131,7 @@ class Agent:
         """Everything but scan matching: commands, safety, publishing, saving."""
         self._handle_commands(now)
         self._check_lidar(now)
-        self._drive_autopilot(now)
+        self._drive_automatically(now)
         p = self.cfg.publish
         if now - self._last_pose_pub >= 1.0 / p.pose_hz and self._prev_pose is not None:
             self._last_pose_pub = now
@@ -185,23 +176,8 @@ class Agent:
         self.last_result = res
         self._prev_pose = (rev.t_last, res.pose)
         self._map_dirty |= res.map_updated
-        true_pose = self.truth(rev.t_last) if self.truth is not None else None
-        if true_pose is not None:
-            self.truth_rows.append(TruthRow(rev.t_last, true_pose, res.pose))
-        if self.recorder is not None:
-            try:
-                self.recorder.write(
-                    ScanRecord(
-                        rev.t_last + self._wall_offset,
-                        rev.angles,
-                        rev.ranges,
-                        truth=true_pose,
-                        times=rev.times + self._wall_offset,
-                    )
-                )
-            except (OSError, ValueError) as e:
-                self.counters["record_errors"] += 1
-                self._ratelog(logging.WARNING, "record", "scan log write failed: %s", e)
+        for observer in self.observers:
+            observer.on_scan(rev, res)
 
     def grid(self) -> OccupancyGrid:
         """The SLAM's map: occupancy probabilities 0..100, -1 unknown."""
@@ -214,16 +190,10 @@ class Agent:
         return self.view.update(grid) if self.view is not None else grid
 
     def _pose_at(self, now: float) -> tuple[float, float, float]:
-        """The SLAM pose extrapolated to ``now`` with the scan's velocity (at most 0.3 s),
-        along the arc that a constant body velocity drives."""
+        """The SLAM pose extrapolated to ``now`` with the scan's velocity (along the arc)."""
         assert self._prev_pose is not None
-        t, pose = self._prev_pose
         res = self.last_result
-        dt = min(max(now - t, 0.0), 0.3)
-        if res is None:
-            return pose
-        tw = res.twist
-        return se2.compose(pose, se2.exp((float(tw[0]), float(tw[1]), float(tw[2])), dt))
+        return pose_at(self._prev_pose, res.twist if res is not None else None, now)
 
     def _publish_pose(self, now: float) -> None:
         x, y, th = self._pose_at(now)
@@ -231,14 +201,14 @@ class Agent:
         self._pose_seq += 1
         self.transport.publish_pose(
             Pose(
-                self.robot_id,
-                now + self._wall_offset,
-                x,
-                y,
-                th,
-                tuple(float(v) for v in np.asarray(cov).ravel()),
-                "map",
-                self._pose_seq,
+                robot_id=self.robot_id,
+                stamp=now + self._wall_offset,
+                x=x,
+                y=y,
+                theta=th,
+                covariance=tuple(float(v) for v in np.asarray(cov).ravel()),
+                frame="map",
+                seq=self._pose_seq,
             )
         )
 
@@ -247,7 +217,7 @@ class Agent:
     def _handle_commands(self, now: float) -> None:
         cmd = self.transport.latest_command()
         if cmd is not None:
-            self._last_teleop = now
+            self.commands.teleop(now)
             self.drive.command(Twist(cmd.vx, cmd.vy, cmd.wz))
         tf = self.transport.latest_transform()
         if tf is not None:
@@ -293,63 +263,39 @@ class Agent:
             self.drive.release()
             log.info("lidar is back; mapping resumed")
 
-    def _drive_autopilot(self, now: float) -> None:
-        if self.autopilot is None or self.mode != "mapping" or self.last_result is None:
-            return
-        dt = now - self._last_autopilot
-        if dt < self.cfg.drive.control_period:
-            return
-        self._last_autopilot = now
-        if now - self._last_teleop < TELEOP_HOLD_S:
-            return
-        self.drive.command(self.autopilot(dt))
+    def _drive_automatically(self, now: float) -> None:
+        twist = self.commands.poll(now, self.mode == "mapping" and self.last_result is not None)
+        if twist is not None:
+            self.drive.command(twist)
 
     # --- status and state -----------------------------------------------------------------
 
     def status(self, now: float) -> RobotStatus:
         d = self.drive.status()
-        res = self.last_result
         counters = {
             **{f"lidar_{k}": int(v) for k, v in self.lidar.counters.items()},
             **self.transport.snapshot_counters(),
             **self.counters,
+            **{k: v for o in self.observers for k, v in o.counters.items()},
             **{f"drive_{k}": int(v) for k, v in d.counters.items()},
             "map_published": self.publisher.published,
             "map_dropped": self.publisher.dropped,
             "map_errors": self.publisher.errors,
         }
-        times = list(self._scan_times)
-        rate = (
-            (len(times) - 1) / (times[-1] - times[0])
-            if len(times) > 2 and times[-1] > times[0]
-            else 0.0
-        )
-        slam_ms = list(self._slam_ms)
-        timings = {}
-        if slam_ms:
-            timings["slam_ms_median"] = statistics.median(slam_ms)
-            timings["slam_ms_p95"] = sorted(slam_ms)[int(0.95 * (len(slam_ms) - 1))]
-        if res is not None:
-            timings["match_score"] = float(res.match_score)
-        fleet_pose = None
-        if self.transform is not None and self.transform.placed and self._prev_pose is not None:
-            tf = self.transform
-            fleet_pose = se2.compose((tf.x, tf.y, tf.theta), self._pose_at(now))
-        return RobotStatus(
-            self.robot_id,
-            now + self._wall_offset,
-            self.mode,
-            now - self._t0,
-            __version__,
-            self.reason or d.reason,
-            rate,
-            slam_ms[-1] if slam_ms else 0.0,
-            bool(res.degenerate) if res is not None else False,
-            d.state,
-            self.publisher.seq,
-            counters,
-            timings,
-            fleet_pose,
+        pose = self._pose_at(now) if self._prev_pose is not None else None
+        return robot_status(
+            robot_id=self.robot_id,
+            stamp=now + self._wall_offset,
+            mode=self.mode,
+            uptime_s=now - self._t0,
+            reason=self.reason,
+            scan_times=list(self._scan_times),
+            slam_ms=list(self._slam_ms),
+            result=self.last_result,
+            drive=d,
+            map_seq=self.publisher.seq,
+            counters=counters,
+            fleet_pose=fleet_pose(self.transform, pose) if pose is not None else None,
         )
 
     def state(self) -> dict[str, Any]:

@@ -23,15 +23,16 @@ from protocol.persist import move_aside
 from protocol.session import SessionError
 from protocol.statefile import load_or_move_aside
 from protocol.systemd import Notifier
-from robot_agent.agent import STATE_KIND, STATE_VERSION, Agent
+from robot_agent.agent import STATE_KIND, STATE_VERSION, Agent, ScanObserver
 from robot_agent.config import AgentConfig
 from robot_agent.drive.controller import DriveController
 from robot_agent.drivetrain import DriveTrain
 from robot_agent.hardware import Hardware, build_hardware, sim_truth_at
 from robot_agent.hw.motors.registry import motor_guard, stop_quietly
 from robot_agent.mappub import MapPublisher
+from robot_agent.recording import ScanRecorder
 from robot_agent.scanlog.fleetmap_log import ScanLogWriter
-from robot_agent.sim.truthlog import write_truth
+from robot_agent.sim.truthlog import TruthRecorder
 from robot_agent.slam.hector import HectorSlam
 from robot_agent.transport import AgentTransport
 
@@ -131,7 +132,11 @@ class AgentRuntime:
         publisher = MapPublisher(transport, encoder)
         publisher.start()
         stack.callback(publisher.stop)
-        recorder = None
+        sim = hw.sim
+        truth = None
+        if sim is not None and cfg.sim.truth_file:
+            truth = lambda t: sim_truth_at(sim, t)  # noqa: E731
+        observers: list[ScanObserver] = []
         if cfg.record.enabled:
             logs = Path(cfg.record.dir or Path(cfg.robot.state_dir) / "logs")
             name = f"{cfg.robot.id}-{time.strftime('%Y%m%dT%H%M%S')}.fmlog"
@@ -142,11 +147,12 @@ class AgentRuntime:
                 max_segments=cfg.record.max_files,
             )
             stack.callback(recorder.close)
-        sim = hw.sim
+            observers.append(ScanRecorder(recorder, lambda: drive.status().odometry, truth))
+        truth_recorder = None
+        if sim is not None and truth is not None:
+            truth_recorder = TruthRecorder(truth)
+            observers.append(truth_recorder)
         autopilot = sim.route_command if sim is not None and cfg.sim.autopilot else None
-        truth = None
-        if sim is not None and cfg.sim.truth_file:
-            truth = lambda t: sim_truth_at(sim, t)  # noqa: E731
         agent = self.agent = Agent(
             cfg,
             hw.lidar,
@@ -156,13 +162,14 @@ class AgentRuntime:
             publisher,
             notifier=self.notifier,
             stop=self.stop,
-            autopilot=autopilot,
-            truth=truth,
-            recorder=recorder,
+            command_source=autopilot,
+            observers=observers,
         )
         stack.callback(agent.shutdown)
-        if sim is not None and cfg.sim.truth_file:
-            stack.callback(write_truth, Path(cfg.sim.truth_file), agent, sim)
+        if sim is not None and truth_recorder is not None:
+            stack.callback(
+                truth_recorder.write, Path(cfg.sim.truth_file), cfg.robot.id, sim.sim.start_pose
+            )
         stack.callback(stop_quietly, motors)  # runs first: the motors stop before anything
 
     def __enter__(self) -> AgentRuntime:

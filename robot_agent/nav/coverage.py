@@ -12,8 +12,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from robot_agent.sim.raycast import RayCaster
-from robot_agent.sim.world import World
+from robot_agent.nav.space import FreeSpace, RangeCaster
 
 __all__ = ["CoverageMap"]
 
@@ -22,7 +21,7 @@ FloatArray = NDArray[np.float64]
 
 class CoverageMap:
     def __init__(
-        self, world: World, caster: RayCaster, sensor_range: float = 4.0, beams: int = 180
+        self, world: FreeSpace, caster: RangeCaster, sensor_range: float = 4.0, beams: int = 180
     ) -> None:
         if not sensor_range > 0 or beams < 1:
             raise ValueError("CoverageMap needs sensor_range > 0 and beams >= 1")

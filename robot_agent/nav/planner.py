@@ -1,4 +1,4 @@
-"""A grid planner for the simulated robot: A* on an inflated occupancy grid.
+"""A grid planner for the robot: A* on an inflated occupancy grid.
 
 The planning grid has cells of ``cell`` metres (default 0.1 m). A cell is *open* when the
 world point at its centre is known free space with at least ``robot_radius + margin`` of
@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from robot_agent.errors import PlanningError, Unreachable
 from robot_agent.nav.astar import astar
-from robot_agent.sim.world import World
+from robot_agent.nav.space import FreeSpace
 
 __all__ = ["GridPlanner"]
 
@@ -33,7 +33,7 @@ class GridPlanner:
 
     def __init__(
         self,
-        world: World,
+        world: FreeSpace,
         robot_radius: float,
         *,
         margin: float = 0.1,

@@ -1,44 +1,57 @@
 """For simulated robots: the true and the estimated trajectory side by side (CSV), which the
-demo and the benchmarks read to compute ATE and merge errors against the simulator."""
+demo and the benchmarks read to compute ATE and merge errors against the simulator.
+
+:class:`TruthRecorder` is a scan observer the runtime installs for a simulated robot; the
+agent itself never knows that it is simulated."""
 
 from __future__ import annotations
 
 import io
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from protocol.persist import atomic_write_bytes
-from protocol.se2 import compose, inverse
+from protocol.se2 import Pose, compose, inverse
+from robot_agent.hw.interfaces import Revolution
+from robot_agent.slam.hector import SlamResult
 
-if TYPE_CHECKING:
-    from robot_agent.agent import Agent
-    from robot_agent.sim.realtime import RealtimeSimulation
-
-__all__ = ["write_truth"]
+__all__ = ["TruthRecorder", "TruthRow"]
 
 
-def write_truth(path: Path, agent: Agent, rt: RealtimeSimulation) -> None:
-    """``# robot <id> start x y theta``: the world pose of the robot's map frame (the true pose
-    at its first scan composed with the inverse of the SLAM's estimate there), then one row
-    per scan: ``t,true_x,true_y,true_theta,est_x,est_y,est_theta`` (true in the world frame,
-    estimated in the robot's own map frame)."""
-    rows = list(agent.truth_rows)
-    sx, sy, sth = rt.sim.start_pose
-    if rows:
-        sx, sy, sth = _map_frame(rows[0].true, rows[0].est)
-    out = io.StringIO()
-    out.write(f"# robot {agent.robot_id} start {sx:.6f} {sy:.6f} {sth:.6f}\n")
-    out.write("t,true_x,true_y,true_theta,est_x,est_y,est_theta\n")
-    for r in rows:
-        out.write(
-            f"{r.t:.6f},{r.true[0]:.6f},{r.true[1]:.6f},{r.true[2]:.6f},"
-            f"{r.est[0]:.6f},{r.est[1]:.6f},{r.est[2]:.6f}\n"
-        )
-    atomic_write_bytes(path, out.getvalue().encode(), fsync=False)
+@dataclass
+class TruthRow:
+    t: float
+    true: Pose
+    est: Pose
 
 
-def _map_frame(
-    true: tuple[float, float, float], est: tuple[float, float, float]
-) -> tuple[float, float, float]:
-    """T_world_map = T_world_base * inv(T_map_base)."""
-    return compose(true, inverse(est))
+class TruthRecorder:
+    """Per scan, the true pose (``truth(t)``, world frame) and the SLAM's estimate."""
+
+    def __init__(self, truth: Callable[[float], Pose], maxlen: int = 100_000) -> None:
+        self.truth = truth
+        self.rows: deque[TruthRow] = deque(maxlen=maxlen)  # ~5 h at 5.5 Hz
+        self.counters: dict[str, int] = {}
+
+    def on_scan(self, rev: Revolution, result: SlamResult) -> None:
+        self.rows.append(TruthRow(rev.t_last, self.truth(rev.t_last), result.pose))
+
+    def write(self, path: Path, robot_id: str, start_pose: Pose) -> None:
+        """``# robot <id> start x y theta``: the world pose of the robot's map frame (the
+        true pose at its first scan composed with the inverse of the SLAM's estimate there;
+        ``start_pose`` without scans), then one row per scan:
+        ``t,true_x,true_y,true_theta,est_x,est_y,est_theta`` (true in the world frame,
+        estimated in the robot's own map frame)."""
+        rows = list(self.rows)
+        sx, sy, sth = compose(rows[0].true, inverse(rows[0].est)) if rows else start_pose
+        out = io.StringIO()
+        out.write(f"# robot {robot_id} start {sx:.6f} {sy:.6f} {sth:.6f}\n")
+        out.write("t,true_x,true_y,true_theta,est_x,est_y,est_theta\n")
+        for r in rows:
+            out.write(
+                f"{r.t:.6f},{r.true[0]:.6f},{r.true[1]:.6f},{r.true[2]:.6f},"
+                f"{r.est[0]:.6f},{r.est[1]:.6f},{r.est[2]:.6f}\n"
+            )
+        atomic_write_bytes(path, out.getvalue().encode(), fsync=False)

@@ -118,6 +118,8 @@ def violations(path: Path) -> list[str]:
             out.append(f"{r} imports {n} (only the CLI subcommands use fleetmap.devtools)")
     if r.startswith("robot_agent/hw/") and any(n.startswith("robot_agent.sim") for n in names):
         out.append(f"{r} (a real driver) imports the simulation")
+    if r.startswith("robot_agent/nav/") and any(n.startswith("robot_agent.sim") for n in names):
+        out.append(f"{r} (navigation, for real robots too) imports the simulation")
     if r.startswith("robot_agent/") and "merge_server" in tops:
         out.append(f"{r} imports merge_server")
     if r.startswith("merge_server/") and "robot_agent" in tops:
@@ -144,6 +146,7 @@ def test_the_checker_catches_violations(tmp_path: Path, monkeypatch: pytest.Monk
         "merge_server/server2.py": "import serial\n",
         "robot_agent/hw/rplidar/bad.py": "import robot_agent.sim.devices.rplidar\n",
         "robot_agent/sim/bad.py": "import serial\n",
+        "robot_agent/nav/bad.py": "from robot_agent.sim.world import World\n",
         "robot_agent/agent3.py": "from fleetmap.devtools.progress import Progress\n",
         "robot_agent/slam/bad2.py": "from protocol.se2 import wrap\nimport protocol.keys\n",
     }
@@ -163,3 +166,4 @@ def test_the_checker_catches_violations(tmp_path: Path, monkeypatch: pytest.Monk
     assert found["robot_agent/slam/bad2.py"] == [
         "robot_agent/slam/bad2.py (pure algorithm) imports protocol.keys"
     ]
+    assert any("simulation" in v for v in found["robot_agent/nav/bad.py"])
