@@ -44,12 +44,12 @@ from robot_agent.slam.quality import (
 from robot_agent.slam.recovery import correlative_search
 from robot_agent.slam.result import SlamResult
 from robot_agent.slam.scan import Points, Scan, scan_points
+from robot_agent.slam.state import SlamState
 
 __all__ = ["HectorSlam", "SlamResult"]
 
 F64 = NDArray[np.float64]
 Twist = tuple[float, float, float]
-STATE_VERSION = 1
 _ACCEPT_MARGIN = 0.1  # a recovery may not agree with the map this much worse
 _SKEW_TOLERANCE = 0.25  # re-de-skew when beams would move by more than this many cells
 
@@ -356,16 +356,43 @@ class HectorSlam:
         return math.hypot(d[0], d[1]) >= c.update_distance or abs(d[2]) >= c.update_angle
 
     # -- persistence ------------------------------------------------------------------------
-    def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue later: plain Python values and numpy arrays (the
-        agent stores it with msgpack or np.savez)."""
-        from robot_agent.slam.state import capture
+    def state(self) -> SlamState:
+        """Everything needed to continue later, as a record."""
+        return SlamState(
+            config=self.config,
+            origin=self.map.finest.origin,
+            levels=[level.data.copy() for level in self.map.levels],
+            pose=self.pose,
+            covariance=self.covariance,
+            last_insert=self._last_insert,
+            motion=self._motion.state_dict(),
+            scans=self.scans,
+            map_updates=self.map_updates,
+            recoveries=self.recoveries,
+        )
 
-        return capture(self)
+    def state_dict(self) -> dict[str, Any]:
+        """:meth:`state` as plain Python values and numpy arrays (stored with msgpack)."""
+        return self.state().to_dict()
+
+    @classmethod
+    def from_state(cls, state: SlamState) -> HectorSlam:
+        slam = cls(state.config)
+        try:
+            slam._motion.load_state_dict(dict(state.motion))
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"SLAM state: bad motion state: {e}") from e
+        for level, a in zip(slam.map.levels, state.levels, strict=True):
+            level.data = a
+            level.origin = state.origin
+        slam._pose = state.pose
+        slam._cov = state.covariance
+        slam._last_insert = state.last_insert
+        slam.scans, slam.map_updates = state.scans, state.map_updates
+        slam.recoveries = state.recoveries
+        return slam
 
     @classmethod
     def from_state_dict(cls, state: Mapping[str, Any]) -> HectorSlam:
         """Rebuild from :meth:`state_dict`; ValueError names what is missing or wrong."""
-        from robot_agent.slam.state import restore
-
-        return restore(cls, state)
+        return cls.from_state(SlamState.from_dict(state))

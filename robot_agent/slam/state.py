@@ -1,23 +1,24 @@
-"""Rebuilding a :class:`~robot_agent.slam.hector.HectorSlam` from its ``state_dict``,
-validating every field (a state file may come from an older run or be damaged)."""
+"""The SLAM's saved state as an explicit record (:class:`SlamState`), to and from plain
+values, validating every field (a state file may come from an older run or be damaged).
+:class:`~robot_agent.slam.hector.HectorSlam` captures and restores itself through it."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any, TypeVar
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
+from protocol.se2 import Pose
 from robot_agent.slam.config import SlamConfig
 
-if TYPE_CHECKING:
-    from robot_agent.slam.hector import HectorSlam
+__all__ = ["STATE_VERSION", "SlamState"]
 
-__all__ = ["capture", "restore"]
-
-H = TypeVar("H", bound="HectorSlam")
+STATE_VERSION = 1
 
 
 def _need(state: Mapping[str, Any], key: str) -> Any:
@@ -50,71 +51,89 @@ def _config(raw: Any) -> SlamConfig:
         raise ValueError(f"SLAM state: bad config: {e}") from e
 
 
-def capture(slam: HectorSlam) -> dict[str, Any]:
-    from robot_agent.slam.hector import STATE_VERSION
+@dataclass
+class SlamState:
+    """Everything the SLAM needs to continue: the map (log-odds levels and origin), the pose
+    and its covariance, the last inserted pose, the motion model's state and counters."""
 
-    last = slam._last_insert
-    return {
-        "version": STATE_VERSION,
-        "config": dataclasses.asdict(slam.config),
-        "origin": list(slam.map.finest.origin),
-        "levels": [level.data.copy() for level in slam.map.levels],
-        "pose": list(slam.pose),
-        "covariance": slam.covariance,
-        "last_insert": None if last is None else list(last),
-        "motion": slam._motion.state_dict(),
-        "counters": {
-            "scans": slam.scans,
-            "map_updates": slam.map_updates,
-            "recoveries": slam.recoveries,
-        },
-    }
+    config: SlamConfig
+    origin: tuple[float, float]
+    levels: list[NDArray[np.float32]]
+    pose: Pose
+    covariance: NDArray[np.float64]
+    last_insert: Pose | None
+    motion: dict[str, Any]
+    scans: int = 0
+    map_updates: int = 0
+    recoveries: int = 0
+    version: int = field(default=STATE_VERSION)
 
+    def to_dict(self) -> dict[str, Any]:
+        """Plain Python values and numpy arrays (the agent stores them with msgpack)."""
+        return {
+            "version": self.version,
+            "config": dataclasses.asdict(self.config),
+            "origin": list(self.origin),
+            "levels": [a.copy() for a in self.levels],
+            "pose": list(self.pose),
+            "covariance": self.covariance,
+            "last_insert": None if self.last_insert is None else list(self.last_insert),
+            "motion": self.motion,
+            "counters": {
+                "scans": self.scans,
+                "map_updates": self.map_updates,
+                "recoveries": self.recoveries,
+            },
+        }
 
-def restore(cls: type[H], state: Mapping[str, Any]) -> H:
-    from robot_agent.slam.hector import STATE_VERSION
-
-    version = _need(state, "version")
-    if version != STATE_VERSION:
-        raise ValueError(f"SLAM state: version {version!r}, this build reads {STATE_VERSION}")
-    config = _config(_need(state, "config"))
-    slam = cls(config)
-    origin = _floats(_need(state, "origin"), 2, "origin")
-    levels = _need(state, "levels")
-    if not isinstance(levels, list | tuple) or len(levels) != config.levels:
-        raise ValueError(f"SLAM state: 'levels' must be a list of {config.levels} arrays")
-    arrays = [np.asarray(a) for a in levels]
-    h0, w0 = arrays[0].shape if arrays[0].ndim == 2 else (0, 0)
-    unit = 2 ** (config.levels - 1)
-    if h0 == 0 or w0 == 0 or h0 % unit or w0 % unit:
-        raise ValueError(f"SLAM state: level 0 must be 2-D with sides divisible by {unit}")
-    for i, a in enumerate(arrays):
-        if a.shape != (h0 >> i, w0 >> i):
-            raise ValueError(
-                f"SLAM state: level {i} has shape {a.shape}, expected {(h0 >> i, w0 >> i)}"
-            )
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"SLAM state: level {i} has non-finite cells")
-    for level, a in zip(slam.map.levels, arrays, strict=True):
-        level.data = np.clip(a.astype(np.float32), config.log_odds_min, config.log_odds_max)
-        level.origin = (origin[0], origin[1])
-    pose = _floats(_need(state, "pose"), 3, "pose")
-    cov = np.asarray(_need(state, "covariance"), dtype=np.float64)
-    if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
-        raise ValueError("SLAM state: 'covariance' must be a finite 3x3 matrix")
-    last = _need(state, "last_insert")
-    motion = _need(state, "motion")
-    if not isinstance(motion, Mapping):
-        raise ValueError("SLAM state: 'motion' must be a mapping")
-    try:
-        slam._motion.load_state_dict(dict(motion))
-    except (KeyError, TypeError, ValueError) as e:
-        raise ValueError(f"SLAM state: bad motion state: {e}") from e
-    slam._pose = (pose[0], pose[1], pose[2])
-    slam._cov = cov
-    slam._last_insert = None if last is None else _floats(last, 3, "last_insert")  # type: ignore[assignment]
-    counters = state.get("counters", {})
-    slam.scans = int(counters.get("scans", 0))
-    slam.map_updates = int(counters.get("map_updates", 0))
-    slam.recoveries = int(counters.get("recoveries", 0))
-    return slam
+    @classmethod
+    def from_dict(cls, state: Mapping[str, Any]) -> SlamState:
+        """Validate ``state`` (what :meth:`to_dict` gave); ValueError names the field."""
+        version = _need(state, "version")
+        if version != STATE_VERSION:
+            raise ValueError(f"SLAM state: version {version!r}, this build reads {STATE_VERSION}")
+        config = _config(_need(state, "config"))
+        origin = _floats(_need(state, "origin"), 2, "origin")
+        levels = _need(state, "levels")
+        if not isinstance(levels, list | tuple) or len(levels) != config.levels:
+            raise ValueError(f"SLAM state: 'levels' must be a list of {config.levels} arrays")
+        arrays = [np.asarray(a) for a in levels]
+        h0, w0 = arrays[0].shape if arrays[0].ndim == 2 else (0, 0)
+        unit = 2 ** (config.levels - 1)
+        if h0 == 0 or w0 == 0 or h0 % unit or w0 % unit:
+            raise ValueError(f"SLAM state: level 0 must be 2-D with sides divisible by {unit}")
+        for i, a in enumerate(arrays):
+            if a.shape != (h0 >> i, w0 >> i):
+                raise ValueError(
+                    f"SLAM state: level {i} has shape {a.shape}, expected {(h0 >> i, w0 >> i)}"
+                )
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"SLAM state: level {i} has non-finite cells")
+        pose = _floats(_need(state, "pose"), 3, "pose")
+        cov = np.asarray(_need(state, "covariance"), dtype=np.float64)
+        if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
+            raise ValueError("SLAM state: 'covariance' must be a finite 3x3 matrix")
+        last = _need(state, "last_insert")
+        lp = None if last is None else _floats(last, 3, "last_insert")
+        last_insert: Pose | None = None if lp is None else (lp[0], lp[1], lp[2])
+        motion = _need(state, "motion")
+        if not isinstance(motion, Mapping):
+            raise ValueError("SLAM state: 'motion' must be a mapping")
+        counters = state.get("counters", {})
+        return cls(
+            config=config,
+            origin=(origin[0], origin[1]),
+            levels=[
+                np.clip(a.astype(np.float32), config.log_odds_min, config.log_odds_max)
+                for a in arrays
+            ],
+            pose=(pose[0], pose[1], pose[2]),
+            covariance=cov,
+            last_insert=None
+            if last_insert is None
+            else (last_insert[0], last_insert[1], last_insert[2]),
+            motion=dict(motion),
+            scans=int(counters.get("scans", 0)),
+            map_updates=int(counters.get("map_updates", 0)),
+            recoveries=int(counters.get("recoveries", 0)),
+        )

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,10 +22,21 @@ from robot_agent.sim.devices.rplidar.encoders import (
     encode_nodes,
     framed_empty_packets,
 )
+from robot_agent.sim.devices.rplidar.faults import Faults
+from robot_agent.sim.devices.rplidar.line import Line
 from robot_agent.sim.devices.rplidar.profiles import ModeSpec
 
-if TYPE_CHECKING:
-    from robot_agent.sim.devices.rplidar.device import DeviceModel
+
+class ScanHost(Protocol):
+    """What a scan needs of the device it runs in (the :class:`DeviceModel`)."""
+
+    scene: Callable[[NDArray[np.float64], float], NDArray[np.float64]]
+    scene_span: float
+    faults: Faults
+    rng: np.random.Generator
+    line: Line
+    injected: dict[str, int]
+
 
 __all__ = ["Scanner", "TruthChunk"]
 
@@ -45,7 +56,7 @@ TruthChunk = tuple[F64, F64, F64]  # sample times, true raw angles (deg), distan
 
 
 class Scanner:
-    def __init__(self, dev: DeviceModel, mode: ModeSpec, force: bool, t_start: float) -> None:
+    def __init__(self, dev: ScanHost, mode: ModeSpec, force: bool, t_start: float) -> None:
         self.dev = dev
         self.mode = mode
         self.force = force
@@ -218,7 +229,7 @@ class Scanner:
         self.dev.line.send(t, packet)
 
 
-def _corrupt(packet: bytes, dev: DeviceModel) -> bytes:
+def _corrupt(packet: bytes, dev: ScanHost) -> bytes:
     f, rng = dev.faults, dev.rng
     buf = bytearray(packet)
     if f.flip_rate:
