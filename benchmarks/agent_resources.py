@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import statistics
 import subprocess
 import sys
@@ -29,15 +28,10 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from fleetmap.devtools.loopback import free_port
 from fleetmap.devtools.procstat import proc_usage
 from fleetmap.devtools.progress import Progress
 from protocol.session import ZenohSettings, close_quietly, open_session
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def run(link: str, duration: float, tmp: Path, endpoint: str) -> dict[str, float]:

@@ -4,7 +4,7 @@
 
 1. Cut pairs: on every real map, pairs of robot views with a known transform (full-circle
    rotation, random translation and origin, overlaps 20-70 %, noise, partial rays, dropout,
-   half of them at a 0.9-1.1x resolution, half with blurred walls; benchmarks/merge_views.py).
+   half of them at a 0.9-1.1x resolution, half with blurred walls; synthetic/merge_views.py).
    Success: rotation error < 1 deg and translation error < 2 cells (at B's centre). A false
    accept is an accepted estimate that is not a success; declined pairs are split into
    insufficient / ambiguous / missed (benchmarks/merge_tally.py), and success is also given
@@ -44,13 +44,13 @@ from benchmarks.merge_baseline import seed_method
 from benchmarks.merge_images import Examples
 from benchmarks.merge_real import eight_robots_section, real_sets_section
 from benchmarks.merge_tally import CELL_TOL, ROT_TOL_DEG, Outcome, Tally, classify, errors
-from benchmarks.merge_views import cut_pair
 from fleetmap.devtools.progress import Progress
 from merge_server.convert import from_occupancy
 from merge_server.merging.config import MergeConfig
 from merge_server.merging.pairwise import estimate_pair
 from merge_server.merging.prepared import prepare
 from protocol.mapfile import read_map
+from synthetic.merge_views import cut_pair
 
 CFG = MergeConfig()
 OVERLAPS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7)

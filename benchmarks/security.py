@@ -24,14 +24,12 @@ import contextlib
 import io
 import json
 import shutil
-import socket
 import statistics
 import subprocess
 import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import ROOT
 from fleetmap.cli import main as fleetmap_main
+from fleetmap.devtools.loopback import free_port, wait_until
 from fleetmap.devtools.progress import progress
 from fleetmap.user_dictionary import read_users
 from protocol.keys import Keys
@@ -49,21 +48,6 @@ from protocol.session import ZenohSettings, close_quietly, open_session, qos
 
 ZENOH = ROOT / "deploy" / "zenoh"
 KEYS = Keys()
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def wait_until(predicate: Callable[[], object], timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > end:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 class Setup:

@@ -48,7 +48,7 @@ from robot_agent.replay import replay, slam_config_for, write_outputs
 from robot_agent.scanlog import ScanRecord, open_log
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.hector import HectorSlam
-from tests.unit.slam.world import OFFICE_TOUR, drive, lidar_scan, office
+from synthetic.slam_world import OFFICE_TOUR, drive, lidar_scan, office
 
 LOGS = SHARED / "logs"
 

@@ -14,7 +14,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -26,6 +25,7 @@ from typing import IO, Any
 import numpy as np
 import zenoh
 
+from fleetmap.devtools.loopback import free_port
 from fleetmap.devtools.procstat import ProcUsage, proc_usage
 from fleetmap.devtools.progress import Progress
 from fleetmap.report import (
@@ -152,13 +152,6 @@ class Observer:
         with self.lock:
             d = self.bytes_by_robot.setdefault(rid, {})
             d[stream] = d.get(stream, 0) + len(s.payload)
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago (the fleet's router binds it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _toml_list(values: list[str]) -> str:

@@ -8,8 +8,9 @@ from typing import Any
 import pytest
 import zenoh
 
+from fleetmap.devtools.loopback import free_port
 from protocol.session import close_quietly
-from tests.support import free_port, loopback_config
+from tests.support import loopback_config
 
 SessionFactory = Callable[..., zenoh.Session]
 

@@ -1,31 +1,12 @@
-"""Helpers shared by the test suite: bounded waiting and loopback zenoh sessions."""
+"""Loopback zenoh sessions for the tests (bounded waiting and free ports:
+:mod:`fleetmap.devtools.loopback`)."""
 
 from __future__ import annotations
 
 import json
-import socket
-import time
-from collections.abc import Callable
 from typing import Any
 
 import zenoh
-
-
-def wait_until(predicate: Callable[[], object], timeout: float = 5.0, step: float = 0.01) -> bool:
-    """Poll ``predicate`` until it is truthy or ``timeout`` seconds passed; never a bare sleep."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(step)
-    return bool(predicate())
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def loopback_config(

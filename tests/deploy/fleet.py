@@ -20,10 +20,10 @@ from typing import Any
 import zenoh
 
 from fleetmap.cli import main as fleetmap_main
+from fleetmap.devtools.loopback import free_port
 from fleetmap.user_dictionary import read_users
 from protocol.keys import Keys
 from protocol.session import ZenohSettings, close_quietly, open_session
-from tests.support import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 ZENOH_DIR = ROOT / "deploy" / "zenoh"

@@ -19,13 +19,13 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from fleetmap.devtools.loopback import wait_until
 from protocol.grid import OccupancyGrid
 from protocol.gridcodec import MapStreamEncoder
 from protocol.messages import MapSnapshot, Pose, RobotStatus, VelocityCommand
 from protocol.session import SessionError, qos
 from robot_agent.transport import AgentTransport
 from tests.deploy.fleet import KEYS, SecureFleet, usrpwd_fleet
-from tests.support import wait_until
 
 CMD_VEL = qos("robot.cmd_vel")
 

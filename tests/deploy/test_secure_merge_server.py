@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from fleetmap.devtools.loopback import free_port, wait_until
 from fleetmap.user_dictionary import read_users
 from merge_server.__main__ import main
 from protocol.gridcodec import MapReceiver
@@ -25,7 +26,6 @@ from protocol.messages import (
 from protocol.session import ZenohSettings, close_quietly, open_session, qos
 from tests.deploy.fleet import FAST_FAIL, KEYS, ZENOH_DIR, generate_router_config
 from tests.fleet_support import FakeRobot
-from tests.support import free_port, wait_until
 from tests.unit.merging.helpers import willow_pair
 
 PAIR = willow_pair(0.7, 3)

@@ -11,13 +11,13 @@ from pathlib import Path
 
 import pytest
 
+from fleetmap.devtools.loopback import wait_until
 from fleetmap.user_dictionary import read_users
 from protocol.messages import RobotStatus, VelocityCommand
 from protocol.session import qos
 from robot_agent.config import load_config
 from robot_agent.runtime import AgentRuntime
 from tests.deploy.fleet import KEYS, ZENOH_DIR, SecureFleet, usrpwd_fleet
-from tests.support import wait_until
 
 
 @pytest.fixture

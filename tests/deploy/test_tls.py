@@ -17,11 +17,11 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from fleetmap.devtools.loopback import wait_until
 from protocol.messages import Pose, VelocityCommand
 from protocol.session import SessionError, qos
 from robot_agent.transport import AgentTransport
 from tests.deploy.fleet import KEYS, ROOT, SecureFleet, open_fleet, tls_paths
-from tests.support import wait_until
 
 SCRIPT = ROOT / "deploy" / "certs" / "make-fleet-certs.sh"
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from fleetmap.devtools.loopback import wait_until
 from protocol.gridcodec import MapReceiver
 from protocol.keys import Keys
 from protocol.messages import (
@@ -28,7 +29,6 @@ from robot_agent.__main__ import main
 from robot_agent.config import load_config
 from robot_agent.runtime import AgentRuntime
 from tests.conftest import SessionFactory
-from tests.support import wait_until
 
 KEYS = Keys()
 

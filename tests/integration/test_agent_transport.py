@@ -7,13 +7,13 @@ import json
 
 import zenoh
 
+from fleetmap.devtools.loopback import wait_until
 from protocol.grid import OccupancyGrid
 from protocol.gridcodec import MapStreamEncoder
 from protocol.keys import Keys
 from protocol.messages import MapSnapshot, Pose, RobotStatus, Transform, VelocityCommand
 from robot_agent.transport import AgentTransport
 from tests.conftest import SessionFactory
-from tests.support import wait_until
 
 KEYS = Keys("t")
 

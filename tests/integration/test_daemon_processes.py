@@ -18,13 +18,13 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from fleetmap.devtools.loopback import free_port, wait_until
 from protocol.keys import Keys
 from protocol.messages import MapSnapshot, RobotStatus
 from protocol.statefile import load_state
 from robot_agent.agent import STATE_KIND, STATE_VERSION
 from tests.conftest import SessionFactory
 from tests.integration.test_agent import write_config
-from tests.support import free_port, wait_until
 
 KEYS = Keys()
 

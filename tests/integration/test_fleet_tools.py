@@ -13,6 +13,7 @@ import pytest
 import zenoh
 
 from fleetmap.cli import main
+from fleetmap.devtools.loopback import wait_until
 from protocol.gridcodec import MapStreamEncoder
 from protocol.keys import Keys
 from protocol.mapfile import read_map
@@ -26,7 +27,6 @@ from protocol.messages import (
 )
 from protocol.session import declare_publisher
 from tests.conftest import SessionFactory
-from tests.support import wait_until
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "maps"
 KEYS = Keys()

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from fleetmap.devtools.loopback import free_port, wait_until
 from merge_server.__main__ import main
 from protocol.gridcodec import MapReceiver
 from protocol.keys import Keys
@@ -26,7 +27,6 @@ from protocol.messages import (
 from protocol.se2 import wrap
 from tests.conftest import SessionFactory
 from tests.fleet_support import FakeRobot
-from tests.support import free_port, wait_until
 from tests.unit.merging.helpers import willow_pair
 
 KEYS = Keys()

@@ -11,8 +11,8 @@ import os
 import numpy as np
 import pytest
 
+from fleetmap.devtools.loopback import wait_until
 from robot_agent.hw.rplidar.driver import RPLidar
-from tests.support import wait_until
 
 PORT = os.environ.get("FLEETMAP_LIDAR_PORT")
 MODEL = os.environ.get("FLEETMAP_LIDAR_MODEL", "A1")

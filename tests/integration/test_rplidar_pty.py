@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
+from fleetmap.devtools.loopback import wait_until
 from robot_agent.hw.interfaces import Revolution
 from robot_agent.hw.rplidar.driver import RPLidar
 from robot_agent.sim.devices.rplidar import EmulatedRPLidar, Faults
 from robot_agent.sim.devices.rplidar.ptylink import PtyLink
-from tests.support import wait_until
 from tests.unit.hw.harness import SCENE, bogus, well_formed
 
 

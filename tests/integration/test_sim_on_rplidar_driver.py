@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from fleetmap.devtools.loopback import wait_until
 from robot_agent.hw.clock import VirtualClock
 from robot_agent.hw.interfaces import Revolution
 from robot_agent.hw.rplidar.driver import RPLidar
@@ -15,7 +16,6 @@ from robot_agent.sim.devices.rplidar import EmulatedRPLidar
 from robot_agent.sim.realtime import RealtimeSimulation
 from robot_agent.sim.simulation import Simulation
 from robot_agent.sim.world import World
-from tests.support import wait_until
 from tests.unit.sim.worlds import BOOKSTORE
 
 # standard-mode nodes: 0.25 mm ranges, 1/64 degree angles; depth edges move by more when the

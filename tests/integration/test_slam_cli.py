@@ -14,7 +14,7 @@ import pytest
 from fleetmap.cli import main
 from protocol.mapfile import read_map
 from robot_agent.scanlog import ScanLogWriter, ScanRecord
-from tests.unit.slam.world import OFFICE_TOUR, drive, office
+from synthetic.slam_world import OFFICE_TOUR, drive, office
 
 OUTPUTS = ["map.pgm", "map.yaml", "map.png", "trajectory.csv", "trajectory.png", "summary.json"]
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from fleetmap.devtools.loopback import wait_until
 from protocol.errors import SequenceGap
 from protocol.grid import OccupancyGrid
 from protocol.gridcodec import MapReceiver, MapStreamEncoder
@@ -17,7 +18,6 @@ from protocol.mapfile import read_map
 from protocol.messages import MapDelta, MapSnapshot
 from protocol.session import declare_publisher
 from tests.conftest import SessionFactory
-from tests.support import wait_until
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "maps"
 

@@ -134,6 +134,23 @@ def test_module_respects_import_boundaries(path: Path) -> None:
     assert violations(path) == []
 
 
+def test_tests_and_benchmarks_never_import_each_other() -> None:
+    """Shared synthetic data lives in synthetic/, which both import."""
+    forbidden = {
+        "tests": {"benchmarks"},
+        "benchmarks": {"tests"},
+        "synthetic": {"tests", "benchmarks"},
+    }
+    bad = [
+        f"{rel(p)} imports {n}"
+        for side, others in forbidden.items()
+        for p in sorted((ROOT / side).rglob("*.py"))
+        for n in sorted(imports_of(p))
+        if top(n) in others
+    ]
+    assert bad == []
+
+
 def test_the_checker_catches_violations(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     fake_root = tmp_path
     cases = {

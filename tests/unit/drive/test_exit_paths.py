@@ -19,6 +19,7 @@ from typing import Any
 
 import pytest
 
+from fleetmap.devtools.loopback import wait_until
 from robot_agent.drive.config import DriveConfig
 from robot_agent.drive.controller import DriveController
 from robot_agent.drive.kinematics import Twist
@@ -27,7 +28,6 @@ from robot_agent.hw.motors.errors import MotorError
 from robot_agent.hw.motors.gpio import GpioMotors
 from robot_agent.hw.motors.registry import motor_guard
 from robot_agent.sim.devices.fake_gpio import FakeLgpio, read_state
-from tests.support import wait_until
 from tests.unit.drive.clock import FakeClock
 from tests.unit.drive.drive_process import PINS
 

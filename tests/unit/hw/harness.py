@@ -10,11 +10,11 @@ from typing import Any
 
 import numpy as np
 
+from fleetmap.devtools.loopback import wait_until
 from robot_agent.hw.clock import VirtualClock
 from robot_agent.hw.interfaces import Revolution
 from robot_agent.hw.rplidar.driver import RPLidar
 from robot_agent.sim.devices.rplidar import EmulatedRPLidar, Faults, SmoothScene
-from tests.support import wait_until
 
 SCENE = SmoothScene()
 OPEN: list[Run] = []  # closed by the autouse fixture in conftest.py

@@ -11,9 +11,9 @@ import math
 
 import pytest
 
+from fleetmap.devtools.loopback import wait_until
 from robot_agent.hw.rplidar.protocol import AnswerType, Command
 from robot_agent.sim.devices.rplidar import Faults, RoomScene
-from tests.support import wait_until
 from tests.unit.hw.harness import Run, bogus, finish, start, well_formed
 
 RECOVERY_S = 2.0

@@ -9,7 +9,7 @@ from robot_agent.mapview import TrinaryView
 from robot_agent.replay.outputs import cropped_grid, replayed_grid
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.hector import HectorSlam
-from tests.unit.slam.world import OFFICE_TOUR, drive, office
+from synthetic.slam_world import OFFICE_TOUR, drive, office
 
 
 def test_replayed_and_published_maps_classify_cells_the_same_way() -> None:

@@ -17,8 +17,8 @@ from robot_agent.scanlog.fleetmap_log import ScanLogWriter, read_fleetmap_log
 from robot_agent.scanlog.record import ScanRecord
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.hector import HectorSlam
+from synthetic.slam_world import lidar_scan, office
 from tests.unit.drive.clock import FakeClock
-from tests.unit.slam.world import lidar_scan, office
 
 
 def _revolution(t: float) -> Revolution:

@@ -6,12 +6,12 @@ import time
 import numpy as np
 import pytest
 
+from fleetmap.devtools.loopback import wait_until
 from robot_agent.drive.kinematics import KiwiGeometry, Twist
 from robot_agent.hw.interfaces import LidarDriver, WheelBase
 from robot_agent.hw.motors.sim import SimMotors
 from robot_agent.sim.realtime import RealtimeSimulation
 from robot_agent.sim.simulation import Simulation
-from tests.support import wait_until
 from tests.unit.drive.clock import FakeClock
 from tests.unit.sim.worlds import room
 

@@ -12,7 +12,7 @@ from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.maps import MultiResolutionMap
 from robot_agent.slam.matcher import Steps, match_level, match_levels
 from robot_agent.slam.scan import scan_points
-from tests.unit.slam.world import lidar_scan, office
+from synthetic.slam_world import lidar_scan, office
 
 TRUE = (1.2, 0.8, 0.4)
 STEPS = [

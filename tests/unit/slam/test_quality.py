@@ -10,7 +10,7 @@ import pytest
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.hector import HectorSlam
 from robot_agent.slam.quality import covariance, degeneracy
-from tests.unit.slam.world import corridor, lidar_scan, office
+from synthetic.slam_world import corridor, lidar_scan, office
 
 
 def _two_scans(walls: np.ndarray) -> tuple[HectorSlam, object]:
