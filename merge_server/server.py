@@ -65,14 +65,14 @@ def to_fleet(tf: Rigid2, pose: Pose) -> Pose:
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     cov_f = rot @ cov @ rot.T
     return Pose(
-        pose.robot_id,
-        pose.stamp,
-        x,
-        y,
-        th,
-        tuple(float(v) for v in cov_f.ravel()),
-        "fleet",
-        pose.seq,
+        robot_id=pose.robot_id,
+        stamp=pose.stamp,
+        x=x,
+        y=y,
+        theta=th,
+        covariance=tuple(float(v) for v in cov_f.ravel()),
+        frame="fleet",
+        seq=pose.seq,
     )
 
 
@@ -327,20 +327,22 @@ class MergeServer:
         for rid in self.fleet.robots:
             p = self.placements.get(rid)
             if p is None or ref is None:
-                tf = Transform(rid, ref or rid, False, wall, method="")
+                tf = Transform(robot_id=rid, reference_id=ref or rid, placed=False, stamp=wall)
             elif p.transform is None:
-                tf = Transform(rid, ref, False, wall, method=p.method)
+                tf = Transform(
+                    robot_id=rid, reference_id=ref, placed=False, stamp=wall, method=p.method
+                )
             else:
                 tf = Transform(
-                    rid,
-                    ref,
-                    True,
-                    wall,
-                    p.transform.x,
-                    p.transform.y,
-                    p.transform.theta,
-                    p.score,
-                    p.method,
+                    robot_id=rid,
+                    reference_id=ref,
+                    placed=True,
+                    stamp=wall,
+                    x=p.transform.x,
+                    y=p.transform.y,
+                    theta=p.transform.theta,
+                    score=p.score,
+                    method=p.method,
                 )
             self.transport.publish_transform(tf)
 
@@ -360,13 +362,13 @@ class MergeServer:
             p = self.placements.get(rid)
             entries.append(
                 RobotEntry(
-                    rid,
-                    rec.alive,
-                    bool(p and p.placed),
-                    max(rec.receiver.seq, 0),
-                    p.score if p else 0.0,
-                    max(0.0, now - rec.last_seen),
-                    p.method if p else "",
+                    robot_id=rid,
+                    alive=rec.alive,
+                    placed=bool(p and p.placed),
+                    map_seq=max(rec.receiver.seq, 0),
+                    score=p.score if p else 0.0,
+                    last_seen_s=max(0.0, now - rec.last_seen),
+                    method=p.method if p else "",
                 )
             )
         timings = dict(self.timings)
@@ -387,14 +389,14 @@ class MergeServer:
             for k, v in rec.counters.items():
                 counters[k] = counters.get(k, 0) + v
         return ServerStatus(
-            wall,
-            now - self._t0,
-            __version__,
-            self.worker.engine.reference,
-            tuple(entries),
-            self.global_enc.seq,
-            counters,
-            timings,
+            stamp=wall,
+            uptime_s=now - self._t0,
+            version=__version__,
+            reference_id=self.worker.engine.reference,
+            robots=tuple(entries),
+            global_seq=self.global_enc.seq,
+            counters=counters,
+            timings=timings,
         )
 
     def _publisher(self) -> None:
