@@ -29,11 +29,11 @@ from merge_server.merger import MergeJob, MergeResult, MergeWorker
 from merge_server.merging.engine import MergeEngine, Placement
 from merge_server.merging.se2 import Rigid2
 from merge_server.render import render_paths
-from merge_server.state import load_fleet_state, save_fleet_state
+from merge_server.state import FleetSnapshot, RobotMap, load_fleet_state, save_fleet_state
 from merge_server.transport import ServerTransport
 from protocol import se2
 from protocol.daemon import Mailbox, Pacer
-from protocol.gridcodec import MapStreamEncoder
+from protocol.gridcodec import MapStreamEncoder, encode_snapshot
 from protocol.keys import Keys
 from protocol.mapfile import write_map, write_png
 from protocol.messages import MapDelta, MapSnapshot, Pose, RobotEntry, ServerStatus, Transform
@@ -107,7 +107,7 @@ class MergeServer:
         )
         self._global_snapshot: tuple[int, bytes] | None = None
         self._publish: Mailbox[MapDelta | MapSnapshot] = Mailbox()
-        self._save: Mailbox[dict[str, object]] = Mailbox()
+        self._save: Mailbox[FleetSnapshot] = Mailbox()
         self._engine_state: dict[str, object] | None = None
         self.tracks: dict[str, _Track] = {}
         self.latency_ms: deque[float] = deque(maxlen=200)
@@ -137,26 +137,18 @@ class MergeServer:
             return message
         engine = self.worker.engine
         try:
-            engine.load_state(restored.engine_state)
+            engine.load_state(restored.engine)
         except ValueError as e:
             return f"{message}; merge state ignored: {e}"
-        for rid, snap in restored.robot_maps.items():
+        for rid, m in restored.robots.items():
             rec = self.fleet.robot(rid)
+            snap = encode_snapshot(m.grid, source=rid, map_id=m.map_id, seq=m.seq, stamp=0.0)
             self.fleet.on_snapshot(rid, snap, self.clock())
             rec.needs_snapshot = True  # refresh when it comes back
             if rec.grid is not None:
                 engine.update(rid, from_occupancy(rec.grid))
                 self.fleet.mark_merged(rec)
-        self.placements = {
-            rid: Placement(
-                rid,
-                p[5] > 0.5,
-                Rigid2(p[0], p[1], p[2]) if p[5] > 0.5 else None,
-                p[3],
-                restored.methods.get(rid, "kept"),
-            )
-            for rid, p in restored.placements.items()
-        }
+        self.placements = dict(restored.placements)
         if restored.global_grid is not None:
             self.global_enc = MapStreamEncoder(
                 "global",
@@ -405,17 +397,19 @@ class MergeServer:
             if msg is not None:
                 self.transport.publish_global_map(msg)
 
-    def _state_snapshot(self) -> dict[str, object]:
+    def _state_snapshot(self) -> FleetSnapshot:
         robots = {}
         for rid, rec in self.fleet.robots.items():
             if rec.grid is not None and rec.receiver.map_id is not None:
-                robots[rid] = (rec.receiver.map_id, rec.receiver.seq, rec.grid)
-        return {
-            "robots": robots,
-            "engine": self._engine_state or self.worker.engine.state(),
-            "placements": dict(self.placements),
-            "global": (self.global_enc.map_id, self.global_enc.seq, self.global_enc.last),
-        }
+                robots[rid] = RobotMap(rec.receiver.map_id, rec.receiver.seq, rec.grid)
+        return FleetSnapshot(
+            robots=robots,
+            engine=self._engine_state or self.worker.engine.state(),
+            placements=dict(self.placements),
+            global_map_id=self.global_enc.map_id,
+            global_seq=self.global_enc.seq,
+            global_grid=self.global_enc.last,
+        )
 
     def _save_now(self) -> None:
         snap = self._state_snapshot()

@@ -1,14 +1,22 @@
 """The merge server's fleet state on disk: each robot's last map, the accepted transforms and
-the global map, so that a restarted server serves the same global map at once."""
+the global map, so that a restarted server serves the same global map at once.
+
+One typed record, :class:`FleetSnapshot`, is what the server saves and what loading gives
+back. Placements are stored as named fields; files of the first format (placements as
+``[x, y, theta, score, 0, placed]``) still load. A file that cannot be used is moved aside
+with a message saying why, never deleted."""
 
 from __future__ import annotations
 
 import logging
+import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from merge_server.merging.engine import Placement
+from merge_server.merging.se2 import Rigid2
 from protocol.errors import DecodeError
 from protocol.grid import OccupancyGrid
 from protocol.gridcodec import decode_snapshot, encode_snapshot
@@ -16,72 +24,101 @@ from protocol.messages import MapSnapshot
 from protocol.persist import move_aside
 from protocol.statefile import load_or_move_aside, save_state
 
-__all__ = ["RestoredFleet", "load_fleet_state", "save_fleet_state"]
+__all__ = ["FleetSnapshot", "RobotMap", "load_fleet_state", "save_fleet_state"]
 
 log = logging.getLogger(__name__)
 KIND, VERSION = "merge-server", 1
 
 
-@dataclass
-class RestoredFleet:
-    robot_maps: dict[str, MapSnapshot] = field(default_factory=dict)
-    engine_state: dict[str, Any] = field(default_factory=dict)
-    placements: dict[str, tuple[float, float, float, float, float, float]] = field(
-        default_factory=dict
-    )  # x, y, theta, score, 0, placed (1.0/0.0)
-    methods: dict[str, str] = field(default_factory=dict)
+@dataclass(frozen=True, eq=False)
+class RobotMap:
+    """A robot's last map as the server holds it: the stream's map id and sequence."""
+
+    map_id: str
+    seq: int
+    grid: OccupancyGrid
+
+
+@dataclass(eq=False)
+class FleetSnapshot:
+    robots: dict[str, RobotMap] = field(default_factory=dict)
+    engine: dict[str, Any] = field(default_factory=dict)  # MergeEngine.state()
+    placements: dict[str, Placement] = field(default_factory=dict)
     global_map_id: str = ""
     global_seq: int = 0
     global_grid: OccupancyGrid | None = None
 
 
-def save_fleet_state(path: Path, snap: dict[str, Any]) -> int:
-    robots = {}
-    for rid, (map_id, seq, grid) in snap["robots"].items():
-        robots[rid] = encode_snapshot(grid, source=rid, map_id=map_id, seq=seq, stamp=0.0).encode()
-    placements: dict[str, list[float]] = {}
-    methods: dict[str, str] = {}
-    for rid, p in snap["placements"].items():
-        assert isinstance(p, Placement)
-        t = p.transform
-        placements[rid] = (
-            [t.x, t.y, t.theta, p.score, 0.0, 1.0]
-            if t is not None and p.placed
-            else [0.0, 0.0, 0.0, p.score, 0.0, 0.0]
-        )
-        methods[rid] = p.method
-    map_id, seq, grid = snap["global"]
+def _placement_fields(p: Placement) -> dict[str, Any]:
+    t = p.transform if p.placed else None
+    return {
+        "placed": t is not None,
+        "x": t.x if t is not None else 0.0,
+        "y": t.y if t is not None else 0.0,
+        "theta": t.theta if t is not None else 0.0,
+        "score": p.score,
+        "method": p.method,
+    }
+
+
+def _placement(rid: str, raw: Any, method: str) -> Placement:
+    """A saved placement: named fields, or the first format's 6 numbers."""
+    if isinstance(raw, Mapping):
+        placed = raw.get("placed")
+        if not isinstance(placed, bool):
+            raise ValueError(f"placements.{rid}.placed must be true or false")
+        x, y, th, score = (float(raw[k]) for k in ("x", "y", "theta", "score"))
+        method = str(raw.get("method", method))
+    else:
+        vals = [float(v) for v in raw]
+        if len(vals) != 6:
+            raise ValueError(f"placements.{rid}: expected 6 numbers")
+        x, y, th, score, _, flag = vals
+        placed = flag > 0.5
+    if not all(math.isfinite(v) for v in (x, y, th, score)):
+        raise ValueError(f"placements.{rid}: non-finite values")
+    return Placement(rid, placed, Rigid2(x, y, th) if placed else None, score, method)
+
+
+def save_fleet_state(path: Path, snap: FleetSnapshot) -> int:
+    robots = {
+        rid: encode_snapshot(m.grid, source=rid, map_id=m.map_id, seq=m.seq, stamp=0.0).encode()
+        for rid, m in snap.robots.items()
+    }
     glob = (
         None
-        if grid is None
-        else encode_snapshot(grid, source="global", map_id=map_id, seq=seq, stamp=0.0).encode()
+        if snap.global_grid is None
+        else encode_snapshot(
+            snap.global_grid,
+            source="global",
+            map_id=snap.global_map_id,
+            seq=snap.global_seq,
+            stamp=0.0,
+        ).encode()
     )
     data = {
         "robots": robots,
-        "engine": snap["engine"],
-        "placements": placements,
-        "methods": methods,
-        "global": {"map_id": map_id, "seq": seq, "snapshot": glob},
+        "engine": snap.engine,
+        "placements": {rid: _placement_fields(p) for rid, p in snap.placements.items()},
+        "global": {"map_id": snap.global_map_id, "seq": snap.global_seq, "snapshot": glob},
     }
     return save_state(path, KIND, VERSION, data)
 
 
-def load_fleet_state(path: Path) -> tuple[RestoredFleet | None, str]:
+def load_fleet_state(path: Path) -> tuple[FleetSnapshot | None, str]:
     """The saved fleet (or None) and a log message; a damaged file is moved aside."""
     data, message = load_or_move_aside(path, KIND, VERSION)
     if data is None:
         return None, message
-    out = RestoredFleet()
+    out = FleetSnapshot()
     try:
         for rid, raw in dict(data["robots"]).items():
-            out.robot_maps[str(rid)] = MapSnapshot.decode(raw)
-        out.engine_state = dict(data["engine"])
+            msg = MapSnapshot.decode(raw)
+            out.robots[str(rid)] = RobotMap(msg.map_id, msg.seq, decode_snapshot(msg))
+        out.engine = dict(data["engine"])
+        methods = {str(k): str(v) for k, v in dict(data.get("methods", {})).items()}
         for rid, p in dict(data["placements"]).items():
-            vals = [float(v) for v in p]
-            if len(vals) != 6:
-                raise ValueError(f"placements.{rid}: expected 6 numbers")
-            out.placements[str(rid)] = (vals[0], vals[1], vals[2], vals[3], vals[4], vals[5])
-        out.methods = {str(k): str(v) for k, v in dict(data.get("methods", {})).items()}
+            out.placements[str(rid)] = _placement(str(rid), p, methods.get(str(rid), "kept"))
         glob = dict(data["global"])
         if glob.get("snapshot") is not None:
             snap = MapSnapshot.decode(glob["snapshot"])

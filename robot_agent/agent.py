@@ -12,7 +12,8 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -33,6 +34,7 @@ from robot_agent.mappub import MapPublisher
 from robot_agent.mapview import TrinaryView
 from robot_agent.slam.hector import HectorSlam, SlamResult
 from robot_agent.slam.scan import Scan
+from robot_agent.slam.state import SlamState
 from robot_agent.status import fleet_pose, pose_at, robot_status
 from robot_agent.transport import AgentTransport, CommandRequest
 
@@ -40,6 +42,32 @@ __all__ = ["STATE_KIND", "STATE_VERSION", "Agent"]
 
 log = logging.getLogger(__name__)
 STATE_KIND, STATE_VERSION = "robot-agent", 1
+
+
+@dataclass(eq=False)
+class AgentState:
+    """What the agent saves (``[robot] state_dir``) and resumes from: whose map it is, the
+    SLAM's state and when it was saved (wall clock)."""
+
+    robot_id: str
+    slam: SlamState
+    saved_at: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"robot_id": self.robot_id, "slam": self.slam.to_dict(), "saved_at": self.saved_at}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], robot_id: str) -> AgentState:
+        """Validate a loaded state for robot ``robot_id``; ValueError names what is wrong."""
+        if data.get("robot_id") != robot_id:
+            raise ValueError(f"state belongs to robot {data.get('robot_id')!r}")
+        slam = data.get("slam")
+        if not isinstance(slam, Mapping):
+            raise ValueError("state has no 'slam' table")
+        saved_at = data.get("saved_at", 0.0)
+        if not isinstance(saved_at, int | float):
+            raise ValueError(f"'saved_at' must be a number, got {saved_at!r}")
+        return cls(robot_id, SlamState.from_dict(slam), float(saved_at))
 
 
 class ScanObserver(Protocol):
@@ -102,7 +130,7 @@ class Agent:
         self._map_dirty = True
         self._pose_seq = 0
         self._prev_pose: tuple[float, tuple[float, float, float]] | None = None
-        self._save: Mailbox[dict[str, Any]] = Mailbox()
+        self._save: Mailbox[AgentState | None] = Mailbox()
         self._ratelog = RateLimitedLog(log, interval=10.0)
         self.counters: dict[str, int] = {
             "scans": 0,
@@ -154,7 +182,7 @@ class Agent:
             self._write_state(self.state())
         except OSError as e:
             log.error("could not save state on shutdown: %s", e)
-        self._save.put({})  # wake the saver so it sees stop
+        self._save.put(None)  # wake the saver so it sees stop
         if self._saver.is_alive():
             self._saver.join(2.0)
 
@@ -298,17 +326,17 @@ class Agent:
             fleet_pose=fleet_pose(self.transform, pose) if pose is not None else None,
         )
 
-    def state(self) -> dict[str, Any]:
-        return {"robot_id": self.robot_id, "slam": self.slam.state_dict(), "saved_at": self.wall()}
+    def state(self) -> AgentState:
+        return AgentState(self.robot_id, self.slam.state(), self.wall())
 
-    def _write_state(self, state: dict[str, Any]) -> None:
-        save_state(self.cfg.state_path, STATE_KIND, STATE_VERSION, state)
+    def _write_state(self, state: AgentState) -> None:
+        save_state(self.cfg.state_path, STATE_KIND, STATE_VERSION, state.to_dict())
         self.counters["saves"] += 1
 
     def _save_loop(self) -> None:
         while not self.stop.is_set():
             state = self._save.get(timeout=0.5)
-            if not state:
+            if state is None:
                 continue
             try:
                 self._write_state(state)

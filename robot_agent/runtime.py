@@ -23,7 +23,7 @@ from protocol.persist import move_aside
 from protocol.session import SessionError
 from protocol.statefile import load_or_move_aside
 from protocol.systemd import Notifier
-from robot_agent.agent import STATE_KIND, STATE_VERSION, Agent, ScanObserver
+from robot_agent.agent import STATE_KIND, STATE_VERSION, Agent, AgentState, ScanObserver
 from robot_agent.config import AgentConfig
 from robot_agent.drive.controller import DriveController
 from robot_agent.drivetrain import DriveTrain
@@ -68,9 +68,7 @@ def resume_slam(cfg: AgentConfig) -> tuple[HectorSlam, str]:
     if data is None:
         return HectorSlam(cfg.slam), message + "; starting a new map"
     try:
-        if data.get("robot_id") != cfg.robot.id:
-            raise ValueError(f"state belongs to robot {data.get('robot_id')!r}")
-        return HectorSlam.from_state_dict(data["slam"]), message
+        return HectorSlam.from_state(AgentState.from_dict(data, cfg.robot.id).slam), message
     except (KeyError, TypeError, ValueError) as e:
         moved = move_aside(cfg.state_path)
         return HectorSlam(cfg.slam), (

@@ -1,0 +1,105 @@
+"""The server's fleet state: one typed record saved and loaded; old files still load."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from merge_server.merging.engine import Placement
+from merge_server.merging.se2 import Rigid2
+from merge_server.state import (
+    KIND,
+    VERSION,
+    FleetSnapshot,
+    RobotMap,
+    load_fleet_state,
+    save_fleet_state,
+)
+from protocol.grid import OccupancyGrid
+from protocol.gridcodec import encode_snapshot
+from protocol.statefile import save_state
+
+
+def _grid(v: int) -> OccupancyGrid:
+    data = np.full((8, 12), -1, dtype=np.int8)
+    data[2:5, 3:9] = v
+    return OccupancyGrid(data, 0.05, -0.3, 0.2)
+
+
+def test_a_fleet_snapshot_round_trips(tmp_path: Path) -> None:
+    snap = FleetSnapshot(
+        robots={"r1": RobotMap("aaaa0001", 7, _grid(0)), "r2": RobotMap("bbbb0002", 3, _grid(100))},
+        engine={"version": 1, "reference": "r1", "edges": []},
+        placements={
+            "r1": Placement("r1", True, Rigid2(), 1.0, "reference"),
+            "r2": Placement("r2", True, Rigid2(1.5, -0.25, 2.0), 0.8, "orb"),
+            "r3": Placement("r3", False, None, 0.1, "hough"),
+        },
+        global_map_id="cccc0003",
+        global_seq=4,
+        global_grid=_grid(100),
+    )
+    save_fleet_state(tmp_path / "s", snap)
+    got, message = load_fleet_state(tmp_path / "s")
+    assert got is not None and "resumed" in message
+    assert {r: (m.map_id, m.seq) for r, m in got.robots.items()} == {
+        "r1": ("aaaa0001", 7),
+        "r2": ("bbbb0002", 3),
+    }
+    np.testing.assert_array_equal(got.robots["r2"].grid.data, _grid(100).data)
+    assert got.placements == snap.placements
+    assert got.engine == snap.engine and (got.global_map_id, got.global_seq) == ("cccc0003", 4)
+    assert got.global_grid is not None
+    np.testing.assert_array_equal(got.global_grid.data, _grid(100).data)
+
+
+def test_a_state_file_of_the_first_format_still_loads(tmp_path: Path) -> None:
+    """Placements as [x, y, theta, score, 0, placed] and methods in their own table."""
+    path = tmp_path / "old"
+    robot = encode_snapshot(_grid(0), source="r2", map_id="bbbb0002", seq=5, stamp=0.0).encode()
+    save_state(
+        path,
+        KIND,
+        VERSION,
+        {
+            "robots": {"r2": robot},
+            "engine": {"version": 1, "reference": "r1", "edges": []},
+            "placements": {"r2": [1.0, 2.0, 0.5, 0.9, 0.0, 1.0], "r3": [0, 0, 0, 0.2, 0, 0.0]},
+            "methods": {"r2": "orb"},
+            "global": {"map_id": "", "seq": 0, "snapshot": None},
+        },
+    )
+    got, _ = load_fleet_state(path)
+    assert got is not None
+    assert got.placements["r2"] == Placement("r2", True, Rigid2(1.0, 2.0, 0.5), 0.9, "orb")
+    assert got.placements["r3"] == Placement("r3", False, None, 0.2, "kept")
+    assert got.robots["r2"].seq == 5 and got.global_grid is None
+
+
+def test_an_unusable_state_file_is_moved_aside_not_lost(tmp_path: Path) -> None:
+    path = tmp_path / "bad"
+    save_state(
+        path,
+        KIND,
+        VERSION,
+        {"robots": {}, "engine": {}, "placements": {"r2": [math.nan] * 6}, "global": {}},
+    )
+    got, message = load_fleet_state(path)
+    assert got is None and "moved aside" in message and "placements.r2" in message
+    assert not path.exists() and len(list(tmp_path.iterdir())) == 1
+
+
+@pytest.mark.parametrize("raw", [{"placed": 1, "x": 0, "y": 0, "theta": 0, "score": 0}, [1, 2]])
+def test_bad_placements_name_the_robot(tmp_path: Path, raw: object) -> None:
+    path = tmp_path / "bad"
+    save_state(
+        path,
+        KIND,
+        VERSION,
+        {"robots": {}, "engine": {}, "placements": {"r9": raw}, "global": {}},
+    )
+    got, message = load_fleet_state(path)
+    assert got is None and "placements.r9" in message
