@@ -33,6 +33,8 @@ IMPURE_STDLIB = {
     "tempfile",
 }
 ALGORITHMS = ("robot_agent/slam", "robot_agent/drive", "merge_server/merging")
+# the only parts of protocol/ an algorithm may use: the shared SE(2) math and grid constants
+PURE_PROTOCOL = {"protocol.se2", "protocol.grid"}
 
 
 def modules() -> list[Path]:
@@ -82,9 +84,18 @@ def violations(path: Path) -> list[str]:
             else ("merge_server.merging" if "merging" in r else "robot_agent.drive")
         )
         own = [n for n in names if n.startswith(pkg)]
+        shared = [n for n in names if n in PURE_PROTOCOL]
         allowed = (STDLIB - IMPURE_STDLIB) | {"numpy", "cv2"}
-        bad = sorted(t for t in tops - allowed if not (t == top(pkg) and own))
-        bad += sorted(n for n in names if top(n) in PACKAGES and not n.startswith(pkg))
+        bad = sorted(
+            t
+            for t in tops - allowed
+            if not (t == top(pkg) and own) and not (t == "protocol" and shared)
+        )
+        bad += sorted(
+            n
+            for n in names
+            if top(n) in PACKAGES and not n.startswith(pkg) and n not in PURE_PROTOCOL
+        )
         out += [f"{r} (pure algorithm) imports {b}" for b in bad]
         if sleeps(path):
             out.append(f"{r} (pure algorithm) sleeps")
@@ -107,6 +118,8 @@ def violations(path: Path) -> list[str]:
             out.append(f"{r} imports {n} (only the CLI subcommands use fleetmap.devtools)")
     if r.startswith("robot_agent/hw/") and any(n.startswith("robot_agent.sim") for n in names):
         out.append(f"{r} (a real driver) imports the simulation")
+    if r.startswith("robot_agent/nav/") and any(n.startswith("robot_agent.sim") for n in names):
+        out.append(f"{r} (navigation, for real robots too) imports the simulation")
     if r.startswith("robot_agent/") and "merge_server" in tops:
         out.append(f"{r} imports merge_server")
     if r.startswith("merge_server/") and "robot_agent" in tops:
@@ -121,6 +134,23 @@ def test_module_respects_import_boundaries(path: Path) -> None:
     assert violations(path) == []
 
 
+def test_tests_and_benchmarks_never_import_each_other() -> None:
+    """Shared synthetic data lives in synthetic/, which both import."""
+    forbidden = {
+        "tests": {"benchmarks"},
+        "benchmarks": {"tests"},
+        "synthetic": {"tests", "benchmarks"},
+    }
+    bad = [
+        f"{rel(p)} imports {n}"
+        for side, others in forbidden.items()
+        for p in sorted((ROOT / side).rglob("*.py"))
+        for n in sorted(imports_of(p))
+        if top(n) in others
+    ]
+    assert bad == []
+
+
 def test_the_checker_catches_violations(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     fake_root = tmp_path
     cases = {
@@ -133,7 +163,9 @@ def test_the_checker_catches_violations(tmp_path: Path, monkeypatch: pytest.Monk
         "merge_server/server2.py": "import serial\n",
         "robot_agent/hw/rplidar/bad.py": "import robot_agent.sim.devices.rplidar\n",
         "robot_agent/sim/bad.py": "import serial\n",
+        "robot_agent/nav/bad.py": "from robot_agent.sim.world import World\n",
         "robot_agent/agent3.py": "from fleetmap.devtools.progress import Progress\n",
+        "robot_agent/slam/bad2.py": "from protocol.se2 import wrap\nimport protocol.keys\n",
     }
     for name, text in cases.items():
         p = fake_root / name
@@ -148,3 +180,7 @@ def test_the_checker_catches_violations(tmp_path: Path, monkeypatch: pytest.Monk
     assert any("simulation" in v for v in found["robot_agent/hw/rplidar/bad.py"])
     assert any("serial" in v for v in found["robot_agent/sim/bad.py"])
     assert any("fleetmap.devtools" in v for v in found["robot_agent/agent3.py"])
+    assert found["robot_agent/slam/bad2.py"] == [
+        "robot_agent/slam/bad2.py (pure algorithm) imports protocol.keys"
+    ]
+    assert any("simulation" in v for v in found["robot_agent/nav/bad.py"])
