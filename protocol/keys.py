@@ -17,6 +17,11 @@ different prefixes)::
     <prefix>/global/status            server -> all  server status (JSON)
     <prefix>/global/alive             liveliness     merge server presence
 
+The ROS 2 side (``fleetmap ros2``, on a separate zenoh network) is spelled by
+:class:`RosKeys`: zenoh-bridge-ros2dds keys (the ROS name without its leading ``/``) and
+rmw_zenoh keys and liveliness tokens (``<domain>/<name>/<dds type>/<type hash>``,
+``@ros2_lv/...``).
+
 Robot streams live under ``robot/`` and fleet-wide ones under ``global/`` so that a wildcard
 such as ``fleet/robot/*/map`` can never match a global key, whatever a robot is called, and
 one ACL rule (``fleet/robot/r1/**``) covers everything of one robot.
@@ -35,6 +40,7 @@ __all__ = [
     "DEFAULT_PREFIX",
     "STREAMS",
     "Keys",
+    "RosKeys",
     "Stream",
     "validate_prefix",
     "validate_robot_id",
@@ -337,3 +343,103 @@ def _stream(name: str) -> Stream:
         return STREAMS[name]
     except KeyError:
         raise KeyExprError(f"unknown stream {name!r}; known: {sorted(STREAMS)}") from None
+
+
+# --- the ROS 2 side ----------------------------------------------------------------------
+
+_ROS_NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+ROS_LIVELINESS_PREFIX = "@ros2_lv"
+ROS_ENTITY_KINDS = ("NN", "MP", "MS", "SS", "SC")
+
+
+def _ros_chunks(name: str, what: str) -> list[str]:
+    chunks = [c for c in name.strip("/").split("/") if c]
+    for c in chunks:
+        if not _ROS_NAME_RE.fullmatch(c):
+            raise KeyExprError(
+                f"invalid ROS 2 {what} {name!r}: token {c!r} must be letters, digits and '_', "
+                "not starting with a digit"
+            )
+    return chunks
+
+
+def _mangle(name: str) -> str:
+    """rmw_zenoh's mangling: every ``/`` becomes ``%``; an empty name is ``%``."""
+    return name.replace("/", "%") if name else "%"
+
+
+@dataclass(frozen=True)
+class RosKeys:
+    """Key expressions on the ROS 2 side of ``fleetmap ros2``.
+
+    ``namespace`` is the ROS namespace every topic goes under (``""`` or ``/lab``);
+    ``domain`` is ``ROS_DOMAIN_ID`` (rmw_zenoh puts it first in every key).
+    """
+
+    namespace: str = ""
+    domain: int = 0
+
+    def __post_init__(self) -> None:
+        _ros_chunks(self.namespace, "namespace")
+        if not 0 <= self.domain <= 232:
+            raise KeyExprError(f"ROS_DOMAIN_ID must be 0..232, got {self.domain}")
+
+    @property
+    def ros_namespace(self) -> str:
+        """The namespace as ROS writes it: ``""`` or ``/lab``."""
+        chunks = _ros_chunks(self.namespace, "namespace")
+        return "/" + "/".join(chunks) if chunks else ""
+
+    def ros_name(self, topic: str) -> str:
+        """The fully qualified ROS name of ``topic`` (``map`` -> ``/lab/map``)."""
+        chunks = _ros_chunks(self.namespace, "namespace") + _ros_chunks(topic, "topic")
+        if not chunks:
+            raise KeyExprError("empty ROS 2 topic name")
+        return "/" + "/".join(chunks)
+
+    def bridge(self, topic: str) -> str:
+        """zenoh-bridge-ros2dds: the ROS name without its leading ``/`` (``lab/map``)."""
+        return self.ros_name(topic)[1:]
+
+    def rmw(self, topic: str, dds_type: str, type_hash: str) -> str:
+        """rmw_zenoh: ``<domain>/<name>/<dds type>/<type hash>``."""
+        return f"{self.domain}/{self.ros_name(topic)[1:]}/{dds_type}/{type_hash}"
+
+    def rmw_graph(self) -> str:
+        """Every rmw_zenoh graph token of this domain (``@ros2_lv/0/**``)."""
+        return f"{ROS_LIVELINESS_PREFIX}/{self.domain}/**"
+
+    def _rmw_entity(
+        self, zid: str, node_id: int, entity_id: int, kind: str, node_name: str, enclave: str
+    ) -> str:
+        if not re.fullmatch(r"[0-9a-f]{1,32}", zid):
+            raise KeyExprError(f"zenoh id {zid!r} is not lowercase hex")
+        _ros_chunks(node_name, "node name")
+        return (
+            f"{ROS_LIVELINESS_PREFIX}/{self.domain}/{zid}/{node_id}/{entity_id}/{kind}/"
+            f"{_mangle(enclave)}/{_mangle(self.ros_namespace)}/{node_name}"
+        )
+
+    def rmw_node_token(self, zid: str, node_id: int, node_name: str, enclave: str = "") -> str:
+        """``@ros2_lv/<domain>/<zid>/<nid>/<nid>/NN/<enclave>/<namespace>/<node>``."""
+        return self._rmw_entity(zid, node_id, node_id, "NN", node_name, enclave)
+
+    def rmw_entity_token(
+        self,
+        kind: str,
+        zid: str,
+        node_id: int,
+        entity_id: int,
+        node_name: str,
+        topic: str,
+        dds_type: str,
+        type_hash: str,
+        qos: str,
+        enclave: str = "",
+    ) -> str:
+        """``@ros2_lv/<domain>/<zid>/<nid>/<eid>/<kind>/<enclave>/<namespace>/<node>/
+        <mangled topic>/<dds type>/<type hash>/<qos>`` for a publisher (``MP``) etc."""
+        if kind not in ROS_ENTITY_KINDS[1:]:
+            raise KeyExprError(f"unknown rmw_zenoh entity kind {kind!r}")
+        head = self._rmw_entity(zid, node_id, entity_id, kind, node_name, enclave)
+        return f"{head}/{_mangle(self.ros_name(topic))}/{dds_type}/{type_hash}/{qos}"
