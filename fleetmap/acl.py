@@ -13,6 +13,8 @@ name (``auth="usrpwd"``). Roles, with ``P`` the key prefix (``fleet``):
   links, metrics; what ``zenoh network`` shows).
 - **viewer**: subscribes to anything under ``P/**`` and queries the data queryables (the
   maps: ``P/robot/*/map``, ``P/global/map``); may not put, serve, reply or call a command.
+- **ros2** (``fleetmap ros2`` / ``fleetmap record``, the ROS 2 gateway on a laptop): what a
+  viewer may do, under its own identity so it can be granted or revoked on its own.
 - **robot <id>**: publishes, serves and declares liveliness only under ``P/robot/<id>/**``
   (and never a velocity command, not even its own), subscribes to ``P/global/**`` and
   queries the global data queryables; it cannot read other robots or call any command.
@@ -51,7 +53,7 @@ __all__ = [
 ]
 
 Auth = Literal["tls", "usrpwd"]
-Role = Literal["server", "operator", "viewer", "robot"]
+Role = Literal["server", "operator", "viewer", "ros2", "robot"]
 
 # Every message kind zenoh 1.x access control knows.
 MESSAGES = (
@@ -86,6 +88,7 @@ class FleetIdentities:
     servers: tuple[str, ...] = ("merge-server",)
     operators: tuple[str, ...] = ("operator",)
     viewers: tuple[str, ...] = ("viewer",)
+    ros2: tuple[str, ...] = ()  # ROS 2 gateways (fleetmap ros2 / record); none unless named
 
     def __post_init__(self) -> None:
         keys = Keys()
@@ -114,6 +117,7 @@ class FleetIdentities:
             ("server", self.servers),
             ("operator", self.operators),
             ("viewer", self.viewers),
+            ("ros2", self.ros2),
             ("robot", self.robots),
         ]
 
@@ -183,6 +187,7 @@ def access_control(
             "admin-replies",
         ],
         "viewer": ["read", "query-data", "deliver"],
+        "ros2": ["read", "query-data", "deliver"],
     }
     for name, role in ids.all():
         sid = f"{role}-{name}"

@@ -49,12 +49,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         ("operators", "operator", "may drive robots and call their commands"),
         ("viewers", "viewer", "may only read"),
         ("servers", "merge-server", "may do anything (a merge server that is not the router)"),
+        ("ros2", "", "ROS 2 gateways: fleetmap ros2 and record, read-only"),
     ):
         p.add_argument(
             f"--{role}",
             action="append",
             metavar="NAME[,NAME...]",
-            help=f"{role} identities ({what}; default: {default}; '' for none)",
+            help=f"{role} identities ({what}; default: {default or 'none'}; '' for none)",
         )
     p.add_argument("--config", type=Path, help="router json5 whose marked block is replaced")
     p.add_argument(
@@ -71,7 +72,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _role(values: list[str] | None, default: str) -> tuple[str, ...]:
     if values is None:
-        return (default,)
+        return (default,) if default else ()
     return tuple(n for v in values for n in _names(v))
 
 
@@ -84,6 +85,7 @@ def _command(args: argparse.Namespace, ids: FleetIdentities) -> str:
         ("--operators", ids.operators, ("operator",)),
         ("--viewers", ids.viewers, ("viewer",)),
         ("--servers", ids.servers, ("merge-server",)),
+        ("--ros2", ids.ros2, ()),
     ):
         if names != default:
             parts += [flag, ",".join(names)]
@@ -112,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
             servers=_role(args.servers, "merge-server"),
             operators=_role(args.operators, "operator"),
             viewers=_role(args.viewers, "viewer"),
+            ros2=_role(args.ros2, ""),
         )
         if not ids.robots:
             raise AclError("--robots names no robot")
