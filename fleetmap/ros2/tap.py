@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import zenoh
 
 from fleetmap.ros2.fleetview import GLOBAL, FleetToRos, RosOut
+from protocol.errors import ProtocolError
 from protocol.keys import STREAMS, Keys
 from protocol.session import drain
 
@@ -87,8 +88,20 @@ class FleetTap:
         snapshots the view asked for (this one blocks up to the query timeout)."""
         out = [_tapped(s, "sample") for sub in self._subs for s in drain(sub)]
         if self._alive is not None:
-            out += [_tapped(s, "liveliness") for s in drain(self._alive)]
+            for s in drain(self._alive):
+                t = _tapped(s, "liveliness")
+                out.append(t)
+                self._on_alive(t)
         return out
+
+    def _on_alive(self, t: Tapped) -> None:
+        """A robot that (re)appears: fetch its map now instead of waiting for a change."""
+        try:
+            stream, rid = self.keys.parse(t.key)
+        except ProtocolError:
+            return
+        if stream == "robot.alive" and rid and self.view.robot_maps and b"true" in t.payload:
+            self.view.wants_snapshot.add(rid)
 
     def snapshots(self, now: float, timeout: float = 3.0) -> list[Tapped]:
         """Fetch the snapshot of every map source with a gap (at most every 2 s each)."""
@@ -126,6 +139,6 @@ def stream_encoding(keys: Keys, key: str, fallback: str) -> str:
     """The table's encoding of the stream ``key`` belongs to (zenoh's own may be empty)."""
     try:
         stream, _ = keys.parse(key)
-    except ValueError:
+    except ProtocolError:
         return fallback
     return STREAMS[stream].encoding or fallback
