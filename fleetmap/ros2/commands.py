@@ -20,6 +20,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from fleetmap.client import add_connection_arguments, connect, keys_from
+from fleetmap.devtools.progress import Progress
 from fleetmap.ros2.bag import BagError, BagWriter, read_bag
 from fleetmap.ros2.gateway import Gateway, Recorder
 from fleetmap.ros2.mcap import McapMessage
@@ -30,7 +31,6 @@ from fleetmap.ros2.tap import FleetTap
 from protocol.daemon import stop_on_signals
 from protocol.errors import ProtocolError
 from protocol.keys import DEFAULT_PREFIX, Keys, RosKeys
-from protocol.progress import Progress
 from protocol.session import SessionError, ZenohSettings, close_quietly, open_session
 
 __all__ = ["RecordCommand", "ReplayCommand", "Ros2Command"]
