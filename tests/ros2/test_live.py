@@ -6,6 +6,7 @@ rosbags and checked against what the fleet sent."""
 
 from __future__ import annotations
 
+import argparse
 import threading
 import time
 from collections.abc import Iterator
@@ -16,6 +17,7 @@ import zenoh
 from rosbags.typesys import Stores, get_typestore
 from zenoh import ext
 
+from fleetmap.ros2.commands import Ros2Command
 from fleetmap.ros2.gateway import Gateway
 from fleetmap.ros2.msgs import TYPES, OccupancyGridMsg, PoseStampedMsg, TFMessageMsg, type_hash
 from fleetmap.ros2.rmw import Attachment, gid_for
@@ -264,3 +266,49 @@ def test_rmw_zenoh_keys_attachment_and_graph_tokens(
         link.close()
     left = [r for r in ros_node.liveliness().get("@ros2_lv/0/**", timeout=2.0) if r.ok]
     assert left == []  # tokens go away with the gateway
+
+
+@pytest.mark.parametrize("bridge", [True, False])
+def test_fleetmap_ros2_command_holds_two_sessions(
+    open_session: SessionFactory, fleet: tuple[str, ScriptedServer], bridge: bool
+) -> None:
+    ep, server = fleet
+    ros_ep = f"tcp/127.0.0.1:{free_port()}"
+    open_session(mode="router", listen=[ros_ep])
+    viewer = open_session(mode="client", connect=[ros_ep])
+    t = OccupancyGridMsg.TYPE
+    key = (
+        "lab/map"
+        if bridge
+        else RosKeys("/lab", 7).rmw("map", TYPES[t].dds_name, type_hash(t, "kilted"))
+    )
+    got: list[zenoh.Sample] = []
+    sub = _late_subscriber(viewer, key, got)
+    argv = ["--connect", ep, "--ros-connect", ros_ep, "--namespace", "/lab"]
+    argv += ["--bridge-keys"] if bridge else ["--domain", "7", "--distro", "kilted"]
+    p = argparse.ArgumentParser()
+    Ros2Command.add_arguments(p)
+    stop = threading.Event()
+    rc: list[int] = []
+    thread = threading.Thread(target=lambda: rc.append(Ros2Command.run(p.parse_args(argv), stop)))
+    thread.start()
+    try:
+        assert wait_until(lambda: len(got) >= 1, timeout=15), "no map on the ROS side"
+        _assert_grid(got[0].payload.to_bytes(), server.grid, "map")
+        assert (got[0].attachment is None) == bridge
+    finally:
+        stop.set()
+        thread.join(15)
+        sub.undeclare()  # type: ignore[no-untyped-call]
+    assert rc == [0]
+
+
+def test_fleetmap_ros2_reports_an_unreachable_ros_side(
+    fleet: tuple[str, ScriptedServer], capsys: pytest.CaptureFixture[str]
+) -> None:
+    ep, _ = fleet
+    p = argparse.ArgumentParser()
+    Ros2Command.add_arguments(p)
+    dead = f"tcp/127.0.0.1:{free_port()}"
+    assert Ros2Command.run(p.parse_args(["--connect", ep, "--ros-connect", dead])) == 1
+    assert f"cannot reach the ROS side at {dead}" in capsys.readouterr().err
