@@ -17,6 +17,7 @@ Two kinds of channels:
 from __future__ import annotations
 
 import json
+import logging
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -28,6 +29,7 @@ from fleetmap.ros2.msgs import TYPES, OccupancyGridMsg, type_hash
 
 __all__ = ["BagError", "BagWriter", "RawKind", "read_bag"]
 
+log = logging.getLogger(__name__)
 BAG_VERSION = 8  # rosbag2 metadata version of Jazzy (type_description_hash, ros_distro)
 RawKind = str  # "sample" | "reply" | "liveliness"
 _ENCODINGS = {"application/json": "json", "application/msgpack": "msgpack"}
@@ -176,8 +178,9 @@ class BagWriter:
             raise BagError(f"{self.out}: cannot write metadata.yaml: {e}") from e
 
 
-def read_bag(path: Path) -> Iterator[McapMessage]:
-    """Every message of a bag directory's MCAP files (or of one ``.mcap`` file)."""
+def read_bag(path: Path, *, partial: bool = False) -> Iterator[McapMessage]:
+    """Every message of a bag directory's MCAP files (or of one ``.mcap`` file); with
+    ``partial``, what a file cut short holds (logged) instead of an error."""
     if path.is_dir():
         files = sorted(path.glob("*.mcap"))
         if not files:
@@ -187,7 +190,12 @@ def read_bag(path: Path) -> Iterator[McapMessage]:
     else:
         raise BagError(f"{path}: no such bag")
     for f in files:
+        reader = McapReader(f, partial=partial)
         try:
-            yield from McapReader(f).messages()
+            yield from reader.messages()
         except McapError as e:
             raise BagError(str(e)) from e
+        if reader.truncated_at is not None:
+            log.warning(
+                "%s is cut short at byte %d: replaying what it holds", f, reader.truncated_at
+            )

@@ -194,7 +194,7 @@ class ReplayCommand:
         stop = stop or threading.Event()
         try:
             recorded, target = Keys(args.recorded_prefix), keys_from(args)
-            messages = list(read_bag(args.bag))
+            messages = list(read_bag(args.bag, partial=True))
         except (BagError, ProtocolError) as e:
             return _fail("replay", str(e), 2)
         try:

@@ -138,10 +138,19 @@ class _Cursor:
 
 
 class McapReader:
-    """Iterates the messages of an unchunked MCAP file in file order."""
+    """Iterates the messages of an unchunked MCAP file in file order. With ``partial`` a
+    file cut short (a recorder killed before it could close it) yields what it holds and
+    sets ``truncated_at`` instead of raising."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, *, partial: bool = False) -> None:
         self.path = path
+        self.partial = partial
+        self.truncated_at: int | None = None
+
+    def _cut(self, at: int, what: str) -> None:
+        if not self.partial:
+            raise McapError(f"{self.path}: {what}")
+        self.truncated_at = at
 
     def messages(self) -> Iterator[McapMessage]:
         schemas: dict[int, tuple[str, str]] = {}
@@ -158,11 +167,13 @@ class McapReader:
                 at = f.tell()
                 head = f.read(9)
                 if len(head) < 9:
-                    raise McapError(f"{where}: file ends at byte {at} without a footer")
+                    self._cut(at, f"file ends at byte {at} without a footer")
+                    return
                 op, length = struct.unpack("<BQ", head)
                 body = f.read(length)
                 if len(body) != length:
-                    raise McapError(f"{where}: record at byte {at} truncated")
+                    self._cut(at, f"record at byte {at} truncated")
+                    return
                 c = _Cursor(body, at + 9, where)
                 if op == OP_SCHEMA:
                     sid = c.u16()
