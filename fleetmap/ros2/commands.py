@@ -146,15 +146,18 @@ class RecordCommand:
     def run(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
         stop = stop or threading.Event()
         keys = keys_from(args)
-        try:
-            bag = BagWriter(args.out, args.distro)
-        except BagError as e:
-            return _fail("record", str(e), 2)
+        out: Path = args.out
+        if out.exists() and (not out.is_dir() or any(out.iterdir())):
+            return _fail("record", f"{out}: already exists and is not an empty directory", 2)
         try:
             session = connect(args)
         except SessionError as e:
-            bag.close()
             return _fail("record", str(e))
+        try:
+            bag = BagWriter(out, args.distro)
+        except BagError as e:
+            close_quietly(session)
+            return _fail("record", str(e), 2)
         tap = FleetTap(session, keys, everything=True)
         try:
             rec = Recorder(tap, bag)
