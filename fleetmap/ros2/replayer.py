@@ -73,7 +73,6 @@ class Replayer:
             if stop.is_set():
                 break
             key = m.channel.metadata.get("fleetmap_key")
-            kind = m.channel.metadata.get("fleetmap_kind", "sample")
             if key is None:
                 continue  # a ROS view: the raw stream carries the same information
             if t0_log is None:
@@ -81,11 +80,14 @@ class Replayer:
             due = t0 + (m.log_time - t0_log) / 1e9 / self.rate if self.rate > 0 else 0.0
             if not self._wait(due, stop):
                 break
-            if self._one(key, kind, m.data):
+            if self._one(key, m.data):
                 sent += 1
         return sent
 
-    def _one(self, key: str, kind: str, data: bytes) -> bool:
+    def _one(self, key: str, data: bytes) -> bool:
+        """Publish one recorded fleet message; what the key table says it is decides how
+        (a sample, a liveliness change, or a recorded query reply that only updates what
+        the replayed queryables answer)."""
         try:
             stream, rid = self.recorded.parse(key)
         except ProtocolError:
@@ -109,7 +111,12 @@ class Replayer:
         if pub is None:
             pub = self.session.declare_publisher(self.target.key(stream, rid), **qos(stream))
             self._pubs[key] = pub
-        pub.put(data)
+        try:
+            pub.put(data)
+        except zenoh.ZError as e:
+            self.counters["publish_errors"] += 1
+            log.warning("replaying %s failed: %s", key, e)
+            return False
         self.counters[stream] += 1
         return True
 
