@@ -1,9 +1,9 @@
 """rmw_zenoh's wire conventions that are not key expressions: the per-sample attachment,
 the QoS string in liveliness tokens and publisher GIDs.
 
-Checked against ros2/rmw_zenoh ``docs/design.md`` and ``rmw_zenoh_cpp/src/detail/
-{attachment_helpers,liveliness_utils,qos}.cpp`` (rolling, late 2025; the format is the
-same in the Jazzy and Kilted releases). rmw_zenoh's maintainers do not promise this format
+Checked against ros2/rmw_zenoh's rolling branch: ``docs/design.md`` (2feea92) and
+``rmw_zenoh_cpp/src/detail/{attachment_helpers,liveliness_utils}.cpp``; the jazzy and kilted
+branches were not compared file by file. rmw_zenoh's maintainers do not promise this format
 to third parties: README.md keeps the whole layout in one table with the distro it was
 checked against.
 """
