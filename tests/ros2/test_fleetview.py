@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import math
 import struct
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from rosbags.rosbag2 import Reader
 
 from fleetmap.ros2.bag import BagError, BagWriter, read_bag
 from fleetmap.ros2.fleetview import GLOBAL, FleetToRos, robot_topic
@@ -140,3 +144,39 @@ def test_bag_refuses_to_overwrite_and_reports_missing(tmp_path: Path) -> None:
         list(read_bag(tmp_path / "nothing"))
     with pytest.raises(BagError, match=r"no \.mcap file"):
         list(read_bag(tmp_path / "busy"))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.integers(0, 3), st.binary(max_size=64), st.integers(0, 10**6)),
+        min_size=1,
+        max_size=30,
+    )
+)
+def test_mcap_files_read_the_same_with_rosbags(msgs: list[tuple[int, bytes, int]]) -> None:
+    """Our writer's files, read by rosbags' MCAP reader (an independent implementation)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "x.mcap"
+        w = McapWriter(path)
+        sid = w.add_schema("pkg/msg/T", "ros2msg", b"uint8[] data\n")
+        topics = ["/a", "/b/c", "fleet/robot/r1/pose", "fleet/global/status"]
+        chans = [
+            w.add_channel(t, "cdr" if t.startswith("/") else "json", sid if i < 2 else 0, {})
+            for i, t in enumerate(topics)
+        ]
+        t = 1_700_000_000_000_000_000
+        expected = []
+        for ch, data, dt in msgs:
+            t += dt
+            w.write(chans[ch], t, data)
+            expected.append((topics[ch], t, data))
+        w.close()
+        with Reader(path) as r:
+            got = [(c.topic, ts, bytes(d)) for c, ts, d in r.messages()]
+            types = {c.topic: c.msgtype for c in r.connections}
+        assert got == expected
+        assert types["/a"] == "pkg/msg/T"
+        assert [
+            (m.channel.topic, m.log_time, m.data) for m in McapReader(path).messages()
+        ] == expected
