@@ -2,9 +2,13 @@
 storage file needs and nothing more.
 
 The writer streams an unchunked, uncompressed file: header (profile ``ros2``), then each
-schema and channel just before its first message, messages in log-time order, data end,
-footer without a summary section (readers scan the file; rosbags, ``ros2 bag`` and
-Foxglove accept that). CRCs are written as 0, which the spec defines as "not computed".
+schema and channel just before its first message, messages in log-time order, data end, and
+on close a summary section (every schema and channel again, and the statistics: message
+counts and time range, what ``ros2 bag info`` and Foxglove show without scanning) and the
+footer. There are no chunk or message indexes: readers scan the data section (rosbags,
+``ros2 bag`` and Foxglove do). CRCs are written as 0, which the spec defines as "not
+computed". A file whose recorder was killed lacks summary and footer; readers that scan
+(``fleetmap replay``) still get its messages.
 The reader reads such files (and any unchunked MCAP) for ``fleetmap replay``.
 """
 
@@ -20,7 +24,7 @@ __all__ = ["McapError", "McapMessage", "McapReader", "McapWriter"]
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE = 0x01, 0x02, 0x03, 0x04, 0x05
-OP_CHUNK, OP_DATA_END = 0x06, 0x0F
+OP_CHUNK, OP_STATISTICS, OP_DATA_END = 0x06, 0x0B, 0x0F
 
 
 class McapError(ValueError):
@@ -48,39 +52,63 @@ class McapWriter:
         self.path = path
         self._f: BinaryIO = path.open("wb")
         self._f.write(MAGIC + _record(OP_HEADER, _str("ros2") + _str(library)))
-        self._schemas = 0
-        self._channels = 0
+        self._summary: list[bytes] = []  # schema and channel records, repeated in the summary
         self._seq: dict[int, int] = {}
+        self._schemas = 0
+        self._start: int | None = None
+        self._end = 0
         self.message_count = 0
         self.closed = False
 
     def add_schema(self, name: str, encoding: str, data: bytes) -> int:
         self._schemas += 1
         body = struct.pack("<H", self._schemas) + _str(name) + _str(encoding)
-        self._f.write(_record(OP_SCHEMA, body + struct.pack("<I", len(data)) + data))
+        rec = _record(OP_SCHEMA, body + struct.pack("<I", len(data)) + data)
+        self._f.write(rec)
+        self._summary.append(rec)
         return self._schemas
 
     def add_channel(
         self, topic: str, message_encoding: str, schema_id: int, metadata: Mapping[str, str]
     ) -> int:
-        self._channels += 1
-        body = struct.pack("<HH", self._channels, schema_id) + _str(topic)
-        self._f.write(_record(OP_CHANNEL, body + _str(message_encoding) + _map(metadata)))
-        self._seq[self._channels] = 0
-        return self._channels
+        cid = len(self._seq) + 1
+        body = struct.pack("<HH", cid, schema_id) + _str(topic)
+        rec = _record(OP_CHANNEL, body + _str(message_encoding) + _map(metadata))
+        self._f.write(rec)
+        self._summary.append(rec)
+        self._seq[cid] = 0
+        return cid
 
     def write(self, channel_id: int, log_time: int, data: bytes, publish_time: int = 0) -> None:
         seq = self._seq[channel_id] = self._seq[channel_id] + 1
         head = struct.pack("<HIQQ", channel_id, seq, log_time, publish_time or log_time)
         self._f.write(_record(OP_MESSAGE, head + data))
         self.message_count += 1
+        self._start = log_time if self._start is None else min(self._start, log_time)
+        self._end = max(self._end, log_time)
 
     def close(self) -> None:
         if self.closed:
             return
         self.closed = True
         self._f.write(_record(OP_DATA_END, struct.pack("<I", 0)))
-        self._f.write(_record(OP_FOOTER, struct.pack("<QQI", 0, 0, 0)) + MAGIC)
+        summary_start = self._f.tell()
+        for rec in self._summary:
+            self._f.write(rec)
+        counts = b"".join(struct.pack("<HQ", c, n) for c, n in sorted(self._seq.items()))
+        stats = struct.pack(
+            "<QHIIIIQQ",
+            self.message_count,
+            self._schemas,
+            len(self._seq),
+            0,
+            0,
+            0,
+            self._start or 0,
+            self._end,
+        )
+        self._f.write(_record(OP_STATISTICS, stats + struct.pack("<I", len(counts)) + counts))
+        self._f.write(_record(OP_FOOTER, struct.pack("<QQI", summary_start, 0, 0)) + MAGIC)
         self._f.close()
 
 
@@ -194,4 +222,4 @@ class McapReader:
                         "the files fleetmap record writes"
                     )
                 elif op in (OP_DATA_END, OP_FOOTER):
-                    return
+                    return  # the summary repeats what was read already

@@ -120,11 +120,11 @@ def test_mcap_round_trip_and_errors(tmp_path: Path) -> None:
     ]
     assert got[0].channel.schema_name == "pkg/msg/T" and got[0].channel.metadata == {"k": "v"}
     data = path.read_bytes()
-    (tmp_path / "cut.mcap").write_bytes(data[:-40])
+    (tmp_path / "cut.mcap").write_bytes(data[: data.rindex(b"{}") + 1])  # killed mid-write
     with pytest.raises(McapError, match=r"without a footer|truncated"):
         list(McapReader(tmp_path / "cut.mcap").messages())
     partial = McapReader(tmp_path / "cut.mcap", partial=True)
-    assert [m.log_time for m in partial.messages()] == [10, 11]  # a killed recorder's file
+    assert [m.log_time for m in partial.messages()] == [10]  # what a killed recorder wrote
     assert partial.truncated_at is not None
     (tmp_path / "bad.mcap").write_bytes(b"NOTMCAP!" + data[8:])
     with pytest.raises(McapError, match="bad magic"):
