@@ -18,7 +18,7 @@ from protocol.errors import ProtocolError
 from protocol.keys import STREAMS, Keys
 from protocol.session import drain
 
-__all__ = ["ROS_STREAMS", "FleetTap", "Tapped"]
+__all__ = ["ROS_STREAMS", "FleetTap", "Tapped", "stream_encoding"]
 
 log = logging.getLogger(__name__)
 
