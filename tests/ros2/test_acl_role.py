@@ -7,8 +7,10 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+import pytest
 import zenoh
 
+from fleetmap.acl import AclError, FleetIdentities, access_control
 from fleetmap.cli import main as fleetmap_main
 from fleetmap.user_dictionary import read_users
 from protocol.messages import VelocityCommand
@@ -80,17 +82,11 @@ def test_ros2_identity_reads_but_cannot_drive(tmp_path: Path) -> None:
 
 
 def test_ros2_role_is_read_only_and_absent_unless_named() -> None:
-    from fleetmap.acl import AclError, FleetIdentities, access_control
-
     acl = access_control(FleetIdentities(robots=("r1",), ros2=("gw",)), auth="usrpwd")
     policy = next(p for p in acl["policies"] if p["id"] == "ros2-gw")
     assert policy["rules"] == ["read", "query-data", "deliver"]
     assert {"id": "ros2-gw", "usernames": ["gw"]} in acl["subjects"]
     default = access_control(FleetIdentities(robots=("r1",)))
     assert not [p for p in default["policies"] if p["id"].startswith("ros2-")]
-    try:
+    with pytest.raises(AclError, match="listed twice"):
         FleetIdentities(robots=("r1",), viewers=("gw",), ros2=("gw",))
-    except AclError as e:
-        assert "listed twice" in str(e)
-    else:
-        raise AssertionError("one identity in two roles was accepted")
