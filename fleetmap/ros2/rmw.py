@@ -64,9 +64,12 @@ Reliability = Literal["reliable", "best_effort"]
 Durability = Literal["transient_local", "volatile"]
 History = Literal["keep_last", "keep_all"]
 # rmw enum values (rmw/types.h)
-_RELIABILITY = {"reliable": 1, "best_effort": 2}
-_DURABILITY = {"transient_local": 1, "volatile": 2}
-_HISTORY = {"keep_last": 1, "keep_all": 2}
+_RELIABILITY_BY: dict[str, Reliability] = {"1": "reliable", "2": "best_effort"}
+_DURABILITY_BY: dict[str, Durability] = {"1": "transient_local", "2": "volatile"}
+_HISTORY_BY: dict[str, History] = {"1": "keep_last", "2": "keep_all"}
+_RELIABILITY = {v: int(k) for k, v in _RELIABILITY_BY.items()}
+_DURABILITY = {v: int(k) for k, v in _DURABILITY_BY.items()}
+_HISTORY = {v: int(k) for k, v in _HISTORY_BY.items()}
 
 
 @dataclass(frozen=True)
@@ -92,6 +95,28 @@ class RmwQos:
         hist = field(self.history, default.history, _HISTORY[self.history])
         depth = field(self.depth, default.depth, self.depth)
         return f"{rel}:{dur}:{hist},{depth}:,:,:,,"
+
+    @classmethod
+    def parse(cls, text: str) -> RmwQos:
+        """Back from a token's QoS chunk (rmw_zenoh's ``keyexpr_to_qos``) for the fields
+        fleetmap sets; deadline, lifespan and liveliness must be rmw_zenoh's defaults."""
+        parts = text.split(":")
+        if len(parts) != 6 or parts[3:] != [",", ",", ",,"]:
+            raise ValueError(
+                f"QoS {text!r}: expected '<rel>:<dur>:<hist>,<depth>:,:,:,,' (default deadline, "
+                "lifespan and liveliness)"
+            )
+        hist, _, depth = parts[2].partition(",")
+        default = cls()
+        try:
+            return cls(
+                reliability=_RELIABILITY_BY[parts[0]] if parts[0] else default.reliability,
+                durability=_DURABILITY_BY[parts[1]] if parts[1] else default.durability,
+                history=_HISTORY_BY[hist] if hist else default.history,
+                depth=int(depth) if depth else default.depth,
+            )
+        except (KeyError, ValueError) as e:
+            raise ValueError(f"QoS {text!r}: bad value {e}") from None
 
 
 def gid_for(token: str) -> bytes:

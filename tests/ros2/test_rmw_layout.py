@@ -220,3 +220,21 @@ def test_bad_attachments_are_refused() -> None:
 def test_gids_are_stable_and_distinct() -> None:
     assert gid_for("a") == gid_for("a") != gid_for("b")
     assert len(gid_for("a")) == 16
+
+
+@pytest.mark.parametrize("reliability", ["reliable", "best_effort"])
+@pytest.mark.parametrize("durability", ["transient_local", "volatile"])
+@pytest.mark.parametrize("history", ["keep_last", "keep_all"])
+@pytest.mark.parametrize("depth", [1, 10, 42, 1000])
+def test_qos_keyexpr_round_trips_over_every_value(
+    reliability: str, durability: str, history: str, depth: int
+) -> None:
+    """rmw_zenoh's test_liveliness_utils KeyexprToQosRoundTrip, over every enum value."""
+    qos = RmwQos(reliability, durability, history, depth)  # type: ignore[arg-type]
+    assert RmwQos.parse(qos.keyexpr()) == qos
+
+
+@pytest.mark.parametrize("bad", ["", "1:2", "::,10:1,:,:,,", "9::,1:,:,:,,", "::,x:,:,:,,"])
+def test_bad_qos_keyexprs(bad: str) -> None:
+    with pytest.raises(ValueError, match="QoS"):
+        RmwQos.parse(bad)
