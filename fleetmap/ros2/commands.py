@@ -172,6 +172,9 @@ class RecordCommand:
             f"fleetmap record: {bag.raw_count} fleet samples, ROS topics {bag.topic_counts()}",
             file=sys.stderr,
         )
+        png = out / "global_map.png"
+        if rec.write_png(png):
+            print(f"fleetmap record: last global map -> {png}", file=sys.stderr)
         return 0
 
 

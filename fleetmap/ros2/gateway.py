@@ -9,13 +9,16 @@ import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import zenoh
 
 from fleetmap.ros2.bag import BagWriter
+from fleetmap.ros2.fleetview import GLOBAL
 from fleetmap.ros2.rosside import RosPublisher
 from fleetmap.ros2.tap import FleetTap, Tapped, stream_encoding
 from protocol.keys import RosKeys
+from protocol.mapfile import grid_to_image, write_png
 
 __all__ = ["Gateway", "Recorder"]
 
@@ -78,3 +81,11 @@ class Recorder:
             if self.step(time.monotonic()) == 0:
                 stop.wait(LOOP_S)
         self.step(time.monotonic())  # what is already queued still goes in
+
+    def write_png(self, path: Path) -> bool:
+        """The last global map recorded, as a PNG next to the bag (False: none seen)."""
+        grid = self.tap.view.grid(GLOBAL)
+        if grid is None or grid.width == 0:
+            return False
+        write_png(path, grid_to_image(grid))
+        return True

@@ -10,6 +10,7 @@ import argparse
 import threading
 from pathlib import Path
 
+import cv2
 import numpy as np
 import zenoh
 from rosbags.highlevel import AnyReader
@@ -25,6 +26,7 @@ from fleetmap.ros2.tap import FleetTap
 from protocol.grid import OccupancyGrid
 from protocol.gridcodec import decode_snapshot
 from protocol.keys import Keys
+from protocol.mapfile import grid_to_image
 from protocol.messages import MapSnapshot
 from tests.conftest import SessionFactory
 from tests.fleet_support import FakeRobot
@@ -113,6 +115,11 @@ def test_record_then_replay_into_a_fresh_fleet(
         robot.close()
         assert server.halt() == 0
     assert not errors
+    png = tmp_path / "global_map.png"
+    assert rec.write_png(png)
+    image = cv2.imread(str(png), cv2.IMREAD_GRAYSCALE)
+    assert image is not None and image.shape == final.data.shape
+    assert np.array_equal(image, grid_to_image(final))
 
     # --- the bag, read by rosbags -----------------------------------------------------
     with Reader(bag_dir) as reader:
