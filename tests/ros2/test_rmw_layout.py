@@ -238,3 +238,29 @@ def test_qos_keyexpr_round_trips_over_every_value(
 def test_bad_qos_keyexprs(bad: str) -> None:
     with pytest.raises(ValueError, match="QoS"):
         RmwQos.parse(bad)
+
+
+# Bytes a real ROS 2 Jazzy talker (rmw_zenoh_cpp 0.2.13, ROS_DOMAIN_ID=87) put on the wire,
+# as quoted in a public third-party project's interop tests (xblick, tests of its ROS side):
+# the talker's /chatter publisher token and the attachment of its third sample.
+JAZZY_ZID = "78cf7f7f723020cd89f943acf3eb2710"
+JAZZY_TALKER_TOKEN = (
+    f"@ros2_lv/87/{JAZZY_ZID}/0/11/MP/%/%/talker/%chatter/{STRING}/{STRING_HASH}/::,7:,:,:,,"
+)
+JAZZY_ATTACHMENT = "0300000000000000dca5f02d39ace8181031b1bb10e2fda68e3b7018e216540748"
+
+
+def test_a_real_jazzy_talkers_token_is_what_we_build() -> None:
+    token = RosKeys(domain=87).rmw_entity_token(
+        "MP", JAZZY_ZID, 0, 11, "talker", "chatter", STRING, STRING_HASH, RmwQos(depth=7).keyexpr()
+    )
+    assert token == JAZZY_TALKER_TOKEN
+    assert RmwQos.parse(token.split("/")[-1]) == RmwQos(depth=7)
+
+
+def test_a_real_jazzy_attachment_decodes_and_re_encodes() -> None:
+    raw = bytes.fromhex(JAZZY_ATTACHMENT)
+    att = Attachment.decode(raw)
+    assert att.sequence_number == 3
+    assert 1.7e18 < att.source_timestamp < 1.9e18  # ns since the epoch (2023..2030)
+    assert att.encode() == raw
