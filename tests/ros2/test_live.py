@@ -264,8 +264,11 @@ def test_rmw_zenoh_keys_attachment_and_graph_tokens(
         sub.undeclare()  # type: ignore[no-untyped-call]
     finally:
         link.close()
-    left = [r for r in ros_node.liveliness().get("@ros2_lv/0/**", timeout=2.0) if r.ok]
-    assert left == []  # tokens go away with the gateway
+
+    def graph_empty() -> bool:  # the tokens go away with the gateway
+        return not [r for r in ros_node.liveliness().get("@ros2_lv/0/**", timeout=2.0) if r.ok]
+
+    assert wait_until(graph_empty, timeout=10, step=0.2)
 
 
 @pytest.mark.parametrize("bridge", [True, False])
