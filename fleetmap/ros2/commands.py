@@ -49,6 +49,14 @@ def _distro(value: str) -> str:
     return value
 
 
+def _env_domain() -> int:
+    value = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    try:
+        return int(value) if value else 0
+    except ValueError:
+        raise ValueError(f"ROS_DOMAIN_ID={value!r} is not a number") from None
+
+
 class Ros2Command:
     @staticmethod
     def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -70,7 +78,6 @@ class Ros2Command:
         p.add_argument(
             "--domain",
             type=int,
-            default=int(os.environ.get("ROS_DOMAIN_ID", "0") or 0),
             help="ROS_DOMAIN_ID for rmw_zenoh keys (default $ROS_DOMAIN_ID or 0)",
         )
         p.add_argument(
@@ -86,8 +93,9 @@ class Ros2Command:
     def run(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
         stop = stop or threading.Event()
         try:
-            keys, names = keys_from(args), RosKeys(args.namespace, args.domain)
-        except ProtocolError as e:
+            domain = args.domain if args.domain is not None else _env_domain()
+            keys, names = keys_from(args), RosKeys(args.namespace, domain)
+        except (ProtocolError, ValueError) as e:
             return _fail("ros2", str(e), 2)
         eps = tuple(args.ros_connect or ()) or (
             None if args.ros_zenoh_config else (DEFAULT_ROS_ENDPOINT,)

@@ -315,3 +315,19 @@ def test_fleetmap_ros2_reports_an_unreachable_ros_side(
     dead = f"tcp/127.0.0.1:{free_port()}"
     assert Ros2Command.run(p.parse_args(["--connect", ep, "--ros-connect", dead])) == 1
     assert f"cannot reach the ROS side at {dead}" in capsys.readouterr().err
+
+
+def test_fleetmap_ros2_refuses_a_bad_domain(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    p = argparse.ArgumentParser()
+    Ros2Command.add_arguments(p)
+    monkeypatch.setenv("ROS_DOMAIN_ID", "abc")
+    assert Ros2Command.run(p.parse_args([])) == 2
+    assert "ROS_DOMAIN_ID='abc' is not a number" in capsys.readouterr().err
+    monkeypatch.setenv("ROS_DOMAIN_ID", "300")
+    assert Ros2Command.run(p.parse_args([])) == 2
+    assert "ROS_DOMAIN_ID must be 0..232" in capsys.readouterr().err
+    monkeypatch.delenv("ROS_DOMAIN_ID")
+    assert Ros2Command.run(p.parse_args(["--namespace", "a-b"])) == 2
+    assert "invalid ROS 2 namespace 'a-b'" in capsys.readouterr().err
