@@ -151,6 +151,7 @@ class CapsuleDecoder:
         self._prev_nominal = float(nom[-1])
         dist = dist.ravel()
         quality = np.where(dist > 0, 47, 0).astype(np.uint8)
+        self.stats.samples += int(angle.size)
         return Samples(angle, dist, quality, start, reset)
 
     def _speed_consistent(self, diff: F64, restart: NDArray[np.bool_]) -> NDArray[np.bool_]:

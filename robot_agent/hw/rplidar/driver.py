@@ -220,7 +220,12 @@ class RPLidar:
             "checksum_failures": d.checksum_failures + cur.checksum_failures,
             "resyncs": d.resyncs + cur.resyncs,
             "skipped_bytes": d.skipped_bytes + cur.skipped_bytes + s.garbage_bytes,
+            "samples": d.samples + cur.samples,
             "invalid_nodes": d.invalid_nodes + cur.invalid_nodes,
+            "check_bit_failures": d.check_bit_failures + cur.check_bit_failures,
+            "suspects_dropped": d.suspects_dropped + cur.suspects_dropped,
+            "angle_dropped": d.angle_dropped + cur.angle_dropped,
+            "start_flags_ignored": d.start_flags_ignored + cur.start_flags_ignored,
             "capsule_anomalies": d.capsule_anomalies + cur.capsule_anomalies,
             "degenerate_revolutions": self._assembler.degenerate,
             "partial_revolutions": self._assembler.discarded_partial,
@@ -320,7 +325,7 @@ class RPLidar:
         self._state = "starting"
         desc = session.start_scan(self.mode, self.force_scan, self._motor, self.pwm, self.rpm)
         if self._decoder is not None:
-            _add_stats(self._decode_totals, self._decoder.stats)
+            self._decode_totals.add(self._decoder.stats)
         step = 360.0 * 20.0 * self.mode.us_per_sample * 1e-6  # angle per sample at 20 Hz
         self._decoder = make_decoder(
             desc.answer_type,
@@ -387,11 +392,3 @@ class RPLidar:
 def _check(ok: bool, name: str, value: object, rule: str) -> None:
     if not ok:
         raise LidarConfigError(f"RPLidar {name}={value!r}: {rule}")
-
-
-def _add_stats(total: DecodeStats, s: DecodeStats) -> None:
-    total.checksum_failures += s.checksum_failures
-    total.resyncs += s.resyncs
-    total.skipped_bytes += s.skipped_bytes
-    total.invalid_nodes += s.invalid_nodes
-    total.capsule_anomalies += s.capsule_anomalies

@@ -1,14 +1,33 @@
 """Standard 5-byte measurement nodes (answer 0x81), decoded in aligned blocks with numpy.
 
-Nodes carry no checksum: besides the S/S̄ and C bits and angle < 360°, a node must sit where
-its neighbours say it should (monotonic angle), which rejects misaligned windows; the nodes
-just before a detected misalignment are dropped too (a lost byte in their distance field
-passes every check). A corrupt spot falls back to a byte-wise hunt for three consecutive
-valid nodes, so a lost or extra byte costs a few nodes. Pure numpy.
+Nodes carry no checksum. Like Slamtec's SDK, a node must first pass the S/S̄ and C bits (and
+angle < 360°); a corrupt spot falls back to a byte-wise hunt for three consecutive valid
+nodes, so a lost or extra byte costs a few nodes, and the nodes just before a detected
+misalignment are dropped too (a lost byte in their distance field passes every check).
+
+Plausibility is then judged on the raw node sequence alone, so the same bytes decode the
+same whatever the read sizes:
+
+- Only valid nodes (distance > 0) are judged by their angle, and only against valid
+  neighbours: real devices report no-return nodes at angles that run ahead of the valid ones
+  around them (the SDK's ``ascendScanData`` re-spaces their angles for that reason), so an
+  invalid node never decides whether a valid one is kept. A valid node is kept when it sits
+  within ``max_step_deg`` per raw node of the previous valid node, or of the next valid node
+  among the ``SUSPECTS`` nodes held back.
+- The start flag (S) opens a revolution where the device puts it, as the SDK takes it: real
+  units raise it on a node a little before the angle wraps through 0, so a flag on a node
+  within an eighth of a turn of the 0° mark, about a turn after the previous start, is
+  believed; any other is a corrupt node's, and is ignored and counted (the node is kept).
+  An angle wrap of the valid nodes opens a revolution too (a flag lost to corruption), but
+  not within half a turn of the last start, so an early flag and the wrap right after it
+  make one revolution.
+
+Pure numpy.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,8 +38,11 @@ from robot_agent.hw.rplidar.samples import DecodeStats, Samples
 __all__ = ["SUSPECTS", "StandardNodeDecoder"]
 
 U8 = NDArray[np.uint8]
+I64 = NDArray[np.int64]
 NODE = 5
-SUSPECTS = 2  # standard nodes held back: dropped if a misalignment shows up right after
+SUSPECTS = 2  # nodes held back: dropped if a misalignment shows up right after; lookahead
+HALF_TURN = 180.0  # degrees of rotation between two revolution starts, at least
+EIGHTH_TURN = 45.0  # an S flag is believed this close to the 0° mark and to a whole turn
 
 
 def _node_bits_ok(b0: U8, b1: U8, b2: U8) -> NDArray[np.bool_]:
@@ -39,8 +61,11 @@ class StandardNodeDecoder:
     _aligned: bool = True
     # the last nodes, emitted once their successors show they were aligned
     _tail: NDArray[np.uint8] = field(default_factory=lambda: np.zeros((0, NODE), np.uint8))
-    _prev_angle: float | None = None
-    _gap: bool = False
+    _valid_angle: float = math.nan  # the last valid node's angle (raw sequence)
+    _valid_age: int = 0  # raw nodes from it to the next node to decide
+    _kept_angle: float = math.nan  # the last kept valid node's angle
+    _last_angle: float = math.nan  # the last kept node's angle
+    _since_start: float = math.inf  # degrees turned since the last revolution start
 
     packet_size = NODE
     samples_per_packet = 1
@@ -79,7 +104,8 @@ class StandardNodeDecoder:
             good = np.concatenate([*blocks, block[:r]])
             suspects = min(SUSPECTS, good.shape[0])
             blocks = [good[: good.shape[0] - suspects]]
-            self.stats.invalid_nodes += 1 + suspects
+            self.stats.check_bit_failures += 1
+            self.stats.suspects_dropped += suspects
             self.stats.resyncs += 1
             self._aligned = False
             pos += NODE * r + 1
@@ -104,35 +130,86 @@ class StandardNodeDecoder:
         return pos + int(hits[0]) if hits.size else None
 
     def _plausible(self, nodes: U8) -> Samples:
-        """Reject nodes off the monotonic angle sequence; mark revolution starts. The last
-        SUSPECTS nodes only serve as successors (they are emitted by the next call)."""
-        body = nodes[:-SUSPECTS]
+        """Keep the nodes of the body (all but the last SUSPECTS, which only serve as
+        successors and are decided by the next call) that fit the angle sequence; mark
+        revolution starts."""
+        m = nodes.shape[0]
+        n = m - SUSPECTS
         ang_all = ((nodes[:, 1].astype(np.int32) >> 1) | (nodes[:, 2].astype(np.int32) << 7)) / 64.0
-        n = body.shape[0]
-        prev = np.concatenate(
-            [[self._prev_angle if self._prev_angle is not None else np.nan], ang_all[: n - 1]]
-        )
-        ang = ang_all[:n]
-        nxt = ang_all[1 : n + 1]
-        fwd = np.mod(ang - prev, 360.0)
-        bwd = np.mod(nxt - ang, 360.0)
+        q2_all = nodes[:, 3].astype(np.int32) | (nodes[:, 4].astype(np.int32) << 8)
+        valid_all = q2_all > 0
+        idx = np.arange(m, dtype=np.int64)
+        # the previous valid node of each body node, in the raw sequence (-1: the carried one)
+        last_valid = np.maximum.accumulate(np.where(valid_all, idx, -1))
+        prev_i = np.concatenate([[-1], last_valid[: n - 1]])
+        from_state = prev_i < 0
+        prev_ang = np.where(from_state, self._valid_angle, ang_all[np.maximum(prev_i, 0)])
+        gap = np.where(from_state, idx[:n] + self._valid_age, idx[:n] - prev_i)
+        # the next valid node within the held-back lookahead
+        nxt_all = np.minimum.accumulate(np.where(valid_all, idx, m)[::-1])[::-1]
+        next_i = np.concatenate([nxt_all[1:], [m]])[:n]
+        has_next = next_i - idx[:n] <= SUSPECTS
+        next_ang = ang_all[np.minimum(next_i, m - 1)]
+        ang, valid = ang_all[:n], valid_all[:n]
         lim = self.max_step_deg
-        # a node is kept when it follows its predecessor or leads to its successor closely
-        keep = (fwd <= lim) | (bwd <= lim) | np.isnan(prev)
-        # an S flag is only plausible at the wrap of the angle
-        s_flag = (body[:, 0] & 1) == 1
-        wrap = ang < prev - 180.0
-        near_zero = (ang < 5.0) | (ang > 355.0)
-        keep &= ~s_flag | wrap | near_zero
-        self.stats.invalid_nodes += int(np.count_nonzero(~keep))
-        body, ang, prev = body[keep], ang[keep], prev[keep]
-        if ang.size == 0:
-            return Samples.empty()
-        prev_kept = np.concatenate(
-            [[self._prev_angle if self._prev_angle is not None else np.nan], ang[:-1]]
-        )
-        start = ((body[:, 0] & 1) == 1) | (ang < prev_kept - 180.0)
-        self._prev_angle = float(ang[-1])
-        dist = (body[:, 3].astype(np.float64) + 256.0 * body[:, 4]) / 4.0
+        fwd_lim = lim * gap
+        fwd = np.mod(ang - prev_ang, 360.0)
+        bwd = np.mod(next_ang - ang, 360.0)
+        fits = (fwd <= fwd_lim) | (fwd_lim >= HALF_TURN) | np.isnan(prev_ang)
+        fits |= has_next & (bwd <= lim * (next_i - idx[:n]))
+        keep = ~valid | fits
+        # carry the raw sequence's state to the next call
+        lv = int(last_valid[n - 1])
+        if lv >= 0:
+            self._valid_angle, self._valid_age = float(ang_all[lv]), n - lv
+        else:
+            self._valid_age += n
+        dropped = int(n - np.count_nonzero(keep))
+        self.stats.angle_dropped += dropped
+        body = nodes[:n]
+        if dropped:
+            body, ang, valid = body[keep], ang[keep], valid[keep]
+        start = self._starts(body, ang, valid)
+        dist = q2_all[:n][keep] / 4.0 if dropped else q2_all[:n] / 4.0
+        self.stats.samples += int(ang.size)
         reset = np.zeros(ang.size, dtype=bool)
-        return Samples(ang, dist, (body[:, 0] >> 2).astype(np.uint8), start, reset)
+        quality = (body[:, 0] >> 2).astype(np.uint8)
+        return Samples(ang, dist.astype(np.float64), quality, start, reset)
+
+    def _starts(
+        self, body: U8, ang: NDArray[np.float64], valid: NDArray[np.bool_]
+    ) -> NDArray[np.bool_]:
+        """Revolution starts among kept nodes: an S flag, or a wrap of the valid angles.
+        Rotation is measured on every kept node as signed steps (-180°..180°), so the few
+        degrees a no-return node runs ahead cancel out, and a turn without returns counts."""
+        prev_any = np.concatenate([[self._last_angle], ang[:-1]])
+        step = np.mod(ang - prev_any + 180.0, 360.0) - 180.0
+        step[np.isnan(step)] = 0.0
+        turned = np.cumsum(step)  # rotation up to each kept node, since this call began
+        vi = np.flatnonzero(valid)
+        va = ang[vi]
+        prev_valid = np.concatenate([[self._kept_angle], va[:-1]])
+        wrap = np.zeros(ang.size, dtype=bool)
+        wrap[vi] = va < prev_valid - HALF_TURN
+        s_flag = (body[:, 0] & 1) == 1
+        near_mark = (ang < EIGHTH_TURN) | (ang > 360.0 - EIGHTH_TURN)
+        flagged = s_flag & near_mark
+        ignored = int(np.count_nonzero(s_flag & ~near_mark))
+        cand = np.flatnonzero(flagged | wrap)
+        start = np.zeros(ang.size, dtype=bool)
+        since0, base = self._since_start, 0.0
+        for c in cand.tolist():
+            t = float(turned[c])
+            since = since0 + t - base
+            if since >= (360.0 - EIGHTH_TURN if flagged[c] and not wrap[c] else HALF_TURN):
+                start[c] = True
+                since0, base = 0.0, t
+            elif flagged[c] and since >= HALF_TURN:
+                ignored += 1
+        self.stats.start_flags_ignored += ignored
+        if va.size:
+            self._kept_angle = float(va[-1])
+        if ang.size:
+            self._last_angle = float(ang[-1])
+        self._since_start = since0 + (float(turned[-1]) if turned.size else 0.0) - base
+        return start

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,8 +18,24 @@ class DecodeStats:
     checksum_failures: int = 0  # capsules with good sync nibbles but a wrong XOR
     resyncs: int = 0  # times the packet alignment was lost and found again
     skipped_bytes: int = 0  # bytes thrown away while hunting for alignment
-    invalid_nodes: int = 0  # standard nodes rejected by check bits or plausibility
+    samples: int = 0  # samples handed out (valid and no-return)
+    check_bit_failures: int = 0  # standard-node windows failing S/S̄, C or angle < 360°
+    suspects_dropped: int = 0  # standard nodes just before a misalignment
+    angle_dropped: int = 0  # valid standard nodes off the angle sequence of valid neighbours
+    start_flags_ignored: int = 0  # standard nodes' S flags far from the 0° mark (node kept)
     capsule_anomalies: int = 0  # S mid-stream, angle jumps, duplicates, impossible speed
+
+    @property
+    def invalid_nodes(self) -> int:
+        """Standard nodes rejected by any check."""
+        return self.check_bit_failures + self.suspects_dropped + self.angle_dropped
+
+    def add(self, other: DecodeStats) -> None:
+        for f in fields(self):
+            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: int(getattr(self, f.name)) for f in fields(self)}
 
 
 @dataclass(frozen=True)

@@ -63,8 +63,10 @@ def test_3_inserted_and_deleted_bytes(model: str, mode: str) -> None:
 
 
 def test_4_bit_flips_in_flags_and_check_bit_of_standard_nodes() -> None:
+    # bit 0 of byte 0 (S) and of byte 1 (C); bit 1 of byte 1 is the angle's LSB, a flip
+    # there passes every check a node has (no checksum) and is not this fault
     run = start(
-        "A1", "standard", Faults(flip_rate=2e-3, flip_mask=0x03, flip_offsets=(0, 1), seed=4)
+        "A1", "standard", Faults(flip_rate=2e-3, flip_mask=0x01, flip_offsets=(0, 1), seed=4)
     )
     streams_cleanly(run, 15)
     assert run.lidar.counters["invalid_nodes"] >= 3
@@ -282,5 +284,5 @@ def test_17_invalid_points_never_make_degenerate_revolutions() -> None:
     assert all(well_formed(r) for r in revs)
     assert all(not ((r.angles > 1.0) & (r.angles < 2.5)).any() for r in revs)
     assert run.lidar.counters["degenerate_revolutions"] >= 2
-    assert run.lidar.counters["invalid_nodes"] >= 1
+    assert run.lidar.counters["start_flags_ignored"] >= 1
     finish(run)

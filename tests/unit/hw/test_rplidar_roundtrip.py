@@ -36,8 +36,10 @@ def test_round_trip_within_quantisation(model: str, mode: str, answer_type: int)
     revs = run.after(-math.inf)[:5]
     assert all(well_formed(r) for r in revs)
     assert bogus(revs) == 0
-    expected = 1e6 / run.lidar.mode.us_per_sample / run.emu.device.scanner.hz  # type: ignore[union-attr]
-    assert all(abs(len(r) - expected) <= 2 for r in revs)
+    # one turn of samples, give or take the motor's drift (the model's speed jitter)
+    expected = 1e6 / run.lidar.mode.us_per_sample / run.emu.device.rotation_hz
+    slack = 2 + 4 * run.emu.device.profile.habits.speed_jitter * expected
+    assert all(abs(len(r) - expected) <= slack for r in revs), [len(r) for r in revs]
     assert run.lidar.state == "streaming"
     finish(run)
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, replace
 from robot_agent.hw.rplidar.models import MotorControl, model_spec
 from robot_agent.hw.rplidar.protocol import AnswerType
 
-__all__ = ["PROFILES", "DeviceProfile", "ModeSpec", "profile"]
+__all__ = ["MANUAL", "PROFILES", "DeviceProfile", "Habits", "ModeSpec", "profile"]
 
 
 @dataclass(frozen=True)
@@ -21,6 +21,22 @@ class ModeSpec:
     answer_type: int
     us_per_sample: float
     max_distance_m: float
+
+
+@dataclass(frozen=True)
+class Habits:
+    """How a real unit's stream departs from the protocol manual (standard nodes; the motor
+    jitter applies to every mode). ``start_lead``: the S flag sits on a node this many nodes
+    (inclusive range) before the angle wraps through 0; ``invalid_lead_deg``: no-return
+    nodes carry an angle this much ahead of where the head was; ``speed_jitter``: relative
+    standard deviation of the rotation rate, a slow random walk as a real motor drifts."""
+
+    start_lead: tuple[int, int] = (0, 0)
+    invalid_lead_deg: tuple[float, float] = (0.0, 0.0)
+    speed_jitter: float = 0.0
+
+
+MANUAL = Habits()  # the device as the protocol manual reads
 
 
 @dataclass(frozen=True)
@@ -40,6 +56,7 @@ class DeviceProfile:
     banner: bytes = b""
     spin_up_s: float = 0.3
     serial: bytes = field(default=bytes(range(16)))
+    habits: Habits = MANUAL
 
     @property
     def has_conf(self) -> bool:
@@ -83,6 +100,7 @@ PROFILES: dict[str, DeviceProfile] = {
         2,
         rotation_hz=5.5,
         banner=_banner((1, 29), 24),
+        habits=Habits(start_lead=(0, 2), invalid_lead_deg=(3.0, 7.0), speed_jitter=0.005),
     ),
     "A2": DeviceProfile(
         "A2",
@@ -95,6 +113,7 @@ PROFILES: dict[str, DeviceProfile] = {
         2,
         acc_board_flag=1,
         banner=_banner((1, 27), 40),
+        habits=Habits(start_lead=(2, 6), invalid_lead_deg=(3.0, 7.0), speed_jitter=0.005),
     ),
     "A3": DeviceProfile(
         "A3",
@@ -112,6 +131,7 @@ PROFILES: dict[str, DeviceProfile] = {
         3,
         acc_board_flag=1,
         banner=_banner((1, 29), 49),
+        habits=Habits(start_lead=(8, 11), invalid_lead_deg=(5.0, 8.0), speed_jitter=0.005),
     ),
     "C1": DeviceProfile(
         "C1",
@@ -124,6 +144,7 @@ PROFILES: dict[str, DeviceProfile] = {
         0,
         acc_board_flag=0,
         force_scan=False,
+        habits=Habits(speed_jitter=0.005),
     ),
     "S1": DeviceProfile(
         "S1",
@@ -136,6 +157,7 @@ PROFILES: dict[str, DeviceProfile] = {
         0,
         force_scan=False,
         reset_s=1.0,
+        habits=Habits(speed_jitter=0.005),
     ),
     "S2": DeviceProfile(
         "S2",
@@ -151,6 +173,7 @@ PROFILES: dict[str, DeviceProfile] = {
         1,
         force_scan=False,
         reset_s=1.0,
+        habits=Habits(speed_jitter=0.005),
     ),
 }
 

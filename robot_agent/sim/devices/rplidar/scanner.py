@@ -2,8 +2,11 @@
 packets of the scan mode's format, and injects the stream faults.
 
 Samples are taken every ``us_per_sample`` once the motor has spun up; the raw device angle
-turns clockwise at the motor's rate. Express samples get the device's per-sample angle
-offset (dθ, growing at short range as on the real optics), so the host must subtract it.
+turns clockwise at the motor's rate, drifting as a real motor does (the model's
+``speed_jitter``). Express samples get the device's per-sample angle offset (dθ, growing at
+short range as on the real optics), so the host must subtract it. Standard nodes keep the
+model's habits: the S flag a few nodes before the angle wraps, no-return nodes reported at
+angles ahead of the head (:class:`~.profiles.Habits`).
 """
 
 from __future__ import annotations
@@ -24,12 +27,13 @@ from robot_agent.sim.devices.rplidar.encoders import (
 )
 from robot_agent.sim.devices.rplidar.faults import Faults
 from robot_agent.sim.devices.rplidar.line import Line
-from robot_agent.sim.devices.rplidar.profiles import ModeSpec
+from robot_agent.sim.devices.rplidar.profiles import DeviceProfile, ModeSpec
 
 
 class ScanHost(Protocol):
     """What a scan needs of the device it runs in (the :class:`DeviceModel`)."""
 
+    profile: DeviceProfile
     scene: Callable[[NDArray[np.float64], float], NDArray[np.float64]]
     scene_span: float
     faults: Faults
@@ -65,6 +69,10 @@ class Scanner:
         self.dt = mode.us_per_sample * 1e-6
         self.next_t = t_start
         self.hz = 0.0
+        self.base_hz = 0.0
+        self.drift = 0.0  # relative deviation of the rotation rate (random walk)
+        self.habits = dev.profile.habits
+        self.lead = self._draw_lead()
         self.ready: float | None = None
         self.phase = float(dev.rng.uniform(0.0, 360.0))
         self.phase_t = t_start
@@ -79,8 +87,24 @@ class Scanner:
     def set_motion(self, t: float, hz: float, ready: float | None) -> None:
         self.phase = float(self.angle_at(np.array([t]))[0])
         self.phase_t = t
-        self.hz = hz
+        self.base_hz = hz
+        self.hz = hz * (1.0 + self.drift)
         self.ready = ready
+
+    def _draw_lead(self) -> int:
+        lo, hi = self.habits.start_lead
+        return int(self.dev.rng.integers(lo, hi + 1)) if hi > 0 else 0
+
+    def _wander(self, t: float) -> None:
+        """The motor's rate drifts: an AR(1) walk per batch, re-phased so angles stay
+        continuous."""
+        sigma = self.habits.speed_jitter
+        if sigma <= 0 or self.base_hz <= 0:
+            return
+        self.drift = 0.9 * self.drift + 0.436 * sigma * float(self.dev.rng.standard_normal())
+        self.phase = float(self.angle_at(np.array([t]))[0])
+        self.phase_t = t
+        self.hz = self.base_hz * (1.0 + self.drift)
 
     def angle_at(self, ts: F64) -> F64:
         return np.mod(self.phase + 360.0 * self.hz * (ts - self.phase_t), 360.0)
@@ -112,6 +136,7 @@ class Scanner:
             if self.dev.scene_span > 0 and t - self.next_t < span_s:
                 return  # gather a whole span: one scene call per span (latency <= span)
             batch = min(m, max(1, int(span_s / span)))
+            self._wander(self.next_t)
             self._emit(self.next_t, batch)
             self.next_t += batch * span
 
@@ -191,7 +216,13 @@ class Scanner:
         prev = np.concatenate(
             [[self.prev_angle if self.prev_angle is not None else angle[0]], angle[:-1]]
         )
-        start = angle < prev
+        wrapped = angle < prev
+        start = wrapped
+        # the S flag: on the node ``lead`` nodes before the one where the angle wraps
+        if self.lead:
+            ahead = np.round(self.angle_at(ts + self.lead * self.dt) * 64) % 23040
+            behind = np.round(self.angle_at(ts + (self.lead - 1) * self.dt) * 64) % 23040
+            start = ahead < behind
         if self.first:
             start[0] = self.first = False
         self.prev_angle = float(angle[-1])
@@ -204,6 +235,12 @@ class Scanner:
         q2 = np.minimum(np.round(dist * 4000), 65535).astype(np.int64)
         quality = np.where(q2 > 0, np.clip(60 - 3 * dist, 10, 63), 0).astype(np.int64)
         self.truth.append((ts, angle, q2 / 4000.0))
+        lo, hi = self.habits.invalid_lead_deg
+        if hi > 0:  # no-return nodes: reported at an angle ahead of the head's
+            lead = self.dev.rng.uniform(lo, hi, ts.size)
+            q6 = np.where(q2 > 0, q6, np.round((angle + lead) * 64).astype(np.int64) % 23040)
+        if wrapped.any() and self.habits.start_lead[1] > 0:
+            self.lead = self._draw_lead()  # the next revolution's (its wrap is a turn away)
         data = encode_nodes(q6, q2, quality, start)
         for j in range(ts.size):
             self._send(float(ts[j]), data[5 * j : 5 * j + 5])
