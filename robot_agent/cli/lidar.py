@@ -1,8 +1,13 @@
-"""``fleetmap lidar PORT {info,health,modes,scan}``: ask an RPLIDAR what it is and what it sees.
+"""``fleetmap lidar PORT {info,health,modes,scan,record}``: ask an RPLIDAR what it is and what
+it sees, or record what it says.
 
-PORT is a device path (``/dev/rplidar``), a pyserial URL, or ``rplidaremu://?model=A1`` for
-the built-in emulator. ``scan --revolutions N --json`` prints one JSON line per revolution,
-``{"t": s, "angle": [rad...], "range": [m...], "quality": [...]}`` in the REP-103 frame.
+PORT is a device path (``/dev/rplidar``), a pyserial URL, ``rplidaremu://?model=A1`` for
+the built-in emulator, or ``rplidaremu://?replay=FILE`` to replay a capture. ``scan
+--revolutions N --json`` prints one JSON line per revolution, ``{"t": s, "angle": [rad...],
+"range": [m...], "quality": [...], "stats": {...}}`` in the REP-103 frame (``stats``: the
+driver's counters so far: samples decoded, nodes dropped by each check, resyncs ...).
+``record OUT --seconds S`` streams for S seconds and writes every byte both ways to OUT
+(the capture format of :mod:`robot_agent.hw.rplidar.capture`).
 Exit codes: 0 ok, 1 the device did not answer or failed, 2 bad arguments.
 """
 
@@ -13,8 +18,10 @@ import json
 import os
 import sys
 import time
+from collections.abc import Mapping
 from typing import Any
 
+from robot_agent.hw.rplidar.capture import CaptureError, CaptureWriter
 from robot_agent.hw.rplidar.driver import RPLidar
 from robot_agent.hw.rplidar.errors import LidarError
 from robot_agent.hw.rplidar.models import MODELS
@@ -41,6 +48,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     scan.add_argument("--revolutions", type=int, default=10, help="default: 10")
     scan.add_argument("--mode", default="auto", help="auto, standard, express, dense or a name")
     scan.add_argument("--timeout", type=float, default=10.0, help="give up after (s)")
+    rec = sub.add_parser("record", parents=[late], help="capture the raw bytes both ways")
+    rec.add_argument("out", help="capture file to write (.rplcap)")
+    rec.add_argument("--seconds", type=float, default=10.0, help="default: 10")
+    rec.add_argument("--mode", default="auto", help="auto, standard, express, dense or a name")
 
 
 def _out(line: str) -> None:
@@ -60,6 +71,16 @@ def run(args: argparse.Namespace) -> int:
     if args.action == "scan" and args.revolutions < 1:
         _err("fleetmap lidar: --revolutions must be >= 1")
         return 2
+    if args.action == "record" and not 0 < args.seconds <= 3600:
+        _err("fleetmap lidar: --seconds must be in (0, 3600]")
+        return 2
+    capture = None
+    if args.action == "record":
+        try:
+            capture = CaptureWriter(args.out, port=args.port, model=args.model, baud=args.baud)
+        except CaptureError as e:
+            _err(f"fleetmap lidar: {e}")
+            return 2
     if args.port.startswith(f"{SCHEME}://"):
         register_url_handler()
     try:
@@ -69,10 +90,18 @@ def run(args: argparse.Namespace) -> int:
             baud=args.baud,
             autobaud=args.autobaud,
             scan_mode=getattr(args, "mode", "auto"),
+            capture=capture,
         )
     except ValueError as e:
         _err(f"fleetmap lidar: {e}")
+        if capture is not None:
+            capture.close()
         return 2
+    if capture is not None:
+        try:
+            return _record(args, lidar, capture)
+        finally:
+            capture.close()
     try:
         if args.action == "info":
             i = lidar.query_info()
@@ -150,6 +179,7 @@ def _scan(args: argparse.Namespace, lidar: RPLidar) -> int:
                     "angle": [round(a, 6) for a in rev.angles.tolist()],
                     "range": [round(r, 4) for r in rev.ranges.tolist()],
                     "quality": rev.quality.tolist(),
+                    "stats": dict(lidar.counters),
                 },
                 f"t={rev.t_first:.3f} s  {len(rev)} points  range "
                 f"{rev.ranges.min():.2f}..{rev.ranges.max():.2f} m",
@@ -158,11 +188,56 @@ def _scan(args: argparse.Namespace, lidar: RPLidar) -> int:
     finally:
         error, state = lidar.last_error, lidar.state
         lidar.close()
+    if not args.json:
+        _out(_stats_line(lidar.counters))
     if got < args.revolutions:
         why = error or f"state {state}"
         _err(
             f"fleetmap lidar: {args.port}: {got} of {args.revolutions} revolutions in "
             f"{args.timeout:g} s: {why}"
         )
+        return 1
+    return 0
+
+
+def _stats_line(c: Mapping[str, int]) -> str:
+    return (
+        f"decoded {c['samples']} samples; dropped {c['check_bit_failures']} by check bits, "
+        f"{c['suspects_dropped']} before a misalignment, {c['angle_dropped']} off the angle "
+        f"sequence; {c['checksum_failures']} bad capsules, {c['capsule_anomalies']} capsule "
+        f"anomalies; {c['resyncs']} resyncs, {c['skipped_bytes']} bytes skipped"
+    )
+
+
+def _record(args: argparse.Namespace, lidar: RPLidar, capture: CaptureWriter) -> int:
+    """Stream for ``--seconds`` with every byte going to the capture; then stop the device
+    (its goodbye is recorded too) and say what was captured."""
+    lidar.start()
+    revs = 0
+    end = time.monotonic() + args.seconds
+    try:
+        while time.monotonic() < end:
+            if lidar.read(timeout=min(0.5, max(0.0, end - time.monotonic()))) is not None:
+                revs += 1
+    finally:
+        error = lidar.last_error
+        lidar.close()
+    summary = {
+        "out": args.out,
+        "seconds": args.seconds,
+        "revolutions": revs,
+        "records": capture.records,
+        "host_bytes": capture.bytes[b"H"],
+        "device_bytes": capture.bytes[b"D"],
+        "stats": dict(lidar.counters),
+    }
+    _emit(
+        args,
+        summary,
+        f"{args.out}: {capture.records} records, {capture.bytes[b'H']} bytes to the device, "
+        f"{capture.bytes[b'D']} from it, {revs} revolutions in {args.seconds:g} s",
+    )
+    if revs == 0:
+        _err(f"fleetmap lidar: {args.port}: no revolution while recording: {error or 'silent'}")
         return 1
     return 0

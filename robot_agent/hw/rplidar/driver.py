@@ -29,6 +29,7 @@ from typing import TypeVar
 from protocol.daemon import RateLimitedLog
 from robot_agent.hw.clock import Clock, SystemClock
 from robot_agent.hw.interfaces import Revolution
+from robot_agent.hw.rplidar.capture import CaptureWriter
 from robot_agent.hw.rplidar.decode import (
     CapsuleDecoder,
     DecodeStats,
@@ -77,7 +78,8 @@ class RPLidar:
     standard, express, dense, or a mode name/id. ``mounting_yaw`` (rad, counter-clockwise)
     and ``inverted`` place the lidar's 0° mark on the robot; ranges outside
     [``min_range``, ``max_range``] are dropped. ``motor``: auto, dtr, pwm, rpm or none.
-    ``listener`` sees every revolution in the reader thread (it must not block)."""
+    ``listener`` sees every revolution in the reader thread (it must not block);
+    ``capture`` records every byte both ways (:mod:`.capture`)."""
 
     def __init__(
         self,
@@ -98,6 +100,7 @@ class RPLidar:
         watchdog_s: float = 0.8,
         exclusive: bool = True,
         listener: Callable[[Revolution], None] | None = None,
+        capture: CaptureWriter | None = None,
     ) -> None:
         self.spec = model_spec(model)
         _check(bool(port), "port", port, "must not be empty")
@@ -135,6 +138,7 @@ class RPLidar:
         self.watchdog_s = watchdog_s
         self.exclusive = exclusive
         self.listener = listener
+        self.capture = capture
         self.mounting = Mounting(
             mounting_yaw, inverted, min_range, max_range if max_range is not None else math.inf
         )
@@ -260,7 +264,7 @@ class RPLidar:
 
     def _open(self, stop: threading.Event) -> Session:
         return open_session(
-            self.port, self.bauds, self.clock, stop, self._link_stats, self.exclusive
+            self.port, self.bauds, self.clock, stop, self._link_stats, self.exclusive, self.capture
         )
 
     # ---- the reader thread --------------------------------------------------------------

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 import serial
 
 from robot_agent.hw.clock import Clock
+from robot_agent.hw.rplidar.capture import CaptureWriter
 from robot_agent.hw.rplidar.errors import (
     LidarDisconnected,
     LidarError,
@@ -76,6 +77,7 @@ class RPLidarLink:
     clock: Clock
     stop: threading.Event
     stats: LinkStats = field(default_factory=LinkStats)
+    tap: CaptureWriter | None = None  # records every byte both ways (``lidar ... record``)
     _pending: bytearray = field(default_factory=bytearray)
 
     @classmethod
@@ -88,6 +90,7 @@ class RPLidarLink:
         read_timeout: float = 0.05,
         exclusive: bool = True,
         stats: LinkStats | None = None,
+        tap: CaptureWriter | None = None,
     ) -> RPLidarLink:
         try:
             ser = serial.serial_for_url(
@@ -105,7 +108,14 @@ class RPLidarLink:
         except (ValueError, *DISCONNECT_ERRORS) as e:
             raise LidarDisconnected(f"could not open {port} at {baud} baud: {e}") from e
         _keep_modem_lines_on_close(ser)
-        return cls(ser, port, clock, stop, stats or LinkStats())
+        if tap is not None:
+            tap.control(clock.now(), open=baud, dtr=True)
+        return cls(ser, port, clock, stop, stats or LinkStats(), tap)
+
+    def _tapped(self, kind: bytes, data: bytes) -> bytes:
+        if self.tap is not None and data:
+            self.tap.record(kind, self.clock.now(), data)
+        return data
 
     def close(self) -> None:
         with contextlib.suppress(*DISCONNECT_ERRORS):
@@ -120,6 +130,7 @@ class RPLidarLink:
         self._check_stop()
         try:
             self.ser.write(data)
+            self._tapped(b"H", data)
         except DISCONNECT_ERRORS as e:
             raise LidarDisconnected(f"{self.port}: write failed: {e}") from e
 
@@ -130,7 +141,7 @@ class RPLidarLink:
             self._pending.clear()
             return out
         try:
-            data = bytes(self.ser.read(max(self.ser.in_waiting, at_least)))
+            data = self._tapped(b"D", bytes(self.ser.read(max(self.ser.in_waiting, at_least))))
         except DISCONNECT_ERRORS as e:
             raise LidarDisconnected(f"{self.port}: read failed: {e}") from e
         self.stats.bytes += len(data)
@@ -147,7 +158,7 @@ class RPLidarLink:
             if n < target:
                 byte_time = 10.0 / max(int(self.ser.baudrate), 1)
                 self.clock.wait(self.stop, min(max_wait, (target - n) * byte_time))
-            data = bytes(self.ser.read(max(self.ser.in_waiting, 1)))
+            data = self._tapped(b"D", bytes(self.ser.read(max(self.ser.in_waiting, 1))))
         except DISCONNECT_ERRORS as e:
             raise LidarDisconnected(f"{self.port}: read failed: {e}") from e
         self.stats.bytes += len(data)
@@ -165,7 +176,7 @@ class RPLidarLink:
                 n = self.ser.in_waiting
                 now = self.clock.now()
                 if n:
-                    dropped += len(self.ser.read(n))
+                    dropped += len(self._tapped(b"D", bytes(self.ser.read(n))))
                     last = now
                 elif now - last >= quiet or now - t0 >= limit:
                     break
@@ -291,6 +302,8 @@ class RPLidarLink:
         if method is MotorControl.DTR:
             try:
                 self.ser.dtr = not on  # asserted DTR = motor off on the Slamtec adapter
+                if self.tap is not None:
+                    self.tap.control(self.clock.now(), dtr=not on)
             except (OSError, termios.error, serial.SerialException) as e:
                 log.debug("%s: DTR not available (%s); motor line left as is", self.port, e)
         elif method is MotorControl.PWM:

@@ -8,6 +8,7 @@ import threading
 from dataclasses import dataclass
 
 from robot_agent.hw.clock import Clock
+from robot_agent.hw.rplidar.capture import CaptureWriter
 from robot_agent.hw.rplidar.errors import LidarError, LidarHealthError, LidarNoAnswer
 from robot_agent.hw.rplidar.link import DISCONNECT_ERRORS, LinkStats, RPLidarLink
 from robot_agent.hw.rplidar.models import ModelSpec, MotorControl
@@ -26,12 +27,13 @@ def open_session(
     stop: threading.Event,
     stats: LinkStats,
     exclusive: bool = True,
+    tap: CaptureWriter | None = None,
 ) -> Session:
     """Open ``port`` at the first of ``bauds`` where the device answers (with one baud, the
     first request made later tells); STOP and drain whatever was streaming."""
     errors = []
     for baud in bauds:
-        link = RPLidarLink.open(port, baud, clock, stop, stats=stats, exclusive=exclusive)
+        link = RPLidarLink.open(port, baud, clock, stop, stats=stats, exclusive=exclusive, tap=tap)
         try:
             link.stop_scan()
             if len(bauds) > 1:

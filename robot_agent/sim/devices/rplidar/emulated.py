@@ -8,7 +8,8 @@ jumps to the next byte whenever the host waits (fast, deterministic fault tests)
 ``emu.pty()`` serves the same device on a pseudo-terminal instead (real termios).
 
 ``rplidaremu://?model=S2&seed=3&scene=room`` (no name) creates a fresh real-time emulator
-when opened, for the command line (``fleetmap lidar rplidaremu://?model=A1 info``).
+when opened, for the command line (``fleetmap lidar rplidaremu://?model=A1 info``);
+``rplidaremu://?replay=FILE`` one that answers from a capture (:mod:`.replay`).
 """
 
 from __future__ import annotations
@@ -19,15 +20,18 @@ import termios
 import threading
 import weakref
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 from urllib.parse import parse_qs, urlsplit
 
 import serial
 
 from robot_agent.hw.clock import Clock, SystemClock, VirtualClock
+from robot_agent.hw.rplidar.capture import CaptureError, read_capture
 from robot_agent.sim.devices.rplidar.device import DeviceModel, Scene
 from robot_agent.sim.devices.rplidar.faults import Faults
+from robot_agent.sim.devices.rplidar.line import Line
 from robot_agent.sim.devices.rplidar.profiles import profile
+from robot_agent.sim.devices.rplidar.replay import ReplayDevice
 from robot_agent.sim.devices.rplidar.scene import RoomScene, SmoothScene
 
 if TYPE_CHECKING:
@@ -43,6 +47,21 @@ DISCONNECTED = (
     "device reports readiness to read but returned no data "
     "(device disconnected or multiple access on port?)"
 )
+
+
+class Device(Protocol):
+    """What the cable needs of a device: the emulated model or a capture's replay."""
+
+    line: Line
+    host_baud: int
+
+    def power_on(self, t: float) -> None: ...
+    def at(self, t: float, action: Callable[[float], None]) -> None: ...
+    def advance(self, t: float) -> None: ...
+    def receive(self, t: float, data: bytes) -> None: ...
+    def pump(self, t: float) -> bytes: ...
+    def set_dtr(self, t: float, value: bool) -> None: ...
+    def next_event(self) -> float | None: ...
 
 
 def register_url_handler() -> None:
@@ -63,16 +82,23 @@ class EmulatedRPLidar:
         rx_buffer: int = 65536,
         paced: bool = True,
         scene_span: float = 0.0,
+        replay: str | None = None,
         **profile_overrides: Any,
     ) -> None:
         self.clock: Clock = clock if clock is not None else SystemClock()
         self.virtual = isinstance(self.clock, VirtualClock)
         self.lock = threading.RLock()
+        self.replay: ReplayDevice | None = None
+        if replay is not None:  # answer from a capture: the model is the recorded one
+            capture = read_capture(replay)
+            model = str(capture.header.get("model") or model)
+            self.replay = ReplayDevice(capture, self.clock.now())
         self.device = DeviceModel(
             profile(model, **profile_overrides), scene or RoomScene(), faults, self.clock.now()
         )
         self.device.line.paced = paced
         self.device.scene_span = scene_span
+        self._dev: Device = self.replay if self.replay is not None else self.device
         self.name = name or f"emu{next(_names)}"
         self.rx = bytearray()
         self.rx_buffer = rx_buffer
@@ -101,7 +127,7 @@ class EmulatedRPLidar:
     def at(self, t: float, action: Callable[[float], None]) -> None:
         """Run ``action(t)`` at device time t (e.g. ``emu.at(3.0, emu.unplug_at)``)."""
         with self.lock:
-            self.device.at(t, action)
+            self._dev.at(t, action)
 
     def unplug(self) -> None:
         with self.lock:
@@ -109,7 +135,7 @@ class EmulatedRPLidar:
             self.generation += 1
             self.ports.clear()
             self.rx.clear()
-            self.device.line.clear()
+            self._dev.line.clear()
 
     def unplug_at(self, t: float) -> None:
         self.unplug()
@@ -117,7 +143,7 @@ class EmulatedRPLidar:
     def replug(self) -> None:
         """Power the device up again (it boots, motor off, not scanning)."""
         with self.lock:
-            self.device.power_on(self.clock.now())
+            self._dev.power_on(self.clock.now())
             self.plugged = True
 
     def replug_at(self, t: float) -> None:
@@ -126,7 +152,7 @@ class EmulatedRPLidar:
     # ---- the host's side, used by the fake serial port ----------------------------------
     def attach(self, exclusive: bool) -> int:
         with self.lock:
-            self.device.advance(self.clock.now())  # scheduled re-plugs happen meanwhile
+            self._dev.advance(self.clock.now())  # scheduled re-plugs happen meanwhile
             if not self.plugged:
                 raise serial.SerialException(
                     errno.ENOENT, f"could not open port {self.url}: [Errno 2] No such device"
@@ -146,7 +172,7 @@ class EmulatedRPLidar:
                 self.ports.remove((generation, exclusive))
 
     def check(self, generation: int, what: str) -> None:
-        self.device.advance(self.clock.now())
+        self._dev.advance(self.clock.now())
         if not self.plugged or generation != self.generation:
             if what == "read":
                 raise serial.SerialException(DISCONNECTED)
@@ -157,7 +183,7 @@ class EmulatedRPLidar:
             raise OSError(errno.EIO, "Input/output error")
 
     def _pull(self) -> None:
-        data = self.device.pump(self.clock.now())
+        data = self._dev.pump(self.clock.now())
         if data:
             room = self.rx_buffer - len(self.rx)
             if len(data) > room:
@@ -169,7 +195,7 @@ class EmulatedRPLidar:
     def host_write(self, generation: int, data: bytes) -> None:
         with self.lock:
             self.check(generation, "write")
-            self.device.receive(self.clock.now(), data)
+            self._dev.receive(self.clock.now(), data)
 
     def host_in_waiting(self, generation: int) -> int:
         with self.lock:
@@ -186,11 +212,11 @@ class EmulatedRPLidar:
     def host_dtr(self, generation: int, value: bool) -> None:
         with self.lock:
             self.check(generation, "modem")
-            self.device.set_dtr(self.clock.now(), value)
+            self._dev.set_dtr(self.clock.now(), value)
 
     def host_baud(self, baud: int) -> None:
         with self.lock:
-            self.device.host_baud = int(baud)
+            self._dev.host_baud = int(baud)
 
     def host_read(
         self, generation: int, size: int, timeout: float | None, cancel: threading.Event
@@ -205,10 +231,10 @@ class EmulatedRPLidar:
                     out = bytes(self.rx[:size])
                     del self.rx[:size]
                     return out
-                nxt = self.device.next_event()
+                nxt = self._dev.next_event()
                 # the missing bytes cannot arrive faster than the line carries them
-                soonest = now + (size - len(self.rx)) * self.device.line.byte_time
-                if not self.device.line.paced:
+                soonest = now + (size - len(self.rx)) * self._dev.line.byte_time
+                if not self._dev.line.paced:
                     soonest = now + 1e-6
                 target = deadline if nxt is None else min(deadline, max(nxt, soonest))
                 if self.virtual:
@@ -244,11 +270,14 @@ def resolve_url(url: str) -> EmulatedRPLidar:
         seed = int(query.pop("seed", "0"))
         scene_name = query.pop("scene", "room")
         stale = query.pop("stale", "0") == "1"
+        replay = query.pop("replay", None)
         if query:
             raise ValueError(f"unknown option(s) {', '.join(sorted(query))}")
         scene: Scene = SmoothScene() if scene_name == "smooth" else RoomScene()
         if scene_name not in ("room", "smooth"):
             raise ValueError(f"unknown scene {scene_name!r} (room, smooth)")
-        return EmulatedRPLidar(model, scene, Faults(seed=seed, stale_stream=stale))
+        return EmulatedRPLidar(model, scene, Faults(seed=seed, stale_stream=stale), replay=replay)
+    except CaptureError as e:
+        raise serial.SerialException(f"could not open port {url}: {e}") from e
     except ValueError as e:
         raise serial.SerialException(f"bad emulator URL {url!r}: {e}") from e
