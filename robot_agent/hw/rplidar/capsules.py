@@ -23,6 +23,7 @@ __all__ = ["CapsuleDecoder"]
 U8 = NDArray[np.uint8]
 F64 = NDArray[np.float64]
 CAPSULE = 84
+SEED_HOLD = 64  # capsules held at most while the rotation estimate is not yet set
 
 
 def _capsules_ok(block: U8) -> NDArray[np.bool_]:
@@ -44,10 +45,11 @@ class CapsuleDecoder:
     stats: DecodeStats = field(default_factory=DecodeStats)
     _buf: bytearray = field(default_factory=bytearray)
     _aligned: bool = True
-    _pending: NDArray[np.uint8] | None = None  # last good capsule, waiting for its successor
+    # good capsules not yet decoded: the last one (waiting for its successor), or all of a
+    # stream's first ones until three plausible steps set the rotation estimate
+    _held: NDArray[np.uint8] = field(default_factory=lambda: np.zeros((0, CAPSULE), np.uint8))
     _prev_nominal: float | None = None
     _diff_ema: float | None = None
-    _seed: list[float] = field(default_factory=list)  # first steps, until the median is set
 
     packet_size = CAPSULE
 
@@ -91,7 +93,7 @@ class CapsuleDecoder:
                 b = block[r]
                 if (b[0] >> 4) == 0xA and (b[1] >> 4) == 0x5:
                     self.stats.checksum_failures += 1
-                self._pending = None  # its successor is lost: its angles are unknown
+                self._held = self._held[:0]  # the successor is lost: its angles are unknown
                 self._aligned = False
                 pos += 1
                 self.stats.skipped_bytes += 1
@@ -114,18 +116,23 @@ class CapsuleDecoder:
         return pos + int(hits[0]) if hits.size else None
 
     def _decode(self, caps: U8) -> Samples:
-        if self._pending is not None:
-            seq = np.concatenate([self._pending[None, :], caps])
-        else:
-            seq = caps
-        self._pending = caps[-1].copy()
-        if seq.shape[0] < 2:
-            return Samples.empty()
+        seq = np.concatenate([self._held, caps]) if self._held.size else caps
         raw = seq[:, 2].astype(np.int32) | (seq[:, 3].astype(np.int32) << 8)
         start_deg = (raw & 0x7FFF) / 64.0
         s_bit = (raw >> 15) == 1
         first, second = start_deg[:-1], start_deg[1:]
         diff = np.where(first <= second, second - first, 360.0 + second - first)
+        if self._diff_ema is None:
+            # the rotation estimate: the median of the first three plausible steps; until
+            # then hold every capsule, so the outcome does not depend on the reads
+            seeds = diff[(diff > 0) & (diff <= self.max_diff_deg)]
+            if seeds.size < 3:
+                self._held = seq[-SEED_HOLD:].copy()
+                return Samples.empty()
+            self._diff_ema = float(np.median(seeds[:3]))
+        self._held = seq[-1:].copy()
+        if seq.shape[0] < 2:
+            return Samples.empty()
         usable = (diff > 0) & (diff <= self.max_diff_deg) & ~s_bit[1:] & (first < 360.0)
         usable &= self._speed_consistent(diff, s_bit[1:])
         # S after the first capsule of a stream: "rotation unstable", decoding restarts
@@ -155,16 +162,11 @@ class CapsuleDecoder:
         return Samples(angle, dist, quality, start, reset)
 
     def _speed_consistent(self, diff: F64, restart: NDArray[np.bool_]) -> NDArray[np.bool_]:
-        """Compare each step with a running estimate of the rotation step (0.5x..2x). The
-        estimate starts as the median of the first plausible steps, so a glitch right at
-        the start of a stream cannot set it."""
+        """Compare each step with a running estimate of the rotation step (0.5x..2x), pair
+        by pair (the estimate starts as the median of the stream's first three plausible
+        steps, so a glitch right at the start cannot set it)."""
         ema = self._diff_ema
-        if ema is None:
-            self._seed += diff[(diff > 0) & (diff <= self.max_diff_deg)].tolist()
-            if len(self._seed) < 3:
-                return np.zeros(diff.size, dtype=bool)
-            ema = float(np.median(self._seed))
-            self._seed.clear()
+        assert ema is not None
         ok = np.ones(diff.size, dtype=bool)
         for i, d in enumerate(diff.tolist()):
             if not 0.5 * ema <= d <= 2.0 * ema:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import pathlib
 import pty
 import subprocess
 import sys
@@ -79,8 +80,11 @@ def test_scan_json_lines_in_rep103(capsys: pytest.CaptureFixture[str]) -> None:
     assert len(lines) == 2
     for line in lines:
         rev = json.loads(line)
-        assert set(rev) == {"t", "angle", "range", "quality"}
+        assert set(rev) == {"t", "angle", "range", "quality", "stats"}
         assert len(rev["angle"]) == len(rev["range"]) == len(rev["quality"]) > 400
+        stats = rev["stats"]  # the driver's counters so far: a lossy device shows
+        assert stats["samples"] >= len(rev["angle"]) and stats["revolutions"] >= 1
+        assert stats["angle_dropped"] == stats["checksum_failures"] == stats["resyncs"] == 0
         assert all(-math.pi <= a < math.pi for a in rev["angle"])
         assert all(1.2 < r < 2.8 for r in rev["range"])  # the smooth scene: 2 ± 0.7 m
 
@@ -130,3 +134,24 @@ def test_fresh_process_knows_the_emulator_url() -> None:
     )
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["major"] == 2
+
+
+def test_record_then_replay_a_capture(
+    capsys: pytest.CaptureFixture[str], tmp_path: pathlib.Path
+) -> None:
+    out = tmp_path / "a1.rplcap"
+    emu = "rplidaremu://?model=A1&scene=smooth"
+    assert main(["lidar", emu, "record", str(out), "--seconds", "1.5", "--mode", "standard"]) == 0
+    said = capsys.readouterr().out
+    assert f"{out}:" in said and "revolutions in 1.5 s" in said
+    replay = f"rplidaremu://?replay={out}"
+    args = ["lidar", replay, "scan", "--mode", "standard", "--revolutions", "2", "--json"]
+    assert main(args) == 0
+    revs = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert len(revs) == 2 and all(1.2 < r < 2.8 for r in revs[0]["range"])
+    assert revs[-1]["stats"]["samples"] > 700
+    # the capture holds a standard scan only: asking for express names the request
+    args = ["lidar", replay, "scan", "--mode", "express", "--revolutions", "1", "--timeout", "2"]
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert "no answer to request A5 82" in err and "(EXPRESS_SCAN)" in err and str(out) in err
