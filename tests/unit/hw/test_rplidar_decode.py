@@ -3,6 +3,7 @@ valid sample comes out, exactly, once; the same bytes decode the same whatever t
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -99,7 +100,7 @@ def test_revolutions_open_at_the_early_flag_and_hold_a_whole_turn() -> None:
     # the A3 flags a node before the wrap: every revolution starts there, not at 0°
     assert np.all(flagged > 300.0), flagged
     edges = np.flatnonzero(out.start)
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
+    for a, b in itertools.pairwise(edges):
         valid = out.dist[a:b] > 0
         turn = np.degrees(np.unwrap(np.radians(out.angle[a:b][valid])))
         # one turn, give or take the flag's lead changing from one revolution to the next
@@ -144,7 +145,7 @@ def test_a_flag_far_from_the_mark_is_ignored_and_counted() -> None:
 
 def split_feed(dec: StandardNodeDecoder | CapsuleDecoder, data: bytes, cuts: list[int]) -> Samples:
     edges = [0, *sorted(set(cuts)), len(data)]
-    return Samples.concat([dec.feed(data[a:b]) for a, b in zip(edges[:-1], edges[1:], strict=True)])
+    return Samples.concat([dec.feed(data[a:b]) for a, b in itertools.pairwise(edges)])
 
 
 def same(a: Samples, b: Samples) -> bool:
