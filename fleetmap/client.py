@@ -20,6 +20,7 @@ from protocol.messages import (
     ServerStatus,
     Transform,
     VelocityCommand,
+    decode_map_message,
 )
 from protocol.session import SessionError, ZenohSettings, open_session
 
@@ -36,9 +37,9 @@ DECODERS: dict[str, Any] = {
     "global.transform": Transform,
     "robot.map": MapSnapshot,
     "global.map": MapSnapshot,
-    "robot.map_delta": MapDelta,
-    "global.map_delta": MapDelta,
 }
+# a map stream carries deltas, and a snapshot first and whenever no delta applies
+MAP_STREAMS = frozenset({"robot.map_delta", "global.map_delta"})
 
 
 def add_connection_arguments(p: argparse.ArgumentParser) -> None:
@@ -92,11 +93,11 @@ def decode_sample(keys: Keys, key: str, payload: bytes, *, full: bool = False) -
     if robot_id:
         out["robot"] = robot_id
     cls = DECODERS.get(stream)
-    if cls is None:
+    if cls is None and stream not in MAP_STREAMS:
         out["text"] = payload.decode("utf-8", "replace")
         return out
     try:
-        msg = cls.decode(payload)
+        msg = decode_map_message(payload) if cls is None else cls.decode(payload)
     except DecodeError as e:
         out["error"] = str(e)
         out["bytes"] = len(payload)

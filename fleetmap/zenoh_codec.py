@@ -16,13 +16,15 @@ __all__ = ["decode"]
 _SPLIT = re.compile(r"^(?P<prefix>.+?)/(?:robot|global)/")
 
 
-def decode(key: str, value: bytes) -> str:
-    """``zenoh-cli`` decoder signature: (key, payload bytes) -> printable text."""
-    m = _SPLIT.match(key)
+def decode(key: object, value: bytes) -> str:
+    """``zenoh-cli`` decoder signature: (key expression, payload bytes) -> printable text.
+    zenoh-cli passes the sample's ``zenoh.KeyExpr`` (not a ``str``): its text is the key."""
+    text = str(key)
+    m = _SPLIT.match(text)
     if m is None:
-        return dumps({"key": key, "error": "not a fleet key", "bytes": len(value)})
+        return dumps({"key": text, "error": "not a fleet key", "bytes": len(value)})
     try:
         keys = Keys(m.group("prefix"))
     except ProtocolError:
-        return dumps({"key": key, "error": "not a fleet key", "bytes": len(value)})
-    return dumps(decode_sample(keys, key, bytes(value)))
+        return dumps({"key": text, "error": "not a fleet key", "bytes": len(value)})
+    return dumps(decode_sample(keys, text, bytes(value)))

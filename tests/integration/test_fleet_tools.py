@@ -229,4 +229,12 @@ def test_zenoh_cli_decoder_plugin_is_registered_and_decodes() -> None:
     decode = ep.load()
     out = json.loads(decode("lab/robot/r2/pose", Pose("r2", 1.0, 3.0, 4.0, 0.0).encode()))
     assert out["x"] == 3.0 and out["robot"] == "r2"
+    # zenoh-cli passes the sample's KeyExpr, not a str
+    pose = Pose("r2", 1.0, 3.0, 4.0, 0.0).encode()
+    assert json.loads(decode(zenoh.KeyExpr("lab/robot/r2/pose"), pose))["x"] == 3.0
+    # a map stream's first message is a snapshot, not a delta
+    enc = MapStreamEncoder("r2", "00000000000000bb")
+    enc.update(read_map(DATA / "aws_bookstore" / "map.yaml"), 0.0)
+    snap = json.loads(decode(zenoh.KeyExpr("lab/robot/r2/map/delta"), enc.snapshot(1.0).encode()))
+    assert snap["type"] == "map_snapshot" and "error" not in snap, snap
     assert "not a fleet key" in decode("other/thing", b"x")
