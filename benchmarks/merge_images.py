@@ -13,10 +13,8 @@ import numpy as np
 from benchmarks.merge_tally import Outcome
 from merge_server.cli.overlay import overlay_image
 from merge_server.convert import from_occupancy
-from merge_server.merging.config import MergeConfig
 from merge_server.merging.fuse import fuse
-from merge_server.merging.pairwise import PairResult, displacement, to_pixels
-from merge_server.merging.prepared import PreparedMap
+from merge_server.merging.pairwise import PairResult
 from merge_server.merging.se2 import Rigid2
 
 __all__ = ["Examples", "mosaic", "pair_overlay"]
@@ -51,8 +49,7 @@ class Examples:
     """A few pictures of each outcome, collected while the benchmark runs."""
 
     success: list[np.ndarray] = field(default_factory=list)
-    ambiguous: list[np.ndarray] = field(default_factory=list)  # truth, rival, truth, rival...
-    insufficient: list[np.ndarray] = field(default_factory=list)
+    declined: list[np.ndarray] = field(default_factory=list)  # at the true placement
     false_accepts: list[np.ndarray] = field(default_factory=list)
     seen: dict[str, int] = field(default_factory=dict)
 
@@ -62,9 +59,6 @@ class Examples:
         res: PairResult,
         p: Any,
         label: str,
-        pa: PreparedMap,
-        pb: PreparedMap,
-        cfg: MergeConfig,
     ) -> None:
         k = self.seen.get(o.kind, 0)
         self.seen[o.kind] = k + 1
@@ -73,24 +67,14 @@ class Examples:
         elif o.kind == "false_accept" and len(self.false_accepts) < 12 and res.best:
             self.false_accepts.append(_tile(pair_overlay(p, res.best.transform), f"{label} FA"))
             self.false_accepts.append(_tile(pair_overlay(p, p.truth), f"{label} truth"))
-        elif o.kind == "ambiguous" and k < 4:
-            ht = to_pixels(pa, pb, p.truth)
-            rival = next(
-                (c for c in res.candidates if displacement(pb, c.pixels, ht) >= cfg.rival_pixels),
-                None,
-            )
-            if rival is not None:
-                self.ambiguous.append(_tile(pair_overlay(p, p.truth), f"{label} ambiguous: truth"))
-                self.ambiguous.append(_tile(pair_overlay(p, rival.transform), f"{label} rival"))
-        elif o.kind == "insufficient" and k < 3:
-            why = o.note.split(": ", 1)[-1].split(";")[0]
-            self.insufficient.append(_tile(pair_overlay(p, p.truth), f"{label} truth: {why}"))
+        elif o.kind == "declined" and k % 5 == 0 and len(self.declined) < 8:
+            self.declined.append(_tile(pair_overlay(p, p.truth), f"{label} declined: truth"))
 
     def write(self, out: Path) -> list[Path]:
         written = []
         for name, tiles, cols in (
             ("merge_examples.png", self.success, 3),
-            ("merge_declined.png", self.ambiguous + self.insufficient, 2),
+            ("merge_declined.png", self.declined, 2),
             ("merge_false_accepts.png", self.false_accepts, 2),
         ):
             if tiles:

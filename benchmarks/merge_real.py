@@ -1,7 +1,9 @@
 """The merge benchmark on real multi-robot maps and on a fleet of eight.
 
-- Carpin's ap_hill robot0..3 (real partial maps, roughly co-registered: pseudo ground truth
-  by refinement from identity; each pair with B turned by 3 random known rotations).
+- Carpin's ap_hill robot0..3: 6 real pairs of partial maps, each with B turned by 3 random
+  known rotations (18 trials, not 18 independent pairs). The maps come roughly co-registered;
+  the "ground truth" is the engine's own ICP refinement from identity, so it is not
+  independent of the method measured (a wrong refinement would count as truth).
 - Real pairs and triples of maps of one place without ground truth (ISR gmapping and karto
   runs, the Intel log split in two, Carpin's LongCorridor, LongRun, mapa and the ISR arena):
   whether they are merged, and for triples how well the three transforms close the cycle.
@@ -100,7 +102,11 @@ def _ap_hill(seed: int) -> dict[str, Any]:
                     if good and m is est:
                         rot_errs.append(rot)
     ours["median_rot_err_deg"] = round(float(np.median(rot_errs)), 3) if rot_errs else None
-    return {"ours": ours, "seed": seed_m, "note": "pseudo ground truth: refined from identity"}
+    note = (
+        "6 real pairs x 3 rotations; ground truth = the engine's own refinement from identity"
+        " (not independent of the engine)"
+    )
+    return {"ours": ours, "seed": seed_m, "note": note}
 
 
 def _ungrounded() -> dict[str, Any]:

@@ -19,7 +19,15 @@ from numpy.typing import NDArray
 from merge_server.merging.se2 import Rigid2
 from protocol.grid import OccupancyGrid
 
-__all__ = ["CutPair", "cut_pair", "cut_views", "make_view_mask", "ray_mask", "render_view"]
+__all__ = [
+    "CutPair",
+    "attempt_cut",
+    "cut_pair",
+    "cut_views",
+    "make_view_mask",
+    "ray_mask",
+    "render_view",
+]
 
 RANGE_M = 8.0
 
@@ -31,6 +39,7 @@ class CutPair:
     truth: Rigid2  # B map frame -> A map frame
     overlap: float  # shared known cells / the smaller view's known cells
     resolution_ratio: float
+    shared: NDArray[np.bool_]  # source-map cells both views saw (before any perturbation)
 
 
 def ray_mask(occ: NDArray[np.bool_], col: float, row: float, max_cells: float) -> NDArray[np.bool_]:
@@ -158,11 +167,19 @@ def cut_views(
 
 def cut_pair(src: OccupancyGrid, overlap: float, rng: np.random.Generator) -> CutPair | None:
     """A pair whose views share about ``overlap`` of their known cells (None if the map is
-    too small to cut such a pair)."""
+    too small to cut such a pair; :func:`attempt_cut` says why)."""
+    p = attempt_cut(src, overlap, rng)
+    return p if isinstance(p, CutPair) else None
+
+
+def attempt_cut(src: OccupancyGrid, overlap: float, rng: np.random.Generator) -> CutPair | str:
+    """A pair whose views share about ``overlap`` of their known cells, or why none was cut:
+    the map has fewer than 200 known cells, every window offset tried left a view with fewer
+    than 100 known cells, or no offset came within 0.08 of the overlap asked for."""
     lab = src.data
     rows, cols = np.nonzero(lab >= 0)
     if len(rows) < 200:
-        return None
+        return "map has fewer than 200 known cells"
     br0, br1, bc0, bc1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
     bh, bw = br1 - br0, bc1 - bc0
     frac = float(rng.uniform(0.5, 0.7))
@@ -190,8 +207,10 @@ def cut_pair(src: OccupancyGrid, overlap: float, rng: np.random.Generator) -> Cu
         if abs(ov - overlap) < 0.03:
             break
         lo, hi = (t, hi) if ov > overlap else (lo, t)
-    if best is None or abs(best[0] - overlap) > 0.08:
-        return None
+    if best is None:
+        return "a view has fewer than 100 known cells at every offset tried"
+    if abs(best[0] - overlap) > 0.08:
+        return f"overlap {overlap:.1f} asked, closest {best[0]:.2f}"
     ov, mask_a, mask_b = best
     res = src.resolution
     da, ar0, ac0 = _crop(np.where(mask_a, lab, -1).astype(np.int8))
@@ -203,4 +222,4 @@ def cut_pair(src: OccupancyGrid, overlap: float, rng: np.random.Generator) -> Cu
     )
     ratio = 1.0 if rng.random() < 0.5 else float(rng.uniform(0.9, 1.1))
     b, t_sb = render_view(src, mask_b, rng, ratio=ratio, blur=bool(rng.random() < 0.5))
-    return CutPair(a, b, t_sb, ov, ratio)
+    return CutPair(a, b, t_sb, ov, ratio, mask_a & mask_b)
