@@ -1,4 +1,4 @@
-"""SLAM accuracy and speed on real logs and on a simulated RPLIDAR, against plain Hector.
+"""SLAM accuracy and speed on real logs and on a simulated RPLIDAR, against a Hector-like baseline.
 
     .venv/bin/python benchmarks/slam_logs.py [--out bench-out/slam] [--json F] [--only NAME]
 
@@ -16,10 +16,15 @@ Cases (each also run with the baseline in the same process, on the same scans):
    2.5 rad/s: ATE RMS against the truth and the per-scan time of 360-sample scans.
 4. Peak memory of a SLAM whose map covers 100 m x 100 m.
 
-Baseline: "plain Hector" as hector_mapping runs it: the last pose as the start (no
-prediction), no de-skew, no recovery search, no odometry, fixed 4/4/6 iterations coarse to
-fine, map update after 0.4 m or 0.06 rad, no lower log-odds clamp; with the correct
-gradient weights. Per-scan time is ``update()`` (match + map update), wall clock, medians;
+Baseline: "Hector-like", fleetmap's SLAM with hector_mapping's choices where they differ:
+the last pose as the start (no prediction, no prior), no de-skew, no recovery search, no
+odometry, fixed 4/4/6 iterations coarse to fine, map update after 0.4 m or 0.06 rad, no
+lower log-odds clamp. It is NOT hector_mapping: it keeps fleetmap's heading fan on the
+coarsest level, matches each scan at the middle of its beams' times and carries the pose on
+to the stamp with the measured velocity (stamp extrapolation), uses the correct gradient
+weights (hector's code swaps them), fleetmap's 3-level growing grid with each cell updated
+once per scan and its range limits (the grazing and outline filters are off, as in hector).
+Per-scan time is ``update()`` (match + map update), wall clock, medians;
 the machine is shared, so compare the ratio measured in the same run. Writes each case's
 map and trajectory (PNG + data) under --out.
 """
@@ -159,10 +164,10 @@ def main(argv: list[str] | None = None) -> int:
 
     def case(name: str, records: list[ScanRecord], cfg: SlamConfig, odometry: bool) -> None:
         ours = run(name, records, cfg, odometry, args.out)
-        base = run(f"{name} [plain hector]", records, hector_baseline(cfg), False, args.out)
+        base = run(f"{name} [hector-like]", records, hector_baseline(cfg), False, args.out)
         results[name] = {"fleetmap": ours, "plain_hector": base}
         lines.append(row(name, ours))
-        lines.append(row("  plain hector", base))
+        lines.append(row("  hector-like", base))
         print(lines[-2], file=sys.stderr)
 
     for name, path, odometry, overrides in log_cases():
@@ -195,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
                 f", RPE-20 {ours['rpe']['20']['trans_mean_m']:.3f} m vs "
                 f"{base['rpe']['20']['trans_mean_m']:.3f} m"
             )
-        print(f"{name}: plain hector / fleetmap median time = {ratio:.2f}{extra}")
+        print(f"{name}: hector-like / fleetmap median time = {ratio:.2f}{extra}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=2) + "\n")

@@ -1,4 +1,4 @@
-"""SLAM accuracy and speed on the project's own simulator, against plain Hector.
+"""SLAM accuracy and speed on the project's own simulator, against a Hector-like baseline.
 
     .venv/bin/python benchmarks/slam_sim.py [--duration 180] [--seeds 0,1,2]
         [--turn-rates 1.5,2.5] [--worlds small_house,bookstore,willow_garage]
@@ -9,8 +9,9 @@ the world's main area, the autopilot's automatic routes at 0.5 m/s with turns up
 given rate (3 rad/s^2), the RPLIDAR A1 model (360 samples per clockwise turn at 5.5 Hz,
 1 % range noise, dropouts, every sample at its own time while the robot moves). Every
 revolution goes to ``HectorSlam.update`` as the agent sends it (angles, ranges, per-beam
-times, stamp = the last beam). The same scans go to the baseline, plain Hector as
-benchmarks/slam_logs.py defines it (hector_mapping's defaults on the same grid).
+times, stamp = the last beam). The same scans go to the baseline, "Hector-like" as
+benchmarks/slam_logs.py defines it (hector_mapping's defaults on the same grid, but with
+fleetmap's heading fan and stamp extrapolation: not hector_mapping itself).
 
 Reported per case, medians over the seeds: ATE RMS (m) after the SE(2) alignment of the
 estimated to the true trajectory (the simulated robot moves during its first scan, whose
@@ -172,14 +173,14 @@ def main(argv: list[str] | None = None) -> int:
                 results.append(case)
     print(
         f"{'world':<14} {'turn':>5} | {'ATE m':>7} {'worst':>7} {'max':>6} {'hd95°':>6} "
-        f"{'ms':>5} {'p95':>5} | {'hector ATE':>10} {'ms':>5} | {'x time':>6}"
+        f"{'ms':>5} {'p95':>5} | {'hector-like':>11} {'ms':>5} | {'x time':>6}"
     )
     for c in results:
         f, b = c["fleetmap"], c["hector"]
         print(
             f"{c['world']:<14} {c['turn_rate']:>5g} | {f['ate_rms_m']:>7.3f} "
             f"{f['ate_rms_m_worst']:>7.3f} {f['max_error_m']:>6.3f} {f['heading_p95_deg']:>6.2f} "
-            f"{f['scan_ms_median']:>5.2f} {f['scan_ms_p95']:>5.2f} | {b['ate_rms_m']:>10.3f} "
+            f"{f['scan_ms_median']:>5.2f} {f['scan_ms_p95']:>5.2f} | {b['ate_rms_m']:>11.3f} "
             f"{b['scan_ms_median']:>5.2f} | {c['time_ratio_vs_hector']:>6.2f}"
         )
     doc = {"duration_s": args.duration, "seeds": seeds, "cases": results}
