@@ -13,7 +13,6 @@ import math
 import subprocess
 import sys
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -28,7 +27,6 @@ pytestmark = pytest.mark.timeout(180)
 ZENOH = Path(sys.executable).with_name("zenoh")
 # what the README tells a user to pass on a LAN without a json5 file
 NO_MULTICAST = ["--cfg", "scouting/multicast/enabled:false"]
-STOP = '{"v":1,"type":"cmd_vel","vx":0,"vy":0,"wz":0}'
 FORWARD = '{"v":1,"type":"cmd_vel","vx":0.2,"vy":0,"wz":0}'
 
 
@@ -174,7 +172,12 @@ def test_readme_inspection_commands_against_a_running_fleet(fleet: tuple[str, Pa
                 and "map_snapshot" in map_types("global.map_delta")
             ),
             timeout=90,
-        ), (seen(), map_types("robot.map_delta"), map_types("global.map_delta"))
+        ), (
+            seen(),
+            map_types("robot.map_delta"),
+            map_types("global.map_delta"),
+            (tmp / "a.log").read_text()[-2000:],
+        )
 
         # liveliness of the robot and of the server
         lines, _ = run_cli(endpoint, "liveliness", "get", "-k", "fleet/**/alive", "-t", "3")
@@ -207,20 +210,23 @@ def test_readme_inspection_commands_against_a_running_fleet(fleet: tuple[str, Pa
         drive = CliProcess(
             endpoint, "put", "-k", "fleet/robot/r1/cmd_vel", "--line", "{value}", stdin=True
         )
-        end = time.monotonic() + 3.0
-        while time.monotonic() < end:
+
+        def keep_driving() -> bool:  # one line per 0.1 s, as the README's shell loop
             drive.write(FORWARD)
-            time.sleep(0.1)
-        drive.write(STOP)
+            return received() >= before + 20 and math.dist(pose(), (x0, y0)) > 0.2
+
+        assert wait_until(keep_driving, timeout=60, step=0.1), (received(), pose(), (x0, y0))
+        assert "robot.cmd_vel" in seen()  # the commands, decoded by the plugin too
+        # the loop ends: after the command timeout the robot stands still
         errs["put"] = drive.close()
         drive = None
-        assert wait_until(lambda: received() >= before + 20, timeout=10), received()
-        assert wait_until(lambda: math.dist(pose(), (x0, y0)) > 0.2, timeout=10), (
-            pose(),
-            (x0, y0),
-        )
-        moved_by = math.dist(pose(), (x0, y0))
-        assert moved_by < 1.5, moved_by  # 3 s at 0.2 m/s, the robot stopped afterwards
+
+        def standing() -> bool:  # the poses of the last second lie within 3 cm
+            ps = [r for r in everything.records() if r.get("stream") == "robot.pose"]
+            last = [(p["x"], p["y"]) for p in ps if p["stamp"] >= ps[-1]["stamp"] - 1.0]
+            return len(last) >= 5 and max(math.dist(a, last[-1]) for a in last) < 0.03
+
+        assert wait_until(standing, timeout=20, step=0.1), pose()
     finally:
         if drive is not None:
             errs["put"] = drive.close()
