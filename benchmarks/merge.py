@@ -4,11 +4,11 @@
 
 1. Cut pairs: on every real map, pairs of robot views with a known transform (full-circle
    rotation, random translation and origin, overlaps 20-70 %, noise, partial rays, dropout,
-   half of them at a 0.9-1.1x resolution, half with blurred walls; benchmarks/merge_views.py).
+   half of them at a 0.9-1.1x resolution, half with blurred walls; synthetic/merge_views.py).
    Success: rotation error < 1 deg and translation error < 2 cells (at B's centre). A false
    accept is an accepted estimate that is not a success; everything else is declined. Every
    pair cut is in every denominator; the table is split by overlap, by the true wall length
-   both views share and by whether that overlap is self-similar (benchmarks/merge_truth.py,
+   both views share and by whether that overlap is self-similar (synthetic/merge_truth.py,
    from the source map alone). Attempts that yield no pair are counted, with the reason.
    Tuning and reporting: the engine's thresholds were developed on the cuts of seed 1
    (TUNING_SEED, every map): those numbers are in-sample. Other seeds cut new pairs from the
@@ -50,14 +50,14 @@ from benchmarks.merge_baseline import seed_method
 from benchmarks.merge_images import Examples
 from benchmarks.merge_real import eight_robots_section, real_sets_section
 from benchmarks.merge_tally import CELL_TOL, ROT_TOL_DEG, Outcome, Tally, classify, errors
-from benchmarks.merge_truth import WALL_BINS, overlap_truth, wall_bin
-from benchmarks.merge_views import CutPair, attempt_cut
 from fleetmap.devtools.progress import Progress
 from merge_server.convert import from_occupancy
 from merge_server.merging.config import MergeConfig
 from merge_server.merging.pairwise import estimate_pair
 from merge_server.merging.prepared import prepare
 from protocol.mapfile import read_map
+from synthetic.merge_truth import WALL_BINS, overlap_truth, wall_bin
+from synthetic.merge_views import CutPair, attempt_cut
 
 CFG = MergeConfig()
 OVERLAPS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7)

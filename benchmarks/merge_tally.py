@@ -7,7 +7,7 @@ Every cut pair ends as one of:
 - ``declined``: nothing accepted.
 
 Every pair the benchmark cut is in every denominator. What a pair's overlap offers (true
-shared walls, self-similarity) comes from the source map alone (benchmarks/merge_truth.py)
+shared walls, self-similarity) comes from the source map alone (synthetic/merge_truth.py)
 and only splits the table into strata; the engine's own scores decide nothing here.
 """
 
@@ -21,8 +21,9 @@ from typing import Any
 import numpy as np
 
 from merge_server.merging.pairwise import PairResult
-from merge_server.merging.se2 import Rigid2, angle_diff
+from merge_server.merging.se2 import Rigid2
 from protocol.grid import OccupancyGrid
+from protocol.se2 import wrap
 
 __all__ = ["OUTCOMES", "Outcome", "Tally", "classify", "errors"]
 
@@ -38,7 +39,7 @@ def errors(
         [b.origin_x + b.width * b.resolution / 2, b.origin_y + b.height * b.resolution / 2, 1.0]
     )
     d = (est @ c)[:2] - (truth.matrix() @ c)[:2]
-    rot = math.degrees(abs(angle_diff(math.atan2(est[1, 0], est[0, 0]), truth.theta)))
+    rot = math.degrees(abs(wrap(math.atan2(est[1, 0], est[0, 0]) - truth.theta)))
     return rot, float(np.hypot(*d)) / a.resolution
 
 

@@ -29,10 +29,11 @@ from merge_server.merger import MergeJob, MergeResult, MergeWorker
 from merge_server.merging.engine import MergeEngine, Placement
 from merge_server.merging.se2 import Rigid2
 from merge_server.render import render_paths
-from merge_server.state import load_fleet_state, save_fleet_state
+from merge_server.state import FleetSnapshot, RobotMap, load_fleet_state, save_fleet_state
 from merge_server.transport import ServerTransport
+from protocol import se2
 from protocol.daemon import Mailbox, Pacer
-from protocol.gridcodec import MapStreamEncoder
+from protocol.gridcodec import MapStreamEncoder, encode_snapshot
 from protocol.keys import Keys
 from protocol.mapfile import write_map, write_png
 from protocol.messages import MapDelta, MapSnapshot, Pose, RobotEntry, ServerStatus, Transform
@@ -58,22 +59,20 @@ class _Track:
 
 def to_fleet(tf: Rigid2, pose: Pose) -> Pose:
     """A robot's pose in its own map frame -> the fleet frame (covariance rotated)."""
+    x, y, th = se2.compose(tf.pose, (pose.x, pose.y, pose.theta))
     c, s = math.cos(tf.theta), math.sin(tf.theta)
-    x = tf.x + c * pose.x - s * pose.y
-    y = tf.y + s * pose.x + c * pose.y
-    th = math.atan2(math.sin(pose.theta + tf.theta), math.cos(pose.theta + tf.theta))
     cov = np.asarray(pose.covariance, dtype=np.float64).reshape(3, 3)
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     cov_f = rot @ cov @ rot.T
     return Pose(
-        pose.robot_id,
-        pose.stamp,
-        x,
-        y,
-        th,
-        tuple(float(v) for v in cov_f.ravel()),
-        "fleet",
-        pose.seq,
+        robot_id=pose.robot_id,
+        stamp=pose.stamp,
+        x=x,
+        y=y,
+        theta=th,
+        covariance=tuple(float(v) for v in cov_f.ravel()),
+        frame="fleet",
+        seq=pose.seq,
     )
 
 
@@ -108,7 +107,7 @@ class MergeServer:
         )
         self._global_snapshot: tuple[int, bytes] | None = None
         self._publish: Mailbox[MapDelta | MapSnapshot] = Mailbox()
-        self._save: Mailbox[dict[str, object]] = Mailbox()
+        self._save: Mailbox[FleetSnapshot] = Mailbox()
         self._engine_state: dict[str, object] | None = None
         self.tracks: dict[str, _Track] = {}
         self.latency_ms: deque[float] = deque(maxlen=200)
@@ -138,26 +137,18 @@ class MergeServer:
             return message
         engine = self.worker.engine
         try:
-            engine.load_state(restored.engine_state)
+            engine.load_state(restored.engine)
         except ValueError as e:
             return f"{message}; merge state ignored: {e}"
-        for rid, snap in restored.robot_maps.items():
+        for rid, m in restored.robots.items():
             rec = self.fleet.robot(rid)
+            snap = encode_snapshot(m.grid, source=rid, map_id=m.map_id, seq=m.seq, stamp=0.0)
             self.fleet.on_snapshot(rid, snap, self.clock())
             rec.needs_snapshot = True  # refresh when it comes back
             if rec.grid is not None:
                 engine.update(rid, from_occupancy(rec.grid))
                 self.fleet.mark_merged(rec)
-        self.placements = {
-            rid: Placement(
-                rid,
-                p[5] > 0.5,
-                Rigid2(p[0], p[1], p[2]) if p[5] > 0.5 else None,
-                p[3],
-                restored.methods.get(rid, "kept"),
-            )
-            for rid, p in restored.placements.items()
-        }
+        self.placements = dict(restored.placements)
         if restored.global_grid is not None:
             self.global_enc = MapStreamEncoder(
                 "global",
@@ -328,20 +319,22 @@ class MergeServer:
         for rid in self.fleet.robots:
             p = self.placements.get(rid)
             if p is None or ref is None:
-                tf = Transform(rid, ref or rid, False, wall, method="")
+                tf = Transform(robot_id=rid, reference_id=ref or rid, placed=False, stamp=wall)
             elif p.transform is None:
-                tf = Transform(rid, ref, False, wall, method=p.method)
+                tf = Transform(
+                    robot_id=rid, reference_id=ref, placed=False, stamp=wall, method=p.method
+                )
             else:
                 tf = Transform(
-                    rid,
-                    ref,
-                    True,
-                    wall,
-                    p.transform.x,
-                    p.transform.y,
-                    p.transform.theta,
-                    p.score,
-                    p.method,
+                    robot_id=rid,
+                    reference_id=ref,
+                    placed=True,
+                    stamp=wall,
+                    x=p.transform.x,
+                    y=p.transform.y,
+                    theta=p.transform.theta,
+                    score=p.score,
+                    method=p.method,
                 )
             self.transport.publish_transform(tf)
 
@@ -361,13 +354,13 @@ class MergeServer:
             p = self.placements.get(rid)
             entries.append(
                 RobotEntry(
-                    rid,
-                    rec.alive,
-                    bool(p and p.placed),
-                    max(rec.receiver.seq, 0),
-                    p.score if p else 0.0,
-                    max(0.0, now - rec.last_seen),
-                    p.method if p else "",
+                    robot_id=rid,
+                    alive=rec.alive,
+                    placed=bool(p and p.placed),
+                    map_seq=max(rec.receiver.seq, 0),
+                    score=p.score if p else 0.0,
+                    last_seen_s=max(0.0, now - rec.last_seen),
+                    method=p.method if p else "",
                 )
             )
         timings = dict(self.timings)
@@ -388,14 +381,14 @@ class MergeServer:
             for k, v in rec.counters.items():
                 counters[k] = counters.get(k, 0) + v
         return ServerStatus(
-            wall,
-            now - self._t0,
-            __version__,
-            self.worker.engine.reference,
-            tuple(entries),
-            self.global_enc.seq,
-            counters,
-            timings,
+            stamp=wall,
+            uptime_s=now - self._t0,
+            version=__version__,
+            reference_id=self.worker.engine.reference,
+            robots=tuple(entries),
+            global_seq=self.global_enc.seq,
+            counters=counters,
+            timings=timings,
         )
 
     def _publisher(self) -> None:
@@ -404,17 +397,19 @@ class MergeServer:
             if msg is not None:
                 self.transport.publish_global_map(msg)
 
-    def _state_snapshot(self) -> dict[str, object]:
+    def _state_snapshot(self) -> FleetSnapshot:
         robots = {}
         for rid, rec in self.fleet.robots.items():
             if rec.grid is not None and rec.receiver.map_id is not None:
-                robots[rid] = (rec.receiver.map_id, rec.receiver.seq, rec.grid)
-        return {
-            "robots": robots,
-            "engine": self._engine_state or self.worker.engine.state(),
-            "placements": dict(self.placements),
-            "global": (self.global_enc.map_id, self.global_enc.seq, self.global_enc.last),
-        }
+                robots[rid] = RobotMap(rec.receiver.map_id, rec.receiver.seq, rec.grid)
+        return FleetSnapshot(
+            robots=robots,
+            engine=self._engine_state or self.worker.engine.state(),
+            placements=dict(self.placements),
+            global_map_id=self.global_enc.map_id,
+            global_seq=self.global_enc.seq,
+            global_grid=self.global_enc.last,
+        )
 
     def _save_now(self) -> None:
         snap = self._state_snapshot()

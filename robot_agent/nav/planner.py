@@ -1,4 +1,4 @@
-"""A grid planner for the simulated robot: A* on an inflated occupancy grid.
+"""A grid planner for the robot: A* on an inflated occupancy grid.
 
 The planning grid has cells of ``cell`` metres (default 0.1 m). A cell is *open* when the
 world point at its centre is known free space with at least ``robot_radius + margin`` of
@@ -19,20 +19,13 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from robot_agent.errors import PlanningError, Unreachable
 from robot_agent.nav.astar import astar
-from robot_agent.sim.world import World
+from robot_agent.nav.space import FreeSpace
 
-__all__ = ["GridPlanner", "PlanningError", "Unreachable"]
+__all__ = ["GridPlanner"]
 
 COARSE = 3  # planning cells per side of a coarse (estimate) cell
-
-
-class PlanningError(Exception):
-    """No path could be planned; the message says why and names the points."""
-
-
-class Unreachable(PlanningError):
-    """The goal is not connected to the start through open space."""
 
 
 class GridPlanner:
@@ -40,7 +33,7 @@ class GridPlanner:
 
     def __init__(
         self,
-        world: World,
+        world: FreeSpace,
         robot_radius: float,
         *,
         margin: float = 0.1,
