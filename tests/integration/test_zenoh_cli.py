@@ -19,8 +19,8 @@ from typing import Any
 
 import pytest
 
+from fleetmap.devtools.loopback import free_port, wait_until
 from tests.integration.test_agent import write_config
-from tests.support import free_port, wait_until
 
 pytestmark = pytest.mark.timeout(180)
 
