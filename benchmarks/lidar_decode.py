@@ -1,12 +1,15 @@
 """RPLIDAR decode throughput, and the reader thread's CPU share on a pty.
 
     .venv/bin/python benchmarks/lidar_decode.py [--samples 320000] [--repeat 7] [--seconds 10]
-        [--json out.json]
+        [--against GIT_REF] [--skip-pty] [--json out.json]
 
 1. Decode throughput on one core, in samples/s, for standard nodes (0x81), express (0x82)
    and dense capsules (0x85): the driver's vectorised decoders fed 4 KiB chunks, against a
    per-packet decoder with struct.unpack / byte indexing (what the common Python drivers
    do), measured in the same run. Target: >= 20x the fastest device, an S2 at 32 000 S/s.
+   ``--against REF``: the decoders of git revision REF too, timed alternately with today's
+   on the same bytes (plus a standard stream with a real unit's habits: no-return nodes
+   reported ahead, early start flags); the ratio is REF's time over today's (> 1: faster).
 2. CPU share of the driver's reader thread while an emulated A1 streams 8 000 samples/s
    through a pty in real time (CPU time of that thread from its pthread clock / wall time).
    A real A1 sends its 8k "Boost" mode as ultra capsules (0x84, not decoded here), so the
@@ -66,17 +69,100 @@ def streams(samples: int, rng: np.random.Generator) -> dict[str, tuple[bytes, in
     return out
 
 
-def vectorised(kind: str) -> Callable[[bytes], int]:
+def vectorised(kind: str, decoders: Any = None) -> Callable[[bytes], int]:
+    """Today's decoders, or those of another revision (``decoders``: a module namespace with
+    StandardNodeDecoder and CapsuleDecoder)."""
+    std = decoders.StandardNodeDecoder if decoders is not None else StandardNodeDecoder
+    caps = decoders.CapsuleDecoder if decoders is not None else CapsuleDecoder
+
     def run(data: bytes) -> int:
-        dec: StandardNodeDecoder | CapsuleDecoder
-        if kind == "standard":
-            dec = StandardNodeDecoder(max_step_deg=20.0)
+        if kind.startswith("standard"):
+            dec = std(max_step_deg=20.0)
         else:
             answer = AnswerType.CAPSULED if kind == "express" else AnswerType.DENSE_CAPSULED
-            dec = CapsuleDecoder(answer_type=answer, max_diff_deg=120.0)
+            dec = caps(answer_type=answer, max_diff_deg=120.0)
         return sum(len(dec.feed(data[i : i + CHUNK])) for i in range(0, len(data), CHUNK))
 
     return run
+
+
+def decoders_at(ref: str) -> Any:
+    """The stream decoders as they were at git revision ``ref``, loaded under a private
+    package name (their own samples/protocol modules too), so both can run in one process."""
+    import subprocess
+    import types
+
+    root = Path(__file__).resolve().parents[1]
+    pkg = types.ModuleType("_rplidar_ref")
+    pkg.__path__ = []
+    sys.modules[pkg.__name__] = pkg
+    for name in ("errors", "protocol", "samples", "nodes", "capsules"):
+        for where in ("robot_agent/hw/rplidar", "robot_agent/hw"):  # before/after the moves
+            path = (
+                f"{where}/{name}.py" if where.endswith("rplidar") else f"{where}/rplidar_{name}.py"
+            )
+            got = subprocess.run(
+                ["git", "-C", str(root), "show", f"{ref}:{path}"], capture_output=True, text=True
+            )
+            if got.returncode == 0:
+                break
+        else:
+            if name == "errors":
+                continue
+            raise SystemExit(f"lidar_decode: {ref} has no {name} decoder module")
+        src = got.stdout.replace("robot_agent.hw.rplidar.", "_rplidar_ref.").replace(
+            "robot_agent.hw.rplidar_", "_rplidar_ref."
+        )
+        mod = types.ModuleType(f"_rplidar_ref.{name}")
+        sys.modules[mod.__name__] = mod
+        exec(compile(src, f"{ref}:{path}", "exec"), mod.__dict__)
+        setattr(pkg, name, mod)
+    return types.SimpleNamespace(
+        StandardNodeDecoder=pkg.nodes.StandardNodeDecoder,
+        CapsuleDecoder=pkg.capsules.CapsuleDecoder,
+    )
+
+
+def habits_stream(samples: int) -> tuple[bytes, int]:
+    """Standard nodes as an A3 sends them (its emulated habits), with no-return stretches."""
+    from robot_agent.sim.devices.rplidar import Faults, RoomScene
+    from tests.unit.hw.streams import device_stream
+
+    seconds = samples / 2000.0
+    s = device_stream("A3", 0, seconds=seconds, faults=Faults(seed=5), scene=RoomScene())
+    return s.data, len(s.data) // 5
+
+
+def ratio_rows(samples: int, repeat: int, ref: str) -> list[dict[str, Any]]:
+    """Today's decoders against REF's, timed alternately on the same streams."""
+    old = decoders_at(ref)
+    data = streams(samples, np.random.default_rng(7))
+    data["standard+habits"] = habits_stream(min(samples, 60_000))
+    rows = []
+    with Progress(len(data) * repeat, f"vs {ref}") as bar:
+        for kind, (stream, n) in data.items():
+            new_f, old_f = vectorised(kind), vectorised(kind, old)
+            new_f(stream), old_f(stream)  # warm-up
+            t_new, t_old = [], []
+            for _ in range(repeat):
+                for f, acc in ((new_f, t_new), (old_f, t_old)):
+                    t0 = time.perf_counter()
+                    f(stream)
+                    acc.append(time.perf_counter() - t0)
+                bar.update(1, kind)
+            tn, to = statistics.median(t_new), statistics.median(t_old)
+            rows.append(
+                {
+                    "format": kind,
+                    "samples": n,
+                    "samples_per_s": round(n / tn),
+                    "ref_samples_per_s": round(n / to),
+                    "ref_time_over_new": round(to / tn, 3),
+                    "new_decoded": new_f(stream),
+                    "ref_decoded": old_f(stream),
+                }
+            )
+    return rows
 
 
 def naive_standard(data: bytes) -> int:
@@ -244,7 +330,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--seconds", type=float, default=10.0, help="pty streaming time per format")
     ap.add_argument("--json", type=Path, help="also write the results as JSON here")
+    ap.add_argument("--against", metavar="REF", help="also time the decoders of git REF")
+    ap.add_argument("--skip-pty", action="store_true", help="only the decode throughput")
     args = ap.parse_args(argv)
+    if args.against:
+        ratios = ratio_rows(args.samples, args.repeat, args.against)
+        print(
+            f"format | samples/s | {args.against} samples/s | {args.against} time / new | "
+            f"decoded new / {args.against}"
+        )
+        for r in ratios:
+            print(
+                f"{r['format']} | {r['samples_per_s']} | {r['ref_samples_per_s']} | "
+                f"{r['ref_time_over_new']} | {r['new_decoded']} / {r['ref_decoded']}"
+            )
+        if args.skip_pty:
+            if args.json:
+                args.json.write_text(json.dumps({"against": ratios}, indent=1))
+            return 0
     rows = decode_rows(args.samples, args.repeat)
     print("format | samples/s | baseline samples/s | speedup | x S2 rate (32 kS/s)")
     for r in rows:

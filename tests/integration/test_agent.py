@@ -245,6 +245,11 @@ def test_unplugged_lidar_makes_the_robot_safe_and_the_map_is_still_served(
         ),
         timeout=40,
     )
+    # the driver's decode counters ride in the status: a lossy device is visible
+    c = listener.last_status().counters  # type: ignore[union-attr]
+    assert c["lidar_samples"] > 1000 and c["lidar_revolutions"] >= 2, c
+    for check in ("check_bit_failures", "suspects_dropped", "angle_dropped", "resyncs"):
+        assert c[f"lidar_{check}"] == 0, (check, c)
     emu = r.rt.hw.emulator if r.rt.hw else None
     assert emu is not None
     emu.unplug()

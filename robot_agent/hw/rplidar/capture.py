@@ -70,6 +70,16 @@ class Capture:
         return (r for r in self.records if r.kind == b"H")
 
     @property
+    def opened_at(self) -> int | None:
+        """The baud the port was first opened at (its first line control record)."""
+        for r in self.records:
+            if r.kind == b"C":
+                baud = json.loads(r.data).get("open")
+                if isinstance(baud, int):
+                    return baud
+        return None
+
+    @property
     def device_bytes(self) -> bytes:
         return b"".join(r.data for r in self.records if r.kind == b"D")
 

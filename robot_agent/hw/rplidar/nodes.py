@@ -135,9 +135,45 @@ class StandardNodeDecoder:
         revolution starts."""
         m = nodes.shape[0]
         n = m - SUSPECTS
-        ang_all = ((nodes[:, 1].astype(np.int32) >> 1) | (nodes[:, 2].astype(np.int32) << 7)) / 64.0
+        q6 = (nodes[:, 1].astype(np.int32) >> 1) | (nodes[:, 2].astype(np.int32) << 7)
+        ang_all = q6 * (1.0 / 64.0)
         q2_all = nodes[:, 3].astype(np.int32) | (nodes[:, 4].astype(np.int32) << 8)
         valid_all = q2_all > 0
+        lim = self.max_step_deg
+        ang = ang_all[:n]
+        if valid_all.all():  # every node is a valid neighbour: the same rules, fewer steps
+            fwd = np.empty(n)
+            fwd[0] = ang[0] - self._valid_angle
+            np.subtract(ang[1:], ang_all[: n - 1], out=fwd[1:])
+            bwd = ang_all[1 : n + 1] - ang
+            fwd[fwd < 0] += 360.0
+            bwd[bwd < 0] += 360.0
+            keep = (fwd <= lim) | (bwd <= lim)
+            first_lim = lim * self._valid_age
+            keep[0] |= fwd[0] <= first_lim or first_lim >= HALF_TURN or math.isnan(fwd[0])
+            self._valid_angle, self._valid_age = float(ang[n - 1]), 1
+            valid = valid_all[:n]
+        else:
+            keep, valid = self._fits(ang_all, valid_all, n)
+        dropped = int(n - np.count_nonzero(keep))
+        body = nodes[:n]
+        dist = q2_all[:n] * 0.25
+        if dropped:
+            self.stats.angle_dropped += dropped
+            body, ang, valid, dist = body[keep], ang[keep], valid[keep], dist[keep]
+        start = self._starts(body, ang, valid)
+        self.stats.samples += int(ang.size)
+        reset = np.zeros(ang.size, dtype=bool)
+        quality = (body[:, 0] >> 2).astype(np.uint8)
+        return Samples(ang, dist, quality, start, reset)
+
+    def _fits(
+        self, ang_all: NDArray[np.float64], valid_all: NDArray[np.bool_], n: int
+    ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        """Which body nodes to keep when some are invalid: a valid node is judged against
+        the previous valid node and the next one within the lookahead, with the limit
+        scaled by the raw nodes between them; invalid nodes are kept (they carry no point)."""
+        m = ang_all.size
         idx = np.arange(m, dtype=np.int64)
         # the previous valid node of each body node, in the raw sequence (-1: the carried one)
         last_valid = np.maximum.accumulate(np.where(valid_all, idx, -1))
@@ -148,7 +184,7 @@ class StandardNodeDecoder:
         # the next valid node within the held-back lookahead
         nxt_all = np.minimum.accumulate(np.where(valid_all, idx, m)[::-1])[::-1]
         next_i = np.concatenate([nxt_all[1:], [m]])[:n]
-        has_next = next_i - idx[:n] <= SUSPECTS
+        ahead = next_i - idx[:n]
         next_ang = ang_all[np.minimum(next_i, m - 1)]
         ang, valid = ang_all[:n], valid_all[:n]
         lim = self.max_step_deg
@@ -156,25 +192,14 @@ class StandardNodeDecoder:
         fwd = np.mod(ang - prev_ang, 360.0)
         bwd = np.mod(next_ang - ang, 360.0)
         fits = (fwd <= fwd_lim) | (fwd_lim >= HALF_TURN) | np.isnan(prev_ang)
-        fits |= has_next & (bwd <= lim * (next_i - idx[:n]))
-        keep = ~valid | fits
+        fits |= (ahead <= SUSPECTS) & (bwd <= lim * ahead)
         # carry the raw sequence's state to the next call
         lv = int(last_valid[n - 1])
         if lv >= 0:
             self._valid_angle, self._valid_age = float(ang_all[lv]), n - lv
         else:
             self._valid_age += n
-        dropped = int(n - np.count_nonzero(keep))
-        self.stats.angle_dropped += dropped
-        body = nodes[:n]
-        if dropped:
-            body, ang, valid = body[keep], ang[keep], valid[keep]
-        start = self._starts(body, ang, valid)
-        dist = q2_all[:n][keep] / 4.0 if dropped else q2_all[:n] / 4.0
-        self.stats.samples += int(ang.size)
-        reset = np.zeros(ang.size, dtype=bool)
-        quality = (body[:, 0] >> 2).astype(np.uint8)
-        return Samples(ang, dist.astype(np.float64), quality, start, reset)
+        return ~valid | fits, valid
 
     def _starts(
         self, body: U8, ang: NDArray[np.float64], valid: NDArray[np.bool_]
@@ -182,34 +207,49 @@ class StandardNodeDecoder:
         """Revolution starts among kept nodes: an S flag, or a wrap of the valid angles.
         Rotation is measured on every kept node as signed steps (-180°..180°), so the few
         degrees a no-return node runs ahead cancel out, and a turn without returns counts."""
-        prev_any = np.concatenate([[self._last_angle], ang[:-1]])
-        step = np.mod(ang - prev_any + 180.0, 360.0) - 180.0
-        step[np.isnan(step)] = 0.0
-        turned = np.cumsum(step)  # rotation up to each kept node, since this call began
-        vi = np.flatnonzero(valid)
-        va = ang[vi]
-        prev_valid = np.concatenate([[self._kept_angle], va[:-1]])
-        wrap = np.zeros(ang.size, dtype=bool)
-        wrap[vi] = va < prev_valid - HALF_TURN
+        k = ang.size
+        if k == 0:
+            return np.zeros(0, dtype=bool)
+        step = np.empty(k)
+        step[0] = ang[0] - self._last_angle
+        np.subtract(ang[1:], ang[:-1], out=step[1:])
+        all_valid = bool(valid.all())
+        if all_valid:  # the previous valid node is the previous node
+            wrap = step < -HALF_TURN
+            wrap[0] = ang[0] < self._kept_angle - HALF_TURN
+        else:
+            vi = np.flatnonzero(valid)
+            va = ang[vi]
+            prev_valid = np.concatenate([[self._kept_angle], va[:-1]])
+            wrap = np.zeros(k, dtype=bool)
+            wrap[vi] = va < prev_valid - HALF_TURN
+        step[step >= HALF_TURN] -= 360.0
+        step[step < -HALF_TURN] += 360.0
+        if math.isnan(step[0]):
+            step[0] = 0.0
         s_flag = (body[:, 0] & 1) == 1
-        near_mark = (ang < EIGHTH_TURN) | (ang > 360.0 - EIGHTH_TURN)
-        flagged = s_flag & near_mark
-        ignored = int(np.count_nonzero(s_flag & ~near_mark))
-        cand = np.flatnonzero(flagged | wrap)
-        start = np.zeros(ang.size, dtype=bool)
-        since0, base = self._since_start, 0.0
+        cand = np.flatnonzero(s_flag | wrap)
+        start = np.zeros(k, dtype=bool)
+        turned = np.cumsum(step)  # rotation up to each kept node, since this call began
+        since0, base, ignored = self._since_start, 0.0, 0
         for c in cand.tolist():
+            a = float(ang[c])
+            flagged = bool(s_flag[c]) and (a < EIGHTH_TURN or a > 360.0 - EIGHTH_TURN)
+            if not flagged and not wrap[c]:
+                ignored += 1  # an S flag far from the 0° mark: a corrupt node's
+                continue
             t = float(turned[c])
             since = since0 + t - base
-            if since >= (360.0 - EIGHTH_TURN if flagged[c] and not wrap[c] else HALF_TURN):
+            if since >= (360.0 - EIGHTH_TURN if not wrap[c] else HALF_TURN):
                 start[c] = True
                 since0, base = 0.0, t
-            elif flagged[c] and since >= HALF_TURN:
+            elif not wrap[c] and since >= HALF_TURN:
                 ignored += 1
         self.stats.start_flags_ignored += ignored
-        if va.size:
+        if all_valid:
+            self._kept_angle = float(ang[-1])
+        elif vi.size:
             self._kept_angle = float(va[-1])
-        if ang.size:
-            self._last_angle = float(ang[-1])
-        self._since_start = since0 + (float(turned[-1]) if turned.size else 0.0) - base
+        self._last_angle = float(ang[-1])
+        self._since_start = since0 + float(turned[-1]) - base
         return start

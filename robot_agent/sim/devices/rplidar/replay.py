@@ -36,7 +36,7 @@ def describe_request(data: bytes) -> str:
 class ReplayDevice:
     def __init__(self, capture: Capture, t0: float = 0.0) -> None:
         self.capture = capture
-        self.baud = int(capture.header.get("baud") or 115200)
+        self.baud = int(capture.header.get("baud") or capture.opened_at or 115200)
         self.line = Line(self.baud, paced=False)
         self.host_baud = self.baud
         self.requests = [i for i, r in enumerate(capture.records) if r.kind == b"H"]
