@@ -12,8 +12,9 @@ same whatever the read sizes:
   neighbours: real devices report no-return nodes at angles that run ahead of the valid ones
   around them (the SDK's ``ascendScanData`` re-spaces their angles for that reason), so an
   invalid node never decides whether a valid one is kept. A valid node is kept when it sits
-  within ``max_step_deg`` per raw node of the previous valid node, or of the next valid node
-  among the ``SUSPECTS`` nodes held back.
+  within ``max_step_deg`` per raw node ahead of the previous valid node (or up to
+  ``max_step_deg`` behind it: the SDK sorts a revolution by angle, valid angles jitter), or
+  likewise of the next valid node among the ``SUSPECTS`` nodes held back.
 - The start flag (S) opens a revolution where the device puts it, as the SDK takes it: real
   units raise it on a node a little before the angle wraps through 0, so a flag on a node
   within an eighth of a turn of the 0° mark, about a turn after the previous start, is
@@ -148,7 +149,8 @@ class StandardNodeDecoder:
             bwd = ang_all[1 : n + 1] - ang
             fwd[fwd < 0] += 360.0
             bwd[bwd < 0] += 360.0
-            keep = (fwd <= lim) | (bwd <= lim)
+            back = 360.0 - lim  # a step back of up to the limit is jitter, not a misalignment
+            keep = (fwd <= lim) | (bwd <= lim) | (fwd >= back) | (bwd >= back)
             first_lim = lim * self._valid_age
             keep[0] |= fwd[0] <= first_lim or first_lim >= HALF_TURN or math.isnan(fwd[0])
             self._valid_angle, self._valid_age = float(ang[n - 1]), 1
@@ -191,8 +193,9 @@ class StandardNodeDecoder:
         fwd_lim = lim * gap
         fwd = np.mod(ang - prev_ang, 360.0)
         bwd = np.mod(next_ang - ang, 360.0)
-        fits = (fwd <= fwd_lim) | (fwd_lim >= HALF_TURN) | np.isnan(prev_ang)
-        fits |= (ahead <= SUSPECTS) & (bwd <= lim * ahead)
+        back = 360.0 - lim  # a step back of up to the limit is jitter, not a misalignment
+        fits = (fwd <= fwd_lim) | (fwd >= back) | (fwd_lim >= HALF_TURN) | np.isnan(prev_ang)
+        fits |= (ahead <= SUSPECTS) & ((bwd <= lim * ahead) | (bwd >= back))
         # carry the raw sequence's state to the next call
         lv = int(last_valid[n - 1])
         if lv >= 0:

@@ -201,3 +201,11 @@ def test_byte_by_byte_equals_one_read() -> None:
     dec = decoder_for("A3", 0)
     one = Samples.concat([dec.feed(s.data[i : i + 1]) for i in range(len(s.data))])
     assert same(whole, one) and not math.isnan(float(one.angle.sum()))
+
+
+def test_a_small_step_back_is_jitter_and_kept() -> None:
+    ang = [100.0 + i for i in range(30)]
+    ang[10], ang[11] = 108.5, 108.2  # each a little behind its predecessor
+    dec = StandardNodeDecoder(max_step_deg=4.0)
+    out = dec.feed(nodes(ang, [1500.0] * 30, [0] * 30))
+    assert dec.stats.angle_dropped == 0 and len(out) == 30 - 2
