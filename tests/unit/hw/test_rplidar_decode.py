@@ -18,7 +18,7 @@ from robot_agent.hw.rplidar.samples import Samples
 from robot_agent.sim.devices.rplidar import Faults, profile
 from robot_agent.sim.devices.rplidar.encoders import encode_nodes
 from robot_agent.sim.devices.rplidar.profiles import Habits
-from tests.unit.hw.streams import Stream, device_stream
+from synthetic.lidar_streams import Stream, device_stream
 
 # every format each model's emulator speaks and the driver decodes (ultra capsules, the A
 # series' Boost/Sensitivity/Stability modes, are not decoded: see README)

@@ -1,4 +1,4 @@
-"""Raw scan streams straight from the emulated device model, with its ground truth: what
+"""Raw RPLIDAR scan streams straight from the emulated device model, with its ground truth:
 a decoder must turn back into exactly the samples the device measured."""
 
 from __future__ import annotations
