@@ -12,6 +12,8 @@ import math
 import sys
 import threading
 import time
+from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -309,7 +311,8 @@ class DriveCommand:
     def run(args: argparse.Namespace) -> int:
         keys = keys_from(args)
         try:
-            key = keys.key("robot.cmd_vel", validate_robot_id(args.robot))
+            robot = validate_robot_id(args.robot)
+            key = keys.key("robot.cmd_vel", robot)
             VelocityCommand.decode(VelocityCommand(args.vx, args.vy, args.wz).encode())
         except ProtocolError as e:
             return _fail("drive", str(e), 2)
@@ -321,7 +324,22 @@ class DriveCommand:
             return _fail("drive", str(e))
         stop = threading.Event()
         sent = 0
+        # the robot's count of received commands, from its status: the router drops a
+        # denied command silently, so this is the only proof that one arrived
+        counts: deque[int] = deque(maxlen=64)
+        status_key = keys.key("robot.status", robot)
+
+        def on_status(sample: zenoh.Sample) -> None:
+            try:
+                st = RobotStatus.decode(sample.payload.to_bytes())
+            except ProtocolError:
+                return
+            counts.append(int(st.counters.get("cmd_vel_received", 0)))
+
         try:
+            session.declare_subscriber(status_key, on_status)
+            _wait_for(lambda: bool(counts), STATUS_WAIT_S, stop)
+            before = counts[-1] if counts else None
             pub = session.declare_publisher(key, **qos("robot.cmd_vel"))
             pacer = Pacer(1.0 / args.rate)
             end = time.monotonic() + args.duration if args.duration > 0 else math.inf
@@ -335,7 +353,32 @@ class DriveCommand:
                     sent += 1
             for i in range(3):  # stop explicitly; the robot's watchdog is the backstop
                 pub.put(VelocityCommand(0.0, 0.0, 0.0, time.time(), "teleop", sent + i).encode())
+            if before is not None:
+                first = before
+                _wait_for(lambda: max(counts) > first, STATUS_WAIT_S, threading.Event())
         finally:
             close_quietly(session)
-        print(json.dumps({"robot": args.robot, "commands": sent, "stopped": True}))
+        if before is None:
+            return _fail(
+                "drive",
+                f"no status from {robot} on {status_key} within {STATUS_WAIT_S:.0f} s, so "
+                "whether a command reached it is unknown: is it running, and may this "
+                "identity read its status?",
+            )
+        received = max(counts) - before
+        if received <= 0:
+            return _fail("drive", f"no command reached {robot}: not allowed, or not listening")
+        print(json.dumps({"robot": robot, "commands": sent, "received": received, "stopped": True}))
         return 0
+
+
+STATUS_WAIT_S = 3.0  # robots report their status once a second by default
+
+
+def _wait_for(predicate: Callable[[], bool], timeout: float, stop: threading.Event) -> bool:
+    """Poll ``predicate`` until it holds, ``timeout`` passes or ``stop`` is set."""
+    end = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() >= end or stop.wait(0.05):
+            return False
+    return True

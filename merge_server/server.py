@@ -100,6 +100,7 @@ class MergeServer:
             engine.set_initial_pose(rid, Rigid2(x, y, th))
         self.worker = MergeWorker(engine)
         self.placements: dict[str, Placement] = {}
+        self._resumed: set[str] = set()  # robots from the saved state, not back yet
         self.global_enc = MapStreamEncoder(
             "global",
             secrets.token_hex(8),
@@ -158,6 +159,7 @@ class MergeServer:
             )
             for rid, p in restored.placements.items()
         }
+        self._resumed = set(restored.robot_maps)
         if restored.global_grid is not None:
             self.global_enc = MapStreamEncoder(
                 "global",
@@ -188,6 +190,8 @@ class MergeServer:
             self._save_now()
         except OSError as e:
             log.error("could not save state on shutdown: %s", e)
+        else:
+            log.info("state saved: %s", self.state_path)
         try:
             self.write_global_map()
         except OSError as e:
@@ -211,7 +215,15 @@ class MergeServer:
             if p.alive:
                 was = self.fleet.robots.get(p.robot_id)
                 self.fleet.on_alive(p.robot_id, now)
-                if was is None or not was.alive:
+                if p.robot_id in self._resumed:
+                    self._resumed.discard(p.robot_id)
+                    pl = self.placements.get(p.robot_id)
+                    log.info(
+                        "robot %s is back (its map from the saved state, %s)",
+                        p.robot_id,
+                        "placed" if pl is not None and pl.placed else "not placed yet",
+                    )
+                elif was is None or not was.alive:
                     log.info("robot %s is up", p.robot_id)
             else:
                 self.fleet.on_gone(p.robot_id, now)

@@ -84,7 +84,7 @@ def _value(v: Any) -> str | None:
     raise TypeError(f"cannot write {v!r} as TOML")
 
 
-def _table(obj: Any, name: str, doc: str, out: list[str]) -> None:
+def _table(obj: Any, name: str, doc: str, out: list[str], required: Mapping[str, str]) -> None:
     cls = type(obj)
     comments, before = _layout(cls)
     scalars: list[str] = []
@@ -99,7 +99,10 @@ def _table(obj: Any, name: str, doc: str, out: list[str]) -> None:
             continue
         scalars.extend(f"# {c}" if c else "#" for c in before.get(f.name, []))
         rendered = _value(v)
-        if rendered is None:
+        must = required.get(f"{name}.{f.name}" if name else f.name)
+        if must is not None:
+            scalars.append(f"# {f.name} =   # REQUIRED, no default in a file: {must}")
+        elif rendered is None:
             scalars.append(f"# {f.name} =   # unset by default" + (f"; {note}" if note else ""))
         elif isinstance(v, Mapping) and not v:
             scalars.append(f"# {f.name} = {{}}" + (f"  # {note}" if note else ""))
@@ -113,11 +116,13 @@ def _table(obj: Any, name: str, doc: str, out: list[str]) -> None:
         out.append(f"[{name}]")
     out.extend(scalars)
     for sub, v, sdoc in subtables:
-        _table(v, f"{name}.{sub}" if name else sub, sdoc, out)
+        _table(v, f"{name}.{sub}" if name else sub, sdoc, out, required)
 
 
-def example_toml(root: Any, header: str) -> str:
-    """Every table and key of the config object ``root`` (usually the defaults), commented."""
+def example_toml(root: Any, header: str, required: Mapping[str, str] | None = None) -> str:
+    """Every table and key of the config object ``root`` (usually the defaults), commented.
+    ``required`` ("table.key" -> what to write) are keys a file must set: they are listed
+    commented out, with no default."""
     out = [f"# {h}" if h else "#" for h in header.splitlines()]
-    _table(root, "", "", out)
+    _table(root, "", "", out, required or {})
     return "\n".join(out).strip() + "\n"

@@ -162,6 +162,8 @@ class Agent:
             self._write_state(self.state())
         except OSError as e:
             log.error("could not save state on shutdown: %s", e)
+        else:
+            log.info("state saved: %s", self.cfg.state_path)
         self._save.put({})  # wake the saver so it sees stop
         if self._saver.is_alive():
             self._saver.join(2.0)

@@ -7,18 +7,21 @@ robot.toml`` lists every option with its default.
 from __future__ import annotations
 
 import math
+import tomllib
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 from protocol import tomlconfig
+from protocol.errors import ConfigError
 from protocol.keys import DEFAULT_PREFIX, validate_prefix, validate_robot_id
 from protocol.session import ZenohSettings
 from robot_agent.drive.config import DriveConfig
 from robot_agent.hw.motor_config import MotorsConfig
 from robot_agent.slam.config import SlamConfig
 
-__all__ = ["AgentConfig", "load_config"]
+__all__ = ["CHOICES", "AgentConfig", "load_config"]
 
 
 @dataclass(frozen=True)
@@ -89,13 +92,18 @@ class SimSection:
 
     world: str = ""  # a map_server YAML; "" = the bundled small_house world
     start: tuple[float, ...] = ()  # [x, y, theta] in the world; empty = random (from seed)
-    seed: int = 0
+    seed: int | None = None  # unset: derived from the robot id (robots differ)
     autopilot: bool = True  # explore along automatic routes unless teleop commands arrive
     max_speed: float = 0.5
     max_turn_rate: float = 1.5
     lidar_link: Literal["emulator", "direct"] = "emulator"  # direct: no serial emulation
     physics_hz: float = 100.0
     truth_file: str = ""  # CSV of true and estimated poses per scan ("" = none)
+
+    def seed_for(self, robot_id: str) -> int:
+        """The simulation's seed: ``seed`` if set, else one derived from the robot id, so two
+        simulated robots from one config start at different poses."""
+        return self.seed if self.seed is not None else zlib.crc32(robot_id.encode())
 
     def validate(self) -> None:
         if self.start and len(self.start) != 3:
@@ -178,8 +186,42 @@ class AgentConfig:
         return Path(self.robot.state_dir) / f"{self.robot.id}.state"
 
 
+# A robot's file must say which hardware it drives: the defaults (the simulator) are for
+# `robot-agent` without a file, so that an unedited robot.toml never boots a robot into a
+# simulation. Key -> what to write there.
+CHOICES = {
+    ("lidar", "driver"): '"rplidar" (a real RPLIDAR) or "sim" (the simulator)',
+    ("motors", "backend"): '"gpio" (with the pins of [motors.gpio]) or "sim"',
+}
+
+
 def load_config(
     path: str | Path | None, overrides: dict[str, dict[str, Any]] | None = None
 ) -> AgentConfig:
-    """Read robot.toml (None: defaults only); raises ConfigError naming file and key."""
+    """Read robot.toml (None: defaults only, the built-in simulated robot); raises
+    ConfigError naming file and key, also when the file does not choose the hardware."""
+    if path is not None:
+        unset = _unset_choices(path)
+        if unset:
+            raise ConfigError(
+                f"{' and '.join(unset)} not set: say which hardware this robot drives. "
+                'A robot: [lidar] driver = "rplidar", [motors] backend = "gpio" and the '
+                "pins in [motors.gpio] (deploy/wiring.md), with [robot] id and [zenoh] "
+                'config_file and connect; a simulated robot: "sim" for both (as sim.toml)',
+                path=str(path),
+            )
     return tomlconfig.load(AgentConfig, path, overrides)
+
+
+def _unset_choices(path: str | Path) -> list[str]:
+    """The CHOICES keys the file leaves out ([] if it cannot be read: load reports that)."""
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except (OSError, tomllib.TOMLDecodeError):
+        return []
+    return [
+        f"[{table}] {key}"
+        for table, key in CHOICES
+        if not isinstance(data.get(table), dict) or key not in data[table]
+    ]

@@ -78,7 +78,7 @@ def build_hardware(cfg: AgentConfig, stack: ExitStack) -> Hardware:
         sim = Simulation(
             world,
             start,
-            cfg.sim.seed,
+            cfg.sim.seed_for(cfg.robot.id),
             control="external",
             base=BaseSpec(geometry=cfg.drive.geometry()),
             route=RouteSpec(limits=limits),

@@ -7,7 +7,8 @@ the pins, to try a config without a Pi. Actions (deploy/wiring.md has the proced
   pins            claim every pin, show what it does, release it (a start-up check)
   spin WHEEL      turn one wheel in its positive direction (robot on blocks)
   twist VX VY WZ  drive the base through the controller (limits, watchdog, ramps)
-  off             drive every motor pin low and release it (systemd ExecStopPost)
+  off             drive every motor pin low and release it (systemd ExecStopPost); on a
+                  robot without GPIO motors (backend "sim") a quiet no-op
 
 Exit codes: 0 done, 1 the motors failed, 2 bad config or arguments.
 """
@@ -85,6 +86,8 @@ def say(text: str = "") -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         cfg = load_tables(args.config)
+        if args.action == "off" and cfg.motors.backend != "gpio" and not args.fake_gpio:
+            return 0  # no GPIO motors to switch off (sim): the unit's ExecStopPost is a no-op
         _check_args(args, cfg)
     except (ConfigError, ValueError) as e:
         sys.stderr.write(f"fleetmap motors: {e}\n")

@@ -4,6 +4,7 @@ operator's do, and it still maps and reports under deny-by-default."""
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 from collections.abc import Iterator
@@ -11,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from fleetmap.cli import main as fleetmap_main
 from fleetmap.user_dictionary import read_users
 from protocol.messages import RobotStatus, VelocityCommand
 from protocol.session import qos
@@ -67,6 +69,55 @@ def test_only_an_operator_moves_the_real_agent(fleet: SecureFleet, tmp_path: Pat
         assert rt.transport.snapshot_counters().get("cmd_vel_received", 0) == 0
         assert spin("operator", 1) > 0.3  # the positive control, same path
         assert rt.transport.snapshot_counters()["cmd_vel_received"] >= 5
+    finally:
+        stop.set()
+        loop.join(10)
+        rt.__exit__(None, None, None)
+
+
+def test_drive_says_when_the_router_dropped_every_command(
+    fleet: SecureFleet, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`fleetmap drive` as the viewer (the ACL drops its commands) fails and says so; as the
+    operator it reports how many commands the robot counted."""
+    users = read_users(tmp_path / "users.txt")
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text(
+        f'[robot]\nid = "r1"\nstate_dir = "{tmp_path / "state"}"\n'
+        f'[zenoh]\nconfig_file = "{ZENOH_DIR / "robot-lan.json5"}"\n'
+        f'connect = ["{fleet.endpoint}"]\n'
+        "[zenoh.overrides]\n"
+        f'"transport/auth/usrpwd/user" = "r1"\n"transport/auth/usrpwd/password" = "{users["r1"]}"\n'
+        '[lidar]\ndriver = "sim"\n[motors]\nbackend = "sim"\n'
+        '[sim]\nlidar_link = "direct"\nautopilot = false\n[publish]\nstatus_hz = 5.0\n'
+    )
+    # the shipped client configs with the password pasted in, as the README says
+    tools = {}
+    for who in ("viewer", "operator"):
+        text = (ZENOH_DIR / f"{who}-lan.json5").read_text()
+        placeholder = f"paste the {who} password from users.txt"
+        assert placeholder in text
+        tools[who] = tmp_path / f"{who}-lan.json5"
+        tools[who].write_text(text.replace(placeholder, users[who]))
+    stop = threading.Event()
+    rt = AgentRuntime.build(load_config(cfg), stop)
+    assert rt.agent is not None and rt.transport is not None
+    loop = threading.Thread(target=rt.agent.run, daemon=True)
+    loop.start()
+    try:
+
+        def drive(who: str) -> int:
+            args = ["drive", "r1", "--wz", "0.5", "--duration", "0.5"]
+            return fleetmap_main([*args, "--zenoh-config", str(tools[who]), "-e", fleet.endpoint])
+
+        assert drive("viewer") == 1
+        out, err = capsys.readouterr()
+        assert "no command reached r1: not allowed, or not listening" in err and out == ""
+        assert rt.transport.snapshot_counters().get("cmd_vel_received", 0) == 0
+        assert drive("operator") == 0  # the positive control, same path
+        report = json.loads(capsys.readouterr().out)
+        assert report["received"] >= 1 and report["commands"] >= 3
+        assert rt.transport.snapshot_counters()["cmd_vel_received"] >= report["received"]
     finally:
         stop.set()
         loop.join(10)

@@ -144,39 +144,50 @@ def test_drive_repeats_then_stops(
     open_session: SessionFactory,
     router: zenoh.Session,
     router_endpoint: str,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
     robot = open_session(mode="client", connect=[router_endpoint])
     got: list[VelocityCommand] = []
-    robot.declare_subscriber(
-        KEYS.key("robot.cmd_vel", "r1"),
-        lambda s: got.append(VelocityCommand.decode(s.payload.to_bytes())),
-    )
+    listening = threading.Event()
+    listening.set()
+
+    def on_command(s: zenoh.Sample) -> None:
+        if listening.is_set():
+            got.append(VelocityCommand.decode(s.payload.to_bytes()))
+
+    robot.declare_subscriber(KEYS.key("robot.cmd_vel", "r1"), on_command)
+    # the robot's status counts the commands it received, as the agent's does
+    status = declare_publisher(robot, KEYS, "robot.status", "r1")
+    halt = threading.Event()
+
+    def report() -> None:
+        while not halt.wait(0.1):
+            counters = {"cmd_vel_received": len(got)}
+            status.put(RobotStatus("r1", 0.0, "mapping", 1.0, "t", counters=counters).to_json())
+
+    reporter = threading.Thread(target=report, daemon=True)
+    reporter.start()
     probe = open_session(mode="client", connect=[router_endpoint])
     pub = probe.declare_publisher(KEYS.key("robot.cmd_vel", "r1"))
     assert wait_until(lambda: pub.matching_status.matching)
-    assert (
-        main(
-            [
-                "drive",
-                "r1",
-                "--vx",
-                "0.2",
-                "--wz",
-                "-0.5",
-                "--duration",
-                "0.6",
-                "--rate",
-                "20",
-                "--connect",
-                router_endpoint,
-            ]
-        )
-        == 0
-    )
-    assert wait_until(lambda: len(got) >= 8 and got[-1].vx == 0.0)
-    moving = [c for c in got if c.vx != 0.0]
-    assert len(moving) >= 5 and all((c.vx, c.wz) == (0.2, -0.5) for c in moving)
-    assert (got[-1].vx, got[-1].vy, got[-1].wz) == (0.0, 0.0, 0.0)
+    argv = ["drive", "r1", "--vx", "0.2", "--wz", "-0.5", "--duration", "0.6", "--rate", "20"]
+    try:
+        assert main([*argv, "--connect", router_endpoint]) == 0
+        assert wait_until(lambda: len(got) >= 8 and got[-1].vx == 0.0)
+        moving = [c for c in got if c.vx != 0.0]
+        assert len(moving) >= 5 and all((c.vx, c.wz) == (0.2, -0.5) for c in moving)
+        assert (got[-1].vx, got[-1].vy, got[-1].wz) == (0.0, 0.0, 0.0)
+        assert json.loads(capsys.readouterr().out)["received"] >= 5
+        # a robot that reports but does not take the commands: drive fails and says so
+        listening.clear()
+        assert main([*argv, "--connect", router_endpoint]) == 1
+        assert "no command reached r1: not allowed, or not listening" in capsys.readouterr().err
+    finally:
+        halt.set()
+        reporter.join(5)
+    # and one that does not even report
+    assert main(["drive", "r2", "--duration", "0.2", "--connect", router_endpoint]) == 1
+    assert "no status from r2" in capsys.readouterr().err
 
 
 def test_watch_prints_decoded_samples(

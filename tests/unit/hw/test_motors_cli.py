@@ -115,3 +115,15 @@ def test_bad_input_exits_2_with_a_clear_message(
 def test_a_missing_config_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["motors", "--config", str(tmp_path / "nope.toml"), "pins"]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_off_is_a_quiet_no_op_on_a_sim_robot(
+    robot_toml: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # the unit's ExecStopPost runs `fleetmap motors ... off` on every robot, simulated too
+    robot_toml.write_text(ROBOT_TOML.replace('backend = "gpio"', 'backend = "sim"'))
+    assert main(["motors", "--config", str(robot_toml), "off"]) == 0
+    assert capsys.readouterr() == ("", "")
+    # the other actions still say there are no motors to drive
+    assert main(["motors", "--config", str(robot_toml), "pins"]) == 2
+    assert "no motors to drive" in capsys.readouterr().err
