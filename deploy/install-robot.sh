@@ -8,13 +8,17 @@
 # Does, each step only when needed (safe to re-run; re-running upgrades fleetmap):
 #   1. checks Python >= 3.11 with venv;
 #   2. creates the system user fleetmap, in the dialout (lidar) and gpio (motors) groups;
-#   3. creates the venv /opt/fleetmap/venv (--prefix), installs the locked dependencies
-#      (requirements/robot.txt, exact versions and hashes) and fleetmap[pi] into it;
+#   3. creates the venv /opt/fleetmap/venv (--prefix) from a system Python (again when it
+#      was made from another one), installs the locked dependencies (requirements/robot.txt,
+#      exact versions and hashes) and a fleetmap wheel built outside the checkout, then
+#      runs robot-agent --version as the service user;
 #   4. copies deploy/config/*.toml (all but server*.toml) and the robot zenoh configs into
 #      /etc/fleetmap, never overwriting local changes (a changed shipped version lands as
 #      FILE.new);
 #   5. installs the RPLIDAR udev rule (/dev/rplidar) and reloads udev;
 #   6. installs robot-agent.service, enables it (and starts it with --start).
+# Without udev or systemd (a container, a chroot for an SD image) those steps are skipped
+# with the reason, the rest completes, and the next run (on the robot) does them.
 set -euo pipefail
 PROG=install-robot.sh
 # shellcheck source=deploy/install-lib.sh
@@ -43,6 +47,7 @@ done
 
 header robot
 check_python
+check_certs
 ensure_user "dialout gpio"
 ensure_venv
 case ",$EXTRAS," in
@@ -50,23 +55,25 @@ case ",$EXTRAS," in
     *) ROBOT_LOCK="$SOURCE_DIR/requirements/runtime.txt" ;;
 esac
 pip_install "$EXTRAS" "$ROBOT_LOCK"
+verify_venv robot-agent
 install_configs robot robot-lan.json5 robot-tls.json5
-install_certs
+install_certs robot
 
 step "udev rule: RPLIDAR (CP210x 10c4:ea60) -> /dev/rplidar"
+RULE_CHANGED=0
 if install_file "$DEPLOY_DIR/udev/99-rplidar.rules" /etc/udev/rules.d/99-rplidar.rules 0644; then
-    if [ "$LIVE" = 1 ]; then
-        run udevadm control --reload
-        run udevadm trigger --subsystem-match=tty --action=add
-    else
-        skip "udevadm control --reload; udevadm trigger ($why)"
-    fi
+    RULE_CHANGED=1
 fi
+reload_udev "$RULE_CHANGED"
 
 install_unit robot-agent.service
+report_pending
+report_new_configs
 
 say "done. Next:"
-say "  - edit /etc/fleetmap/robot.toml: robot id, lidar port /dev/rplidar, motor pins, [zenoh]"
-say "    (config_file /etc/fleetmap/zenoh/robot-tls.json5 or robot-lan.json5, connect address)"
-say "  - TLS: the robot's bundle from make-fleet-certs.sh in /etc/fleetmap/tls (--certs DIR)"
+say "  - edit /etc/fleetmap/robot.toml (robot-agent refuses it until [lidar] driver and"
+say "    [motors] backend are set): [robot] id, [lidar] driver = \"rplidar\", [motors]"
+say "    backend = \"gpio\" and the pins, [zenoh] config_file /etc/fleetmap/zenoh/robot-tls.json5"
+say "    (or robot-lan.json5); a simulated robot: /etc/fleetmap/sim.toml shows how"
+say "  - TLS: the robot's bundle from make-fleet-certs.sh in /etc/fleetmap/tls/robot (--certs DIR)"
 say "  - sudo systemctl start robot-agent; journalctl -u robot-agent -f"

@@ -9,12 +9,16 @@
 # Does, each step only when needed (safe to re-run; re-running upgrades fleetmap):
 #   1. checks Python >= 3.11 with venv;
 #   2. creates the system user fleetmap;
-#   3. creates the venv /opt/fleetmap/venv (--prefix), installs the locked dependencies
-#      (requirements/server.txt, exact versions and hashes) and fleetmap into it;
+#   3. creates the venv /opt/fleetmap/venv (--prefix) from a system Python (again when it
+#      was made from another one), installs the locked dependencies (requirements/server.txt,
+#      exact versions and hashes) and a fleetmap wheel built outside the checkout, then
+#      runs merge-server --version as the service user;
 #   4. copies deploy/config/server*.toml and the router, operator and viewer zenoh configs
 #      into /etc/fleetmap, never overwriting local changes (a changed shipped version lands
 #      as FILE.new); the router's users.txt and TLS key are made readable by fleetmap only;
 #   5. installs merge-server.service, enables it (and starts it with --start).
+# Without systemd (a container, a chroot) that step is skipped with the reason, the rest
+# completes, and the next run does it.
 set -euo pipefail
 PROG=install-server.sh
 # shellcheck source=deploy/install-lib.sh
@@ -35,16 +39,20 @@ done
 
 header server
 check_python
+check_certs
 ensure_user ""
 ensure_venv
 pip_install "" "$SOURCE_DIR/requirements/server.txt"
+verify_venv merge-server
 install_configs server router-lan.json5 router-tls.json5 \
     operator-lan.json5 operator-tls.json5 viewer-lan.json5 viewer-tls.json5
-install_certs
+install_certs server
 step "secrets readable by $SERVICE_USER only"
-secrets_readable /etc/fleetmap/zenoh/users.txt /etc/fleetmap/tls/key.pem
+secrets_readable /etc/fleetmap/zenoh/users.txt /etc/fleetmap/tls/server/key.pem
 
 install_unit merge-server.service
+report_pending
+report_new_configs
 
 say "done. Next:"
 say "  - access control for your fleet (robot ids), in the router config you use:"

@@ -7,7 +7,7 @@
 # Downloads, with their locked hashes, the binary wheels of every package in the lock for that
 # platform and Python (Raspberry Pi OS bookworm: aarch64, Python 3.11), plus a wheel of fleetmap
 # itself, so that a robot without Internet installs with
-#   sudo deploy/install-robot.sh --wheelhouse DIR
+#   sudo deploy/install-robot.sh --wheelhouse DIR      (no package index: pip --no-index)
 # --check only reports, package by package, which locked packages have no such wheel (each one
 # is tried on its own, so one missing wheel does not hide the others); exit 1 if any.
 set -euo pipefail
@@ -91,7 +91,11 @@ while read -r spec hashes; do
     fi
 done < <(blocks)
 if [ "$CHECK" = 0 ]; then
-    "$PYTHON" -m pip wheel --quiet --no-deps --no-build-isolation "$SOURCE_DIR" -w "$dest" \
+    # built from a copy, so that nothing (build/, *.egg-info) is written into the checkout
+    mkdir -p "$tmp/src"
+    tar -C "$SOURCE_DIR" --exclude=./.git --exclude=./.venv --exclude=./build --exclude=./dist \
+        --exclude='*.egg-info' --exclude=__pycache__ -cf - . | tar -C "$tmp/src" -xf -
+    "$PYTHON" -m pip wheel --quiet --no-deps --no-build-isolation "$tmp/src" -w "$dest" \
         || { echo "$PROG: building the fleetmap wheel failed (needs setuptools: make venv)" >&2; exit 1; }
     echo "fleetmap wheel and ${#missing[@]} missing package(s); wheelhouse in $dest"
 fi

@@ -66,7 +66,7 @@ class ZenohSettings:
 
     config_file: str | None = None  # a zenoh json5 file, e.g. /etc/fleetmap/zenoh/robot-tls.json5
     mode: Literal["peer", "client", "router"] | None = None  # robots: client; server: router
-    connect: tuple[str, ...] | None = None  # e.g. ["tls/laptop.local:7447"]
+    connect: tuple[str, ...] | None = None  # e.g. ["tls/fleet-server.local:7447"]
     listen: tuple[str, ...] | None = None  # e.g. ["tcp/0.0.0.0:7447"] on the server
     multicast_scouting: bool | None = False  # never auto-mesh robots on one Wi-Fi
     shared_memory: bool | None = None  # unset: zenoh's default (on)

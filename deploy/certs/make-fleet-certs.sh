@@ -1,14 +1,14 @@
 #!/usr/bin/env bash
 # make-fleet-certs.sh: a fleet CA and the certificates of every fleetmap node, for zenoh mTLS.
 #
-#   deploy/certs/make-fleet-certs.sh --out fleet-certs --robots r1,r2 --host laptop.local
+#   deploy/certs/make-fleet-certs.sh --out fleet-certs --robots r1,r2 --host fleet-server.local
 #
 # Layout of --out DIR:
 #   DIR/ca/ca.key, ca.pem        the fleet CA. Keep ca.key off the robots (and ideally offline):
 #                                whoever has it can mint a robot.
 #   DIR/<name>/ca.pem cert.pem key.pem
-#                                one bundle per node: copy it to /etc/fleetmap/tls/ on that node
-#                                (install-*.sh --certs DIR/<name> does that with the right modes)
+#                                one bundle per node: install-robot.sh / install-server.sh --certs
+#                                DIR/<name> copies it to /etc/fleetmap/tls/robot/ or tls/server/
 # Nodes: the merge server (the zenoh router; default name merge-server, a server certificate
 # whose SANs are --host names plus localhost/127.0.0.1, also usable as a client certificate),
 # one client certificate per robot (CN = robot id: the identity the router's access control
@@ -189,4 +189,5 @@ issue "$SERVER" server
 for n in "${ROBOTS[@]}"; do [ -z "$n" ] || issue "$n" robot; done
 for n in "${OPERATORS[@]}"; do [ -z "$n" ] || issue "$n" operator; done
 for n in "${VIEWERS[@]}"; do [ -z "$n" ] || issue "$n" viewer; done
-echo "done: copy $OUT/<name>/ to /etc/fleetmap/tls/ on each node; keep $CA_KEY secret"
+echo "done: on each node install-robot.sh or install-server.sh --certs $OUT/<name>;"
+echo "      keep $CA_KEY secret"

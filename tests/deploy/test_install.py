@@ -1,18 +1,23 @@
 """deploy/install-robot.sh and install-server.sh: the dry-run plan, and real installs into a
 temporary root (the steps that act on the live system are skipped there and say so).
 
-The scripts run from a copy of the checkout (so pip builds there, not in the worktree) with
-a robot.toml / server.toml added to deploy/config/, as the daemons' issues will ship them.
-The dependencies install from a lock, as on a robot, but from a small one holding only the
-build backend (setuptools, with the hashes of the real lock), so that no numpy/OpenCV is
-downloaded; the robot installs a wheel built once, the server a source checkout. The
-installed venv's own `fleetmap` command is then run with the test environment's packages on
-PYTHONPATH.
+The scripts run from a copy of the checkout with test versions of the shipped configs in
+deploy/config/. The venv is made from a system interpreter (the scripts refuse the test
+environment's own when it lives in a home directory, as pyenv's does). The dependencies
+install from a lock, as on a robot, but from a small one holding only the build backend
+(setuptools, with the hashes of the real lock), so that no numpy/OpenCV is downloaded; the
+robot installs a wheel built once, the server a source checkout. The installed venv's own
+commands are then run with the test environment's packages on PYTHONPATH.
+
+The live steps (user, udev, systemd) run for real only in a private mount namespace
+(``unshare``, as root) over copies of /etc and /opt, with udevadm and systemctl missing
+from PATH, then present as logging stubs: the host is never changed.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -24,6 +29,25 @@ import pytest
 from tests.deploy.fleet import ROOT
 
 PACKAGES = ("protocol", "robot_agent", "merge_server", "fleetmap")
+
+
+def system_python() -> str | None:
+    """A system interpreter the scripts accept (>= 3.11 with venv), or None."""
+    for cand in ("/usr/bin/python3", "/usr/local/bin/python3", "/usr/bin/python3.11"):
+        ok = Path(cand).exists() and subprocess.run(
+            [cand, "-c", "import sys, venv, ensurepip; sys.exit(sys.version_info < (3, 11))"],
+            capture_output=True,
+            check=False,
+        )
+        if ok and ok.returncode == 0:
+            return cand
+    return None
+
+
+SYSTEM_PYTHON = system_python()
+needs_system_python = pytest.mark.skipif(
+    SYSTEM_PYTHON is None, reason="needs a system Python >= 3.11 with venv (apt python3-venv)"
+)
 MUTATING = ("useradd", "usermod", "groupadd", "udevadm", "systemctl", "chgrp", "chown", "install")
 
 
@@ -44,20 +68,33 @@ def checkout(tmp: Path) -> Path:
     return src
 
 
-def install(src: Path, kind: str, *args: str, path: str | None = None) -> str:
-    env = dict(os.environ)
+def install(
+    src: Path, kind: str, *args: str, path: str | None = None, env: dict[str, str] | None = None
+) -> str:
+    done = run_script(src, kind, *args, path=path, env=env)
+    assert done.returncode == 0, done.stdout + done.stderr
+    return done.stdout
+
+
+def run_script(
+    src: Path,
+    kind: str,
+    *args: str,
+    path: str | None = None,
+    env: dict[str, str] | None = None,
+    wrap: tuple[str, ...] = (),
+) -> subprocess.CompletedProcess[str]:
+    full = dict(os.environ, **(env or {}))
     if path is not None:
-        env["PATH"] = path
-    done = subprocess.run(
-        ["bash", str(src / "deploy" / f"install-{kind}.sh"), *args],
+        full["PATH"] = path
+    return subprocess.run(
+        [*wrap, "bash", str(src / "deploy" / f"install-{kind}.sh"), *args],
         capture_output=True,
         text=True,
         check=False,
         timeout=600,
-        env=env,
+        env=full,
     )
-    assert done.returncode == 0, done.stdout + done.stderr
-    return done.stdout
 
 
 def small_lock(src: Path) -> Path:
@@ -70,20 +107,22 @@ def small_lock(src: Path) -> Path:
     return lock
 
 
-def staged(src: Path, kind: str, root: Path, *args: str) -> str:
+def staged(src: Path, kind: str, root: Path, *args: str, **kw: dict[str, str]) -> str:
     extras = ("--extras", "") if kind == "robot" else ()
+    assert SYSTEM_PYTHON is not None
     return install(
         src,
         kind,
         "--root",
         str(root),
         "--python",
-        sys.executable,
+        SYSTEM_PYTHON,
         "--lock",
         str(small_lock(src)),
         "--pip-arg=--quiet",
         *extras,
         *args,
+        **kw,
     )
 
 
@@ -107,16 +146,20 @@ def test_dry_run_prints_the_plan_and_changes_nothing(tmp_path: Path, kind: str) 
     out = install(src, kind, "--dry-run", "--root", str(root), path=path)
     daemon = "robot-agent" if kind == "robot" else "merge-server"
     assert "DRY RUN" in out
-    assert f"would run: python3 -m venv {root}/opt/fleetmap/venv" in out
+    venv = re.search(rf"would run: (\S+) -m venv {root}/opt/fleetmap/venv", out)
+    assert venv is not None, out
+    assert not venv.group(1).startswith(("/root/", "/home/")), venv.group(1)
     assert f"{root}/opt/fleetmap/venv/bin/python -m pip install" in out
     lock = "robot.txt" if kind == "robot" else "server.txt"
     assert f"--require-hashes -r {src}/requirements/{lock}" in out
-    assert "--no-deps --no-build-isolation" in out
+    assert "--no-deps --no-build-isolation" in out  # the wheel is built in a temporary dir
+    assert "--no-deps --force-reinstall /tmp/fleetmap-build." in out
     toml = f"{src}/deploy/config/{kind}.toml {root}/etc/fleetmap/{kind}.toml"
     assert f"would run: install -D -m 0640 {toml}" in out
     assert f"{root}/etc/systemd/system/{daemon}.service" in out
     assert "skipped: create system user fleetmap" in out
-    assert f"skipped: systemctl daemon-reload; systemctl enable {daemon}.service" in out
+    assert f"skipped: run /opt/fleetmap/venv/bin/{daemon} as fleetmap (--root {root} given" in out
+    assert f"skipped: enable {daemon}.service (--root {root} given" in out
     if kind == "robot":
         assert f"{root}/etc/udev/rules.d/99-rplidar.rules" in out
         assert "dialout gpio" in out
@@ -166,6 +209,7 @@ def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.mark.slow
+@needs_system_python
 def test_robot_install_into_a_temporary_root_is_idempotent(tmp_path: Path, wheel: Path) -> None:
     src = checkout(tmp_path)
     root = tmp_path / "root"
@@ -231,7 +275,8 @@ def test_robot_install_into_a_temporary_root_is_idempotent(tmp_path: Path, wheel
 
 
 @pytest.mark.slow
-def test_server_install_with_certificates(tmp_path: Path) -> None:
+@needs_system_python
+def test_server_install_with_certificates(tmp_path: Path, wheel: Path) -> None:
     src = checkout(tmp_path)
     root = tmp_path / "root"
     bundle = tmp_path / "bundle"
@@ -244,8 +289,19 @@ def test_server_install_with_certificates(tmp_path: Path) -> None:
     assert (etc / "server.toml").exists() and not (etc / "sim.toml").exists()
     for name in ("router-lan", "router-tls", "operator-tls", "viewer-lan"):
         assert (etc / "zenoh" / f"{name}.json5").exists(), name
-    assert (etc / "tls" / "key.pem").stat().st_mode & 0o777 == 0o640
-    assert (etc / "tls" / "cert.pem").read_text() == "-----BEGIN cert.pem-----\n"
+    tls = etc / "tls" / "server"  # not the robot's tls/robot: both may share a host
+    assert (tls / "key.pem").stat().st_mode & 0o777 == 0o640
+    assert (tls / "cert.pem").read_text() == "-----BEGIN cert.pem-----\n"
+    assert "/etc/fleetmap/tls/server/cert.pem" in (etc / "zenoh" / "router-tls.json5").read_text()
+    # the robot on the same host: its bundle goes beside, the server's is untouched
+    robot_bundle = tmp_path / "robot-bundle"
+    robot_bundle.mkdir()
+    for name in ("ca.pem", "cert.pem", "key.pem"):
+        (robot_bundle / name).write_text(f"robot {name}\n")
+    staged(src, "robot", root, "--certs", str(robot_bundle), "--from", str(wheel))
+    assert (etc / "tls" / "robot" / "cert.pem").read_text() == "robot cert.pem\n"
+    assert (tls / "cert.pem").read_text() == "-----BEGIN cert.pem-----\n"
+    assert "/etc/fleetmap/tls/robot/cert.pem" in (etc / "zenoh" / "robot-tls.json5").read_text()
     unit = (root / "etc" / "systemd" / "system" / "merge-server.service").read_text()
     assert (
         "ExecStart=/opt/fleetmap/venv/bin/merge-server --config /etc/fleetmap/server.toml" in unit
@@ -294,3 +350,271 @@ def test_scripts_pass_shellcheck() -> None:
         timeout=120,
     )
     assert done.returncode == 0, done.stdout + done.stderr
+
+
+def fake_pyenv_python(tmp: Path) -> Path:
+    """A copy of the system interpreter where pyenv keeps its own (…/.pyenv/versions/…)."""
+    assert SYSTEM_PYTHON is not None
+    fake = tmp / ".pyenv" / "versions" / "3.11" / "bin" / "python3"
+    fake.parent.mkdir(parents=True)
+    shutil.copy(os.path.realpath(SYSTEM_PYTHON), fake)
+    probe = subprocess.run([str(fake), "-c", "import venv, ensurepip"], check=False)
+    if probe.returncode != 0:
+        pytest.skip("a copied interpreter does not find its standard library here")
+    return fake
+
+
+def venv_made_from(venv: Path) -> str:
+    cfg = (venv / "pyvenv.cfg").read_text()
+    (line,) = [x for x in cfg.splitlines() if x.startswith("executable")]
+    return os.path.realpath(line.split("=", 1)[1].strip())
+
+
+@pytest.mark.slow
+@needs_system_python
+def test_a_python_the_service_cannot_run_is_refused_and_its_venv_made_again(
+    tmp_path: Path, wheel: Path
+) -> None:
+    assert SYSTEM_PYTHON is not None
+    src = checkout(tmp_path)
+    root = tmp_path / "root"
+    fake = fake_pyenv_python(tmp_path)
+    # named with --python: refused, before anything is installed
+    done = run_script(src, "robot", "--root", str(root), "--python", str(fake))
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert f"--python {fake} is {fake}, a per-user interpreter" in done.stderr
+    assert not root.exists()
+    # python3 on PATH: another one is picked, and the plan says why
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    (bin_dir / "python3").symlink_to(fake)
+    path = f"{bin_dir}{os.pathsep}{os.environ['PATH']}"
+    plan = install(src, "robot", "--dry-run", "--root", str(root), path=path)
+    assert f"not python3: python3 is {fake}, a per-user interpreter" in plan
+    assert f"would run: {SYSTEM_PYTHON} -m venv {root}/opt/fleetmap/venv" in plan
+    # a venv an earlier install made from such an interpreter is made again
+    venv = root / "opt" / "fm" / "venv"
+    subprocess.run([str(fake), "-m", "venv", "--without-pip", str(venv)], check=True)
+    assert venv_made_from(venv) == str(fake)
+    out = staged(src, "robot", root, "--prefix", "/opt/fm", "--from", str(wheel))
+    system = os.path.realpath(SYSTEM_PYTHON)
+    assert f"made again: /opt/fm/venv was made from {fake}, not {system}" in out
+    assert venv_made_from(venv) == system
+    assert (venv / "bin" / "robot-agent").exists()
+    again = staged(src, "robot", root, "--prefix", "/opt/fm", "--from", str(wheel))
+    assert "exists: /opt/fm/venv (Python 3." in again and "made again" not in again
+
+
+def site_packages(venv: Path) -> Path:
+    (sp,) = venv.glob("lib/python3*/site-packages")
+    return sp
+
+
+@pytest.mark.slow
+@needs_system_python
+def test_a_reinstall_from_a_checkout_leaves_exactly_the_new_version(tmp_path: Path) -> None:
+    src = checkout(tmp_path)
+    root = tmp_path / "root"
+    (src / "fleetmap" / "retired_tool.py").write_text('"""a module the next release drops"""\n')
+    first = staged(src, "server", root)
+    assert "build a fleetmap wheel" in first and "--force-reinstall" in first
+    sp = site_packages(root / "opt" / "fleetmap" / "venv")
+    assert (sp / "fleetmap" / "retired_tool.py").exists()
+    (dist,) = sp.glob("fleetmap-*.dist-info")
+    # the checkout gets nothing written into it (the build runs on a copy)
+    assert not (src / "build").exists() and not list(src.glob("*.egg-info"))
+    # the next release, same version number, without the module
+    (src / "fleetmap" / "retired_tool.py").unlink()
+    staged(src, "server", root)
+    assert not (sp / "fleetmap" / "retired_tool.py").exists()
+    assert [d.name for d in sp.glob("fleetmap-*.dist-info")] == [dist.name]
+    record = (sp / dist.name / "RECORD").read_text()
+    assert "retired_tool" not in record and "fleetmap/acl.py" in record
+    assert not (src / "build").exists() and not list(src.glob("*.egg-info"))
+
+
+@pytest.mark.slow
+@needs_system_python
+def test_an_offline_robot_installs_from_a_wheelhouse_with_no_index(tmp_path: Path) -> None:
+    assert SYSTEM_PYTHON is not None
+    src = checkout(tmp_path)
+    lock = small_lock(src)
+    house = tmp_path / "wheels"
+    pyver = subprocess.run(
+        [SYSTEM_PYTHON, "-c", "import sys; print('%d.%d' % sys.version_info[:2])"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+    made = subprocess.run(
+        [
+            "bash",
+            str(src / "deploy" / "wheelhouse.sh"),
+            "--out",
+            str(house),
+            "--lock",
+            str(lock),
+            "--platform",
+            os.uname().machine,
+            "--python-version",
+            pyver,
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=600,
+        env=dict(os.environ, PYTHON=sys.executable),
+    )
+    assert made.returncode == 0, made.stdout + made.stderr
+    names = sorted(p.name for p in house.iterdir())
+    locked = lock.read_text().split()[0].replace("==", "-")  # setuptools-X.Y.Z
+    assert [n for n in names if n.startswith(locked)], names
+    assert [n for n in names if n.startswith("fleetmap-")], names
+    assert not (src / "build").exists() and not list(src.glob("*.egg-info"))
+    # no index at all: pip's configuration is ignored and any index would be unreachable
+    offline = {
+        "PIP_CONFIG_FILE": os.devnull,
+        "PIP_INDEX_URL": "http://127.0.0.1:9/simple",
+        "PIP_EXTRA_INDEX_URL": "",
+        "PIP_FIND_LINKS": "",
+    }
+    root = tmp_path / "root"
+    out = staged(src, "robot", root, "--wheelhouse", str(house), env=offline)
+    assert f"--no-index --find-links {house}" in out
+    venv = root / "opt" / "fleetmap" / "venv"
+    assert (venv / "bin" / "robot-agent").exists()
+    sp = site_packages(venv)
+    assert list(sp.glob(f"{locked}.dist-info")), sorted(p.name for p in sp.iterdir())
+
+
+def can_unshare() -> bool:
+    if os.geteuid() != 0 or shutil.which("unshare") is None:
+        return False
+    return subprocess.run(["unshare", "-m", "true"], check=False).returncode == 0
+
+
+# Inside a private mount namespace: copies of /etc and /opt, an empty /run (so no systemd is
+# running, or, with SYSTEMD=1, one is: /run/systemd/system), then the script.
+NAMESPACE = r"""
+set -eu
+mount --make-rprivate /
+mount --bind "$T/etc" /etc
+mount --bind "$T/opt" /opt
+mount -t tmpfs tmpfs /run
+if [ "$SYSTEMD" = 1 ]; then mkdir -p /run/systemd/system; fi
+exec "$@"
+"""
+
+
+def path_without(tmp: Path, *missing: str) -> str:
+    """A PATH holding every command of the system's PATH but ``missing``."""
+    farm = tmp / "path-without"
+    farm.mkdir(exist_ok=True)
+    for d in os.environ["PATH"].split(os.pathsep):
+        if not os.path.isdir(d) or ".pyenv" in d:
+            continue
+        for entry in os.scandir(d):
+            link = farm / entry.name
+            if entry.name in missing or link.exists() or link.is_symlink():
+                continue
+            if os.access(entry.path, os.X_OK) and not entry.is_dir():
+                link.symlink_to(entry.path)
+    return str(farm)
+
+
+def stub_tools(tmp: Path, log: Path, udev_fails: bool) -> Path:
+    """udevadm and systemctl stand-ins that log their arguments (systemctl remembers
+    enable for is-enabled); udevadm fails as it does where no udevd runs."""
+    bin_dir = tmp / f"stubs-{int(udev_fails)}"
+    bin_dir.mkdir()
+    (bin_dir / "udevadm").write_text(
+        f'#!/bin/sh\necho "udevadm $*" >> "{log}"\nexit {1 if udev_fails else 0}\n'
+    )
+    (bin_dir / "systemctl").write_text(
+        "#!/bin/sh\n"
+        f'if [ "$1" = is-enabled ]; then [ -e "{tmp}/enabled" ]; exit; fi\n'
+        f'echo "systemctl $*" >> "{log}"\n'
+        f'if [ "$1" = enable ]; then touch "{tmp}/enabled"; fi\n'
+    )
+    for stub in bin_dir.iterdir():
+        stub.chmod(0o755)
+    return bin_dir
+
+
+@pytest.mark.slow
+@needs_system_python
+@pytest.mark.skipif(not can_unshare(), reason="needs root and unshare (a mount namespace)")
+def test_live_install_without_udev_and_systemd_completes_and_a_later_run_catches_up(
+    tmp_path: Path, wheel: Path
+) -> None:
+    assert SYSTEM_PYTHON is not None
+    src = checkout(tmp_path)
+    (tmp_path / "opt").mkdir(mode=0o755)
+    subprocess.run(["cp", "-a", "/etc", str(tmp_path / "etc")], check=True)
+    host_passwd = Path("/etc/passwd").read_bytes()
+    log = tmp_path / "stub.log"
+    env = {"T": str(tmp_path), "PYTHONPATH": sysconfig.get_paths()["purelib"]}
+
+    def live(path: str, systemd: bool) -> str:
+        wrap = ("unshare", "-m", "bash", "-c", NAMESPACE, "namespace")
+        done = run_script(
+            src,
+            "robot",
+            "--python",
+            SYSTEM_PYTHON,
+            "--lock",
+            str(small_lock(src)),
+            "--pip-arg=--quiet",
+            "--extras",
+            "",
+            "--from",
+            str(wheel),
+            path=path,
+            env={**env, "SYSTEMD": "1" if systemd else "0"},
+            wrap=wrap,
+        )
+        assert done.returncode == 0, done.stdout + done.stderr
+        return done.stdout
+
+    pending = tmp_path / "opt" / "fleetmap" / "share" / "fleetmap" / "pending"
+    # 1. a container: no udevadm, no systemctl
+    first = live(path_without(tmp_path, "udevadm", "systemctl"), systemd=False)
+    assert "skipped: udev-reload (udevadm not found" in first
+    assert "skipped: daemon-reload (systemctl not found" in first
+    assert "skipped: enable robot-agent.service (systemctl not found" in first
+    assert "ok: robot-agent " in first  # the venv runs as the service user
+    assert "NOT DONE here" in first
+    assert set(pending.read_text().split("\n")) - {""} == {
+        "udev-reload",
+        "daemon-reload",
+        "enable robot-agent.service",
+    }
+    etc = tmp_path / "etc"
+    assert (etc / "systemd" / "system" / "robot-agent.service").exists()
+    assert (etc / "udev" / "rules.d" / "99-rplidar.rules").exists()
+    assert (etc / "fleetmap" / "robot.toml").exists()
+    assert "\nfleetmap:" in (etc / "passwd").read_text()
+    assert Path("/etc/passwd").read_bytes() == host_passwd  # the host is untouched
+    assert not log.exists()
+
+    # 2. systemd now, and udevadm present but failing (no udevd): nothing changed in the
+    # files, but what was skipped is done, and the failed reload stays noted
+    stubs = stub_tools(tmp_path, log, udev_fails=True)
+    second = live(f"{stubs}{os.pathsep}{os.environ['PATH']}", systemd=True)
+    assert "unchanged: /etc/systemd/system/robot-agent.service" in second
+    assert "retrying the daemon-reload" in second and "retrying the udev reload" in second
+    assert "FAILED (exit 1): udevadm control --reload" in second
+    calls = log.read_text().splitlines()
+    assert "systemctl daemon-reload" in calls and "systemctl enable robot-agent.service" in calls
+    assert pending.read_text() == "udev-reload\n"
+
+    # 3. udev works: the failed reload is retried; nothing is left to do
+    log.unlink()
+    stubs = stub_tools(tmp_path, log, udev_fails=False)
+    third = live(f"{stubs}{os.pathsep}{os.environ['PATH']}", systemd=True)
+    assert "already enabled: robot-agent.service" in third
+    assert log.read_text().splitlines() == [
+        "udevadm control --reload",
+        "udevadm trigger --subsystem-match=tty --action=add",
+    ]
+    assert not pending.exists() and "NOT DONE" not in third
