@@ -103,6 +103,7 @@ def test_robot_agent_notify_sigterm_and_resume(
     assert notify.has("STOPPING=1")
     state = load_state(tmp_path / "state" / "r1.state", STATE_KIND, STATE_VERSION)
     assert state["robot_id"] == "r1" and state["slam"]["levels"]
+    assert "state saved: " in (tmp_path / "agent1.log").read_text()
 
     # a new start resumes the saved map: the first map it serves already knows the area
     proc = spawn("robot_agent", cfg, notify, tmp_path / "agent2.log")
@@ -173,3 +174,4 @@ def test_merge_server_notify_and_sigterm(tmp_path: Path, notify: NotifySocket) -
             proc.kill()
     assert notify.has("STOPPING=1")
     assert (tmp_path / "state" / "merge-server.state").exists()
+    assert "state saved: " in (tmp_path / "server.log").read_text()

@@ -145,6 +145,7 @@ def test_two_robots_merge_to_the_true_transform_and_state_survives_a_restart(
     endpoint: str,
     robots: dict[str, FakeRobot],
     tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
     server = Server(tmp_path, endpoint).start()
     try:
@@ -196,7 +197,10 @@ def test_two_robots_merge_to_the_true_transform_and_state_survives_a_restart(
         r.go_away()
 
     # restart: the same global map and transforms come back before any robot says anything
-    server2 = Server(tmp_path, endpoint).start()
+    capsys.readouterr()
+    server2 = Server(tmp_path, endpoint)
+    server2.args[-1] = "INFO"  # --log-level: the log says which robot came back
+    server2.start()
     try:
         viewer = _client(open_session, endpoint)
         tf2: list[Transform] = []
@@ -219,8 +223,16 @@ def test_two_robots_merge_to_the_true_transform_and_state_survives_a_restart(
         assert wait_until(lambda: any(t.robot_id == "r2" and t.placed for t in tf2))
         again = next(t for t in tf2 if t.robot_id == "r2" and t.placed)
         assert (again.x, again.y, again.theta) == (tf.x, tf.y, tf.theta)
+        err: list[str] = []
+        robots["r2"].come_up()
+        back = "robot r2 is back (its map from the saved state, placed)"
+        assert wait_until(
+            lambda: err.append(capsys.readouterr().err) is None and back in "".join(err)
+        )
+        assert "robot r1 is back" not in "".join(err)  # r1 has not come back
     finally:
         assert server2.halt() == 0
+    assert "state saved: " in "".join(err) + capsys.readouterr().err
 
 
 def test_gap_leave_return_and_garbage(
