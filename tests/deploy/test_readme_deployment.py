@@ -35,6 +35,9 @@ pytestmark = [
 ]
 
 
+AS_SERVICE = "setpriv --reuid fleetmap --regid fleetmap --init-groups --"
+
+
 def deployment_steps() -> dict[int, str]:
     section = ROOT.joinpath("README.md").read_text().split("\n## Deployment\n", 1)[1]
     section = section.split("\n## ", 1)[0]
@@ -128,9 +131,11 @@ def test_the_readme_deployment_commands_work_as_written(tmp_path: Path) -> None:
         "TOML",
         "install -d -o fleetmap -g fleetmap -m 0750 /var/lib/fleetmap",
         "cd /var/lib/fleetmap",
-        f"runuser -u fleetmap -- /opt/fleetmap/venv/bin/merge-server --config"
+        # setpriv execs the daemon itself as the service user (as systemd does), so that
+        # SIGTERM reaches it and its exit status is the daemon's
+        f"{AS_SERVICE} /opt/fleetmap/venv/bin/merge-server --config"
         f" /etc/fleetmap/server.toml > {t}/server.log 2>&1 & SERVER=$!",
-        f"runuser -u fleetmap -- /opt/fleetmap/venv/bin/robot-agent --config"
+        f"{AS_SERVICE} /opt/fleetmap/venv/bin/robot-agent --config"
         f" /etc/fleetmap/robot.toml > {t}/robot.log 2>&1 & ROBOT=$!",
         retried(f"grep -q 'robot r1 is up' {t}/server.log"),
         f"cd {shlex.quote(str(src))}",
