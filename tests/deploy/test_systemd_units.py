@@ -75,6 +75,7 @@ def test_units_have_what_the_daemons_rely_on(name: str, daemon: str, config: str
     assert one["ExecStart"] == f"/opt/fleetmap/venv/bin/{daemon} --config {config}"
     assert re.fullmatch(r"\d+s", one["WatchdogSec"])
     assert one["Restart"] == "on-failure" and one["RestartSec"].endswith("s")
+    assert one["RestartPreventExitStatus"] == "2"  # a bad config: no restart loop
     assert one["User"] == "fleetmap" and one["Group"] == "fleetmap"
     assert one["StateDirectory"] == "fleetmap" and one["ConfigurationDirectory"] == "fleetmap"
     assert one["KillMode"] == "mixed" and one["TimeoutStopSec"].endswith("s")
