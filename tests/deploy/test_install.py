@@ -272,6 +272,14 @@ def test_robot_install_into_a_temporary_root_is_idempotent(tmp_path: Path, wheel
     assert (etc / "fleetmap" / "robot.toml.new").read_text() == "# shipped robot config, v2\n"
     assert "updating: /etc/fleetmap/zenoh/robot-lan.json5" in third
     assert "lease: 4000" in (etc / "fleetmap" / "zenoh" / "robot-lan.json5").read_text()
+    waiting = "  - /etc/fleetmap/robot.toml.new (diff /etc/fleetmap/robot.toml"
+    assert waiting in third
+    # every later run reports the waiting .new until the administrator resolves it
+    fourth = staged(src, "robot", root, "--prefix", "/opt/fm", "--from", str(wheel))
+    assert waiting in fourth and "ATTENTION" in fourth
+    (etc / "fleetmap" / "robot.toml.new").unlink()
+    fifth = staged(src, "robot", root, "--prefix", "/opt/fm", "--from", str(wheel))
+    assert "ATTENTION" not in fifth and not (etc / "fleetmap" / "robot.toml.new").exists()
 
 
 @pytest.mark.slow
