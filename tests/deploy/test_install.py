@@ -626,3 +626,43 @@ def test_live_install_without_udev_and_systemd_completes_and_a_later_run_catches
         "udevadm trigger --subsystem-match=tty --action=add",
     ]
     assert not pending.exists() and "NOT DONE" not in third
+
+
+@needs_system_python
+def test_an_incomplete_certificate_bundle_stops_before_anything_is_installed(
+    tmp_path: Path,
+) -> None:
+    assert SYSTEM_PYTHON is not None
+    src = checkout(tmp_path)
+    root = tmp_path / "root"
+    bundle = tmp_path / "bundle"
+    bundle.mkdir()
+    (bundle / "ca.pem").write_text("ca\n")
+    done = run_script(
+        src, "server", "--root", str(root), "--python", SYSTEM_PYTHON, "--certs", str(bundle)
+    )
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert f"--certs {bundle}: no cert.pem" in done.stderr
+    assert not root.exists() and "pip install" not in done.stdout
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="switching to an unprivileged user needs root")
+def test_a_dry_run_as_any_user_shows_the_live_plan(tmp_path: Path) -> None:
+    # the worktree itself (readable by everyone; a dry run writes nothing into it)
+    nobody = ["setpriv", "--reuid", "65534", "--regid", "65534", "--clear-groups", "--"]
+    done = subprocess.run(
+        [*nobody, "bash", str(ROOT / "deploy" / "install-robot.sh"), "--dry-run"],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=120,
+        cwd="/",
+        env=dict(os.environ, HOME="/nonexistent"),
+    )
+    out = done.stdout
+    assert done.returncode == 0, out + done.stderr
+    assert "would run: useradd --system" in out or "exists: uid=" in out
+    assert "would run: install -D -m 0640" in out and " /etc/fleetmap/robot.toml" in out
+    assert "would run: runuser -u fleetmap -- /opt/fleetmap/venv/bin/robot-agent --version" in out
+    assert "systemctl enable robot-agent.service" in out or "already enabled" in out
+    assert "not running as root" not in out and "skipped: create system user" not in out
