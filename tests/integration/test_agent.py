@@ -267,7 +267,8 @@ def test_bad_config_exits_2_naming_file_and_key(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     p = tmp_path / "robot.toml"
-    p.write_text('[robot]\nid = "Bad Id"\n')
+    sim = '[lidar]\ndriver = "sim"\n[motors]\nbackend = "sim"\n'  # a file must choose
+    p.write_text('[robot]\nid = "Bad Id"\n' + sim)
     assert main(["--config", str(p)]) == 2
     err = capsys.readouterr().err
     assert "robot.toml" in err and "[robot]" in err and "robot id" in err
