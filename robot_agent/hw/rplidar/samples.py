@@ -34,9 +34,6 @@ class DecodeStats:
         for f in fields(self):
             setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
 
-    def as_dict(self) -> dict[str, int]:
-        return {f.name: int(getattr(self, f.name)) for f in fields(self)}
-
 
 @dataclass(frozen=True)
 class Samples:
