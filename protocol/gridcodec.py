@@ -10,16 +10,18 @@ applying a wrong delta. Grids may grow or shift by whole cells between updates.
 
 from __future__ import annotations
 
+import dataclasses
 import lzma
 import zlib
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from protocol.errors import DecodeError, SequenceGap
 from protocol.grid import OccupancyGrid
-from protocol.messages import MAX_CELLS, MapDelta, MapSnapshot
+from protocol.messages import MAX_CELLS, GridHeader, MapDelta, MapSnapshot
 
 __all__ = [
     "MapReceiver",
@@ -28,6 +30,7 @@ __all__ = [
     "decode_snapshot",
     "encode_delta",
     "encode_snapshot",
+    "grid_header",
 ]
 
 DEFAULT_TILE = 32
@@ -85,6 +88,28 @@ def _cells(raw: bytes, height: int, width: int, where: str) -> NDArray[np.int8]:
     return cells.copy()
 
 
+def grid_header(
+    grid: OccupancyGrid, *, source: str, map_id: str, seq: int, stamp: float, compression: str
+) -> dict[str, Any]:
+    """The :class:`~protocol.messages.GridHeader` fields of a message carrying ``grid``."""
+    return dataclasses.asdict(
+        GridHeader(
+            source=source,
+            map_id=map_id,
+            seq=seq,
+            stamp=stamp,
+            width=grid.width,
+            height=grid.height,
+            resolution=grid.resolution,
+            origin_x=grid.origin_x,
+            origin_y=grid.origin_y,
+            origin_yaw=grid.origin_yaw,
+            compression=compression,
+            crc32=_crc(grid.data),
+        )
+    )
+
+
 def encode_snapshot(
     grid: OccupancyGrid,
     *,
@@ -97,18 +122,9 @@ def encode_snapshot(
 ) -> MapSnapshot:
     raw = np.ascontiguousarray(grid.data).tobytes()
     return MapSnapshot(
-        source=source,
-        map_id=map_id,
-        seq=seq,
-        stamp=stamp,
-        width=grid.width,
-        height=grid.height,
-        resolution=grid.resolution,
-        origin_x=grid.origin_x,
-        origin_y=grid.origin_y,
-        origin_yaw=grid.origin_yaw,
-        compression=compression,
-        crc32=_crc(grid.data),
+        **grid_header(
+            grid, source=source, map_id=map_id, seq=seq, stamp=stamp, compression=compression
+        ),
         payload=_compress(raw, compression, level),
     )
 
@@ -119,7 +135,7 @@ def decode_snapshot(msg: MapSnapshot) -> OccupancyGrid:
     cells = _cells(raw, msg.height, msg.width, where)
     if _crc(cells) != msg.crc32:
         raise DecodeError(f"{where}.crc32: cells do not match the checksum")
-    return OccupancyGrid(cells, msg.resolution, msg.origin_x, msg.origin_y, msg.origin_yaw)
+    return msg.grid(cells)
 
 
 def _padded(a: NDArray[np.int8], tile: int) -> NDArray[np.uint8]:
@@ -155,18 +171,9 @@ def encode_delta(
     tiles = np.stack([cols, rows], axis=1).astype("<u2").tobytes()
     payload = np.ascontiguousarray(blocks[rows, cols]).tobytes()
     return MapDelta(
-        source=source,
-        map_id=map_id,
-        seq=seq,
-        stamp=stamp,
-        width=new.width,
-        height=new.height,
-        resolution=new.resolution,
-        origin_x=new.origin_x,
-        origin_y=new.origin_y,
-        origin_yaw=new.origin_yaw,
-        compression=compression,
-        crc32=_crc(new.data),
+        **grid_header(
+            new, source=source, map_id=map_id, seq=seq, stamp=stamp, compression=compression
+        ),
         base_seq=base_seq,
         shift_col=shift[0],
         shift_row=shift[1],
@@ -206,7 +213,7 @@ def apply_delta(base: OccupancyGrid, msg: MapDelta) -> OccupancyGrid:
     cells = _cells(cells.tobytes(), msg.height, msg.width, where)
     if _crc(cells) != msg.crc32:
         raise DecodeError(f"{where}.crc32: result does not match the checksum")
-    return OccupancyGrid(cells, msg.resolution, msg.origin_x, msg.origin_y, msg.origin_yaw)
+    return msg.grid(cells)
 
 
 @dataclass

@@ -11,10 +11,14 @@ from __future__ import annotations
 import math
 import re
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, Literal, Self
 
+import numpy as np
+from numpy.typing import NDArray
+
 from protocol.errors import DecodeError
+from protocol.grid import OccupancyGrid
 from protocol.keys import ROBOT_ID_RE
 from protocol.wire import Fields, pack, unpack
 
@@ -22,6 +26,7 @@ __all__ = [
     "MAP_FRAMES",
     "MOTOR_STATES",
     "ROBOT_MODES",
+    "GridHeader",
     "MapDelta",
     "MapSnapshot",
     "Pose",
@@ -337,8 +342,9 @@ class ServerStatus(_JsonMessage):
 
 
 @dataclass(frozen=True)
-class _GridHeader:
-    """Geometry fields shared by snapshots and deltas (validated on decode)."""
+class GridHeader:
+    """The one header of every map message (snapshots and deltas): whose map, which
+    version, its geometry and how the cells are packed; validated on decode."""
 
     source: str
     map_id: str
@@ -352,6 +358,15 @@ class _GridHeader:
     origin_yaw: float
     compression: str
     crc32: int
+
+    @property
+    def header(self) -> GridHeader:
+        """This message's header alone (equal for a snapshot and a delta of one grid)."""
+        return GridHeader(**{f.name: getattr(self, f.name) for f in fields(GridHeader)})
+
+    def grid(self, cells: NDArray[np.int8]) -> OccupancyGrid:
+        """``cells`` (height x width) placed where this header says."""
+        return OccupancyGrid(cells, self.resolution, self.origin_x, self.origin_y, self.origin_yaw)
 
     def _header_fields(self) -> dict[str, Any]:
         return {
@@ -393,7 +408,7 @@ class _GridHeader:
 
 
 @dataclass(frozen=True)
-class MapSnapshot(_GridHeader, _Message):
+class MapSnapshot(GridHeader, _Message):
     """A whole grid, compressed. ``crc32`` is of the uncompressed int8 cells."""
 
     TYPE: ClassVar[str] = "map_snapshot"
@@ -408,7 +423,7 @@ class MapSnapshot(_GridHeader, _Message):
 
 
 @dataclass(frozen=True)
-class MapDelta(_GridHeader, _Message):
+class MapDelta(GridHeader, _Message):
     """Changed tiles that turn map ``base_seq`` into map ``seq``.
 
     The base grid is first placed into the new geometry with its cell (0, 0) at

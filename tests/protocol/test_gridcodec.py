@@ -14,9 +14,10 @@ from protocol.gridcodec import (
     decode_snapshot,
     encode_delta,
     encode_snapshot,
+    grid_header,
 )
 from protocol.mapfile import read_map
-from protocol.messages import COMPRESSIONS, MapDelta, MapSnapshot
+from protocol.messages import COMPRESSIONS, GridHeader, MapDelta, MapSnapshot
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "maps"
 MAP_ID = "00112233aabbccdd"
@@ -191,3 +192,25 @@ def test_snapshot_with_bad_cell_values_is_rejected() -> None:
     msg = MapSnapshot("r1", MAP_ID, 1, 0.0, 2, 2, 0.05, 0.0, 0.0, 0.0, "none", 0, raw)
     with pytest.raises(DecodeError, match="cell values"):
         decode_snapshot(msg)
+
+
+def test_snapshots_and_deltas_share_one_grid_header(real_map: OccupancyGrid) -> None:
+    a, b = _reveal(real_map, 2)
+    kw = {"source": "r1", "map_id": MAP_ID, "seq": 2, "stamp": 5.0, "compression": "zlib"}
+    snap = encode_snapshot(b, **kw)
+    delta = encode_delta(a, b, base_seq=1, **kw)
+    assert delta is not None
+    assert isinstance(snap.header, GridHeader) and snap.header == delta.header
+    assert snap.header == GridHeader(**grid_header(b, **kw))
+    assert (snap.header.width, snap.header.height) == (b.width, b.height)
+    # on the wire too: the same header fields, decoded back to the same header
+    header_keys = set(MapSnapshot.decode(snap.encode()).to_fields()) - {"payload"}
+    assert header_keys <= set(delta.to_fields())
+    assert MapSnapshot.decode(snap.encode()).header == MapDelta.decode(delta.encode()).header
+    # and both place their cells where the header says
+    grid = delta.header.grid(b.data)
+    assert (grid.resolution, grid.origin_x, grid.origin_y) == (
+        b.resolution,
+        b.origin_x,
+        b.origin_y,
+    )
