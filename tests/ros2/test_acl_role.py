@@ -12,11 +12,11 @@ import zenoh
 
 from fleetmap.acl import AclError, FleetIdentities, access_control
 from fleetmap.cli import main as fleetmap_main
+from fleetmap.devtools.loopback import free_port, wait_until
 from fleetmap.user_dictionary import read_users
 from protocol.messages import VelocityCommand
 from protocol.session import ZenohSettings, close_quietly, open_session
 from tests.deploy.fleet import FAST_FAIL, FLUSH_REPLY, KEYS, ZENOH_DIR
-from tests.support import free_port, wait_until
 
 
 def test_ros2_identity_reads_but_cannot_drive(tmp_path: Path) -> None:

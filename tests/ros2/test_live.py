@@ -17,6 +17,7 @@ import zenoh
 from rosbags.typesys import Stores, get_typestore
 from zenoh import ext
 
+from fleetmap.devtools.loopback import free_port, wait_until
 from fleetmap.ros2.commands import Ros2Command
 from fleetmap.ros2.gateway import Gateway
 from fleetmap.ros2.msgs import TYPES, OccupancyGridMsg, PoseStampedMsg, TFMessageMsg, type_hash
@@ -29,7 +30,6 @@ from protocol.keys import Keys, RosKeys
 from protocol.messages import Pose, Transform
 from protocol.session import declare_publisher, drain, finish_query
 from tests.conftest import SessionFactory
-from tests.support import free_port, wait_until
 
 KEYS = Keys()
 STORE = get_typestore(Stores.ROS2_JAZZY)

@@ -17,6 +17,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
+from fleetmap.devtools.loopback import free_port, wait_until
 from fleetmap.ros2.bag import BagWriter
 from fleetmap.ros2.commands import RecordCommand, ReplayCommand
 from fleetmap.ros2.fleetview import GLOBAL
@@ -31,7 +32,6 @@ from protocol.messages import MapSnapshot
 from tests.conftest import SessionFactory
 from tests.fleet_support import FakeRobot
 from tests.integration.test_merge_server import PAIR, Server, _client
-from tests.support import free_port, wait_until
 
 KEYS = Keys()
 STORE = get_typestore(Stores.ROS2_JAZZY)
