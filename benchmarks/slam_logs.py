@@ -126,7 +126,7 @@ def log_cases() -> Iterable[tuple[str, Path, bool, dict[str, Any]]]:
 
 def sim_records(turn_rate: float) -> list[ScanRecord]:
     runs = drive(office(), OFFICE_TOUR, turn_rate=turn_rate, rate=5.5, beams=360, noise=0.01)
-    return [ScanRecord(s.stamp, s.angles, s.ranges, truth=t, times=s.times) for s, t in runs]
+    return [ScanRecord(s, truth=t) for s, t in runs]
 
 
 def peak_memory_100m() -> dict[str, float]:

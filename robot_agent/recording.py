@@ -43,7 +43,7 @@ class ScanRecorder:
     def on_scan(self, rev: Revolution, result: SlamResult) -> None:
         try:
             self.writer.write(
-                ScanRecord(
+                ScanRecord.of(
                     rev.t_last + self.wall_offset,
                     rev.angles,
                     rev.ranges,

@@ -81,8 +81,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _record(sim: Simulation, rev: Revolution) -> ScanRecord:
     """Stamped at the turn's last sample, as the robot agent stamps its scans."""
     t = rev.t_last
-    return ScanRecord(
-        t=t,
+    return ScanRecord.of(
+        stamp=t,
         angles=rev.angles,
         ranges=rev.ranges,
         odometry=sim.odometry_at(t),

@@ -118,13 +118,13 @@ def replay(
     tick = clock if clock is not None else time.perf_counter
     out = Replay(slam, odometry_used=odometry)
     for rec in records:
-        scan = rec.to_scan()
+        scan = rec.scan
         c0 = time.thread_time()
         t0 = tick()
         res = slam.update(scan, rec.odometry if odometry else None)
         out.times.append(tick() - t0)
         out.cpu_times.append(time.thread_time() - c0)
-        out.stamps.append(rec.t)
+        out.stamps.append(rec.stamp)
         out.poses.append(res.pose)
         out.truth.append(rec.truth)
         out.results.append(res)

@@ -101,7 +101,7 @@ def read_breezyslam(
             th = wrap(th + dth)
         last_ticks = (left, right)
         ranges = values[FIRST_RANGE:] * 1e-3
-        yield ScanRecord(t, angles, ranges, odometry=(x, y, th), times=t + beam_dt)
+        yield ScanRecord.of(t, angles, ranges, odometry=(x, y, th), times=t + beam_dt)
 
 
 def is_breezyslam(head: bytes) -> bool:

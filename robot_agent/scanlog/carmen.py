@@ -133,7 +133,7 @@ def read_carmen(
                 odom = _pose(tokens, 5 + n, "odometry")
                 t = _num(tokens, 8 + n, "ipc timestamp")
                 true = pose if use_flaser else (last_true if use_truepos else None)
-                rec = ScanRecord(t, carmen_angles(n), r, odometry=odom, truth=true)
+                rec = ScanRecord.of(t, carmen_angles(n), r, odometry=odom, truth=true)
             elif kind in ("ROBOTLASER1", "RAWLASER1"):
                 start = _num(tokens, 2, "start angle")
                 res = _num(tokens, 4, "angular resolution")
@@ -149,7 +149,7 @@ def read_carmen(
                     t = _num(tokens, i, "ipc timestamp")
                 true = last_true if use_truepos else None
                 angles = start + res * np.arange(n, dtype=np.float64)
-                rec = ScanRecord(t, angles, r, odometry=odom, truth=true)
+                rec = ScanRecord.of(t, angles, r, odometry=odom, truth=true)
             elif kind == "ODOM":
                 last_odom = _pose(tokens, 1, "odometry")
             elif kind == "TRUEPOS":

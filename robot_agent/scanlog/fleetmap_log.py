@@ -74,7 +74,7 @@ def _pose_list(p: tuple[float, float, float] | None) -> list[float] | None:
 
 
 class ScanLogWriter:
-    """``with ScanLogWriter(path, meta) as w: w.write(ScanRecord(t, angles, ranges))``.
+    """``with ScanLogWriter(path, meta) as w: w.write(ScanRecord.of(stamp, angles, ranges))``.
 
     A new segment starts when the current one would exceed ``max_bytes``; with
     ``max_segments`` the oldest segments are deleted beyond that many (a robot with a
@@ -157,12 +157,12 @@ class ScanLogWriter:
             raise ScanLogError("write to a closed log", path=str(self.base))
         payload: dict[str, Any] = {
             "type": "scan",
-            "t": float(record.t),
+            "t": float(record.stamp),
             "angles": record.angles.astype("<f4").tobytes(),
             "ranges": record.ranges.astype("<f4").tobytes(),
         }
         if record.times is not None:
-            payload["dt"] = (record.times - record.t).astype("<f4").tobytes()
+            payload["dt"] = (record.times - record.stamp).astype("<f4").tobytes()
         if record.odometry is not None:
             payload["odom"] = _pose_list(record.odometry)
         if record.truth is not None:
@@ -233,7 +233,7 @@ def _scan(payload: dict[str, Any], where: _Where) -> ScanRecord:
     dt = payload.get("dt")
     times = None if dt is None else float(t) + _floats(dt, angles.size, "dt", where)
     try:
-        return ScanRecord(
+        return ScanRecord.of(
             float(t),
             angles,
             ranges,

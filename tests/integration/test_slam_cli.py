@@ -25,7 +25,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, int]:
     runs = drive(office(), OFFICE_TOUR[:4], max_scans=90)
     with ScanLogWriter(path, {"robot": "sim1", "lidar": "rplidar-a1", "range_max": 12.0}) as w:
         for scan, truth in runs:
-            w.write(ScanRecord(scan.stamp, scan.angles, scan.ranges, truth=truth, times=scan.times))
+            w.write(ScanRecord(scan, truth=truth))
     return path, len(runs)
 
 
@@ -88,7 +88,7 @@ def test_odometry_flag_uses_the_log_odometry(
     with ScanLogWriter(log) as w:
         for scan, truth in runs:
             odo = (truth[0] * 1.01, truth[1], truth[2])
-            w.write(ScanRecord(scan.stamp, scan.angles, scan.ranges, odometry=odo))
+            w.write(ScanRecord.of(scan.stamp, scan.angles, scan.ranges, odometry=odo))
     assert main(["slam", str(log), "--out", str(tmp_path / "o"), "--odometry", "--quiet"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["odometry"] is True and "ate_rms_m" not in summary

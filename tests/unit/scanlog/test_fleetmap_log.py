@@ -16,8 +16,8 @@ def _record(k: int, n: int = 360, extras: bool = True) -> ScanRecord:
     angles = np.linspace(-np.pi, np.pi, n, endpoint=False)
     ranges = 1.0 + 0.01 * k + 0.001 * np.arange(n)
     ranges[::17] = 0.0  # no returns
-    return ScanRecord(
-        t=100.0 + 0.18 * k,
+    return ScanRecord.of(
+        stamp=100.0 + 0.18 * k,
         angles=angles,
         ranges=ranges,
         odometry=(0.1 * k, 0.0, 0.01 * k) if extras else None,
@@ -38,7 +38,7 @@ def test_round_trip_keeps_every_field(tmp_path: Path) -> None:
     assert len(recs) == 20 == count_fleetmap_records(path)
     for k, r in enumerate(recs):
         want = _record(k, extras=k != 3)
-        assert r.t == want.t
+        assert r.stamp == want.stamp
         assert np.allclose(r.angles, want.angles, atol=1e-6)
         assert np.allclose(r.ranges, want.ranges, atol=1e-6)
         assert r.odometry == (pytest.approx(want.odometry) if want.odometry else None)
@@ -59,10 +59,10 @@ def test_rotation_splits_into_segments_that_read_as_one_log(tmp_path: Path) -> N
     assert all(p.stat().st_size <= 20_000 for p in w.paths)
     assert all(p.read_bytes().startswith(MAGIC) for p in w.paths)
     recs = list(read_fleetmap_log(path))
-    assert [r.t for r in recs] == pytest.approx([_record(k).t for k in range(30)])
+    assert [r.stamp for r in recs] == pytest.approx([_record(k).stamp for k in range(30)])
     # every segment is readable on its own, with its header
     later = list(read_fleetmap_log(w.paths[2]))
-    assert 0 < len(later) < 30 and later[-1].t == recs[-1].t
+    assert 0 < len(later) < 30 and later[-1].stamp == recs[-1].stamp
 
 
 def test_max_segments_keeps_the_recent_past(tmp_path: Path) -> None:
@@ -73,7 +73,7 @@ def test_max_segments_keeps_the_recent_past(tmp_path: Path) -> None:
     existing = sorted(tmp_path.glob("run*.fmlog"))
     assert len(existing) == 2 and not path.exists()
     recs = list(read_fleetmap_log(existing[0]))
-    assert recs[-1].t == pytest.approx(_record(29).t)
+    assert recs[-1].stamp == pytest.approx(_record(29).stamp)
 
 
 def test_a_torn_last_record_is_skipped_with_a_warning(
@@ -122,8 +122,8 @@ def test_not_a_log_and_existing_logs(tmp_path: Path) -> None:
 
 def test_records_validate_their_fields() -> None:
     with pytest.raises(ValueError, match="3 angles but 2 ranges"):
-        ScanRecord(0.0, np.zeros(3), np.zeros(2))
+        ScanRecord.of(0.0, np.zeros(3), np.zeros(2))
     with pytest.raises(ValueError, match="odometry"):
-        ScanRecord(0.0, np.zeros(2), np.zeros(2), odometry=(1.0, float("nan"), 0.0))
+        ScanRecord.of(0.0, np.zeros(2), np.zeros(2), odometry=(1.0, float("nan"), 0.0))
     with pytest.raises(ValueError, match="times"):
-        ScanRecord(0.0, np.zeros(2), np.zeros(2), times=np.zeros(3))
+        ScanRecord.of(0.0, np.zeros(2), np.zeros(2), times=np.zeros(3))

@@ -48,7 +48,7 @@ def test_the_drive_odometry_goes_into_the_scan_log(tmp_path: Path) -> None:
     xs = [r.odometry[0] for r in records if r.odometry is not None]
     assert len(xs) == 3 and xs[0] > 0.0 and xs[0] < xs[1] < xs[2]  # it drove forward
     assert all(r.odometry is not None and abs(r.odometry[1]) < 1e-9 for r in records)
-    assert records[0].t == pytest.approx(1000.0 - 100.0 + 100.5)  # wall-clock times
+    assert records[0].stamp == pytest.approx(1000.0 - 100.0 + 100.5)  # wall-clock times
     assert all(r.truth is None for r in records)  # a real robot: no truth column
 
 
@@ -56,7 +56,7 @@ def test_a_log_without_odometry_still_loads(tmp_path: Path) -> None:
     path = tmp_path / "old.fmlog"
     angles = np.linspace(-math.pi, math.pi, 90, endpoint=False)
     with ScanLogWriter(path, {"robot_id": "r1"}) as writer:
-        writer.write(ScanRecord(5.0, angles, np.full(90, 2.0)))
+        writer.write(ScanRecord.of(5.0, angles, np.full(90, 2.0)))
     (rec,) = read_fleetmap_log(path)
-    assert rec.odometry is None and rec.t == 5.0
+    assert rec.odometry is None and rec.stamp == 5.0
     np.testing.assert_allclose(rec.ranges, 2.0)

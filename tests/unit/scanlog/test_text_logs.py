@@ -43,7 +43,7 @@ def test_carmen_reads_flaser_with_angles_odometry_and_truth(tmp_path: Path) -> N
     assert info.format == "carmen" and len(recs) == 4 == count_records(path, "carmen")
     assert info.meta["range_max"] == 30.0
     r = recs[2]
-    assert r.t == 12.0 and r.odometry == (1.0, 0.2, 0.1)
+    assert r.stamp == 12.0 and r.odometry == (1.0, 0.2, 0.1)
     assert r.truth == (1.0, 0.2, 0.1)  # GMapping-corrected log (NEFF lines): FLASER is truth
     assert r.angles[0] == pytest.approx(-math.pi / 2)
     assert np.diff(r.angles) == pytest.approx(np.full(179, math.radians(1)))
@@ -69,7 +69,7 @@ def test_carmen_robotlaser1_gives_its_own_angles(tmp_path: Path) -> None:
     path.write_text(line + "\n")
     (r,) = list(read_carmen(path))
     assert r.angles == pytest.approx([-1.0, -0.5, 0.0, 0.5, 1.0])
-    assert r.odometry == (1.0, 2.0, 0.5) and r.t == 77.5
+    assert r.odometry == (1.0, 2.0, 0.5) and r.stamp == 77.5
 
 
 @pytest.mark.parametrize(
@@ -125,7 +125,7 @@ def test_breezyslam_reads_scans_and_integrates_odometry(tmp_path: Path) -> None:
     assert info.format == "breezyslam" and len(recs) == 3
     assert info.meta["sensor_pose"] == [0.145, 0.0, 0.0]
     r1, r2 = recs[1], recs[2]
-    assert r1.t == pytest.approx(1.1)
+    assert r1.stamp == pytest.approx(1.1)
     assert len(r1) == 682 and r1.ranges[0] == 0.0 and r1.ranges[1] == pytest.approx(1.001)
     assert r1.angles[0] == pytest.approx(math.radians(-120)) and r1.angles[-1] == pytest.approx(
         math.radians(120)
@@ -135,8 +135,8 @@ def test_breezyslam_reads_scans_and_integrates_odometry(tmp_path: Path) -> None:
     assert r2.odometry is not None and r2.odometry[2] == pytest.approx(
         math.pi * 0.077 / 0.165
     )  # only the right wheel moved: a left turn
-    assert r1.times is not None and r1.times[-1] == pytest.approx(r1.t)
-    assert r1.times[0] < r1.t - 0.06
+    assert r1.times is not None and r1.times[-1] == pytest.approx(r1.stamp)
+    assert r1.times[0] < r1.stamp - 0.06
 
 
 def test_breezyslam_bad_and_truncated_lines(

@@ -51,9 +51,10 @@ def test_sim_log_writes_the_log_the_truth_png_and_a_summary(
     assert info.meta["sensor_pose"] == [0.0, 0.0, 0.0] and info.meta["range_max"] == 12.0
     prev = -math.inf
     for r in records:
-        assert r.t > prev and r.times is not None
-        prev = r.t
-        assert np.all((r.times <= r.t) & (r.times > r.t - 0.2))  # stamped at the last sample
+        assert r.stamp > prev and r.times is not None
+        prev = r.stamp
+        # stamped at the last sample
+        assert np.all((r.times <= r.stamp) & (r.times > r.stamp - 0.2))
         assert np.all((r.ranges >= 0.15) & (r.ranges <= 12.0))
         assert r.truth is not None and r.odometry is not None
     # one turn (0.18 s) after the start: odometry is still near its origin
