@@ -20,6 +20,7 @@ __all__ = [
     "ate_aligned_rms",
     "ate_rms",
     "merge_error",
+    "placement_error",
     "read_truth",
     "render_report",
 ]
@@ -77,6 +78,25 @@ def merge_error(tf: Transform, ref: RobotTruth, robot: RobotTruth) -> tuple[floa
     tx, ty, tth = se2.relative(ref.start, robot.start)
     rot = math.degrees(abs(se2.wrap(tf.theta - tth)))
     return rot, math.hypot(tf.x - tx, tf.y - ty)
+
+
+def placement_error(
+    tf: Transform,
+    ref_start: tuple[float, float, float],
+    robot_start: tuple[float, float, float],
+    area: NDArray[np.float64],
+) -> tuple[float, float]:
+    """(rotation error in degrees, largest position error in m over ``area``) of a published
+    transform against the truth inv(ref_start) * robot_start. ``area`` is N x 2 points in
+    the robot's map frame (e.g. the corners of its known cells' bounding box: the error is
+    affine in the point, so its largest norm over a convex region is at a corner)."""
+    true = se2.relative(ref_start, robot_start)
+    rot = math.degrees(abs(se2.wrap(tf.theta - true[2])))
+    if len(area) == 0:
+        return rot, math.hypot(tf.x - true[0], tf.y - true[1])
+    px, py = se2.transform_points((tf.x, tf.y, tf.theta), area[:, 0], area[:, 1])
+    qx, qy = se2.transform_points(true, area[:, 0], area[:, 1])
+    return rot, float(np.max(np.hypot(px - qx, py - qy)))
 
 
 def render_report(r: dict[str, Any]) -> str:

@@ -99,6 +99,9 @@ class SimSection:
     lidar_link: Literal["emulator", "direct"] = "emulator"  # direct: no serial emulation
     physics_hz: float = 100.0
     truth_file: str = ""  # CSV of true and estimated poses per scan ("" = none)
+    # a scheduled cable fault of the emulated lidar: [seconds after start, seconds unplugged]
+    # (empty: none); for fault-injection runs (benchmarks/chaos.py)
+    lidar_unplug: tuple[float, ...] = ()
 
     def seed_for(self, robot_id: str) -> int:
         """The simulation's seed: ``seed`` if set, else one derived from the robot id, so two
@@ -112,6 +115,13 @@ class SimSection:
             raise ValueError("max_speed and max_turn_rate must be > 0")
         if not 10.0 <= self.physics_hz <= 2000.0:
             raise ValueError("physics_hz must be within 10..2000")
+        if self.lidar_unplug and (
+            len(self.lidar_unplug) != 2
+            or not all(math.isfinite(v) and v > 0 for v in self.lidar_unplug)
+        ):
+            raise ValueError("lidar_unplug must be [after_s, for_s] (both > 0) or empty")
+        if self.lidar_unplug and self.lidar_link != "emulator":
+            raise ValueError('lidar_unplug needs lidar_link = "emulator"')
 
 
 @dataclass(frozen=True)
