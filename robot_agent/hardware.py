@@ -95,8 +95,9 @@ def build_hardware(cfg: AgentConfig, stack: ExitStack) -> Hardware:
                 t_unplug = emu.clock.now() + after
                 emu.at(t_unplug, emu.unplug_at)
                 emu.at(t_unplug + length, emu.replug_at)
-                log.info("lidar cable fault scheduled: unplugged %gs after start for %gs",
-                         after, length)
+                log.info(
+                    "lidar cable fault scheduled: unplugged %gs after start for %gs", after, length
+                )
             # the simulated lidar models the A1 in Standard mode (360 samples per turn at
             # 5.5 Hz, as the direct link); "auto" would pick the device's typical mode
             # (Express, 4000 samples/s), which a config can still ask for by name

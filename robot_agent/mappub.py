@@ -13,6 +13,7 @@ from collections.abc import Callable
 from protocol.daemon import Mailbox
 from protocol.grid import OccupancyGrid
 from protocol.gridcodec import MapStreamEncoder
+from protocol.messages import MapSnapshot
 from robot_agent.transport import AgentTransport
 
 __all__ = ["MapPublisher"]
@@ -37,6 +38,8 @@ class MapPublisher:
         self._thread = threading.Thread(target=self._run, name="map-publisher", daemon=True)
         self._seq = 0
         self.published = 0
+        self._snap: MapSnapshot | None = None  # the last answer, reused until the map moves
+        self.snapshots_encoded = 0
         self.errors = 0
 
     @property
@@ -46,6 +49,17 @@ class MapPublisher:
     @property
     def dropped(self) -> int:
         return self._grids.dropped
+
+    def _snapshot(self) -> MapSnapshot | None:
+        """The full map for a query: compressed once per map sequence number, so a flood of
+        queries costs sends, not compressions (the thread the SLAM shares the GIL with)."""
+        if self.encoder.last is None:
+            return None
+        e = self.encoder
+        if self._snap is None or (self._snap.map_id, self._snap.seq) != (e.map_id, e.seq):
+            self._snap = e.snapshot(self.wall())
+            self.snapshots_encoded += 1
+        return self._snap
 
     def start(self) -> None:
         self._thread.start()
@@ -69,8 +83,7 @@ class MapPublisher:
                         self.transport.publish_map(msg)
                         self.published += 1
                 for q in self.transport.pending_map_queries():
-                    snap = self.encoder.snapshot(self.wall()) if self.encoder.last else None
-                    self.transport.answer_map_query(q, snap)
+                    self.transport.answer_map_query(q, self._snapshot())
             except Exception:  # encoding bugs must not silence the map forever
                 self.errors += 1
                 log.exception("map publishing failed; will retry with the next map")

@@ -12,6 +12,7 @@ from protocol.grid import OccupancyGrid
 from protocol.gridcodec import MapStreamEncoder
 from protocol.keys import Keys
 from protocol.messages import MapSnapshot, Pose, RobotStatus, Transform, VelocityCommand
+from robot_agent.mappub import MapPublisher
 from robot_agent.transport import AgentTransport
 from tests.conftest import SessionFactory
 
@@ -93,3 +94,35 @@ def test_agent_transport_round_trips(
         "message": "stopped",
     }
     agent.close()
+
+
+def test_a_flood_of_map_queries_costs_one_compression_per_map(
+    open_session: SessionFactory, router: zenoh.Session, router_endpoint: str
+) -> None:
+    agent = AgentTransport(open_session(mode="client", connect=[router_endpoint]), KEYS, "r1")
+    ops = open_session(mode="client", connect=[router_endpoint])
+    pub = MapPublisher(agent, MapStreamEncoder("r1", "00000000000000ff"))
+    pub.start()
+    try:
+        grid = OccupancyGrid.unknown(40, 30, 0.05)
+        pub.submit(grid)
+        assert wait_until(lambda: pub.published == 1)
+
+        def ask(n: int) -> list[MapSnapshot]:
+            pending = [ops.get(KEYS.key("robot.map", "r1"), timeout=5.0) for _ in range(n)]
+            return [MapSnapshot.decode(r.ok.payload.to_bytes()) for h in pending for r in h]
+
+        first = ask(20)
+        assert len(first) == 20 and {s.seq for s in first} == {pub.seq}
+        assert pub.snapshots_encoded == 1  # one compression answered all twenty
+
+        data = grid.data.copy()
+        data[5:10, 5:10] = 0
+        pub.submit(OccupancyGrid(data, grid.resolution))
+        assert wait_until(lambda: pub.published == 2)
+        (later,) = ask(1)
+        assert later.seq == pub.seq > first[0].seq  # a moved map is compressed again
+        assert pub.snapshots_encoded == 2
+    finally:
+        pub.stop()
+        agent.close()
