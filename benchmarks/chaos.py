@@ -13,6 +13,7 @@ chaos_timeline.png to --out. Needs root (the server's state is on a small tmpfs)
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import shutil
@@ -116,7 +117,7 @@ def timeline_png(r: ChaosResult, path: Path, duration: float) -> None:
         base = h - 40
         scale = 200 / amax
         pts.sort()
-        for (t1, a1), (t2, a2) in zip(pts, pts[1:], strict=False):
+        for (t1, a1), (t2, a2) in itertools.pairwise(pts):
             cv2.line(
                 img,
                 (x(t1), int(base - a1 * scale)),

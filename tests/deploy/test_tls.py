@@ -300,3 +300,68 @@ def test_rsa_keys_work_too(tmp_path: Path) -> None:
         assert any(link.auth_identifier == "r1" for link in f.router.info.links())
     finally:
         f.close()
+
+
+def _expired_copy(certs: Path, name: str, out: Path) -> Path:
+    """``name``'s certificate re-issued by the fleet's own CA (same key, subject and
+    extensions) with a validity that ended in 2021: only its dates are wrong."""
+    out.mkdir()
+    (out / "index.txt").write_text("")
+    (out / "serial").write_text("1000\n")
+    conf = out / "ca.cnf"
+    conf.write_text(
+        "[ca]\ndefault_ca = fleet\n[fleet]\n"
+        f"database = {out / 'index.txt'}\nnew_certs_dir = {out}\nserial = {out / 'serial'}\n"
+        "default_md = sha256\npolicy = anything\ncopy_extensions = copyall\n"
+        "unique_subject = no\n[anything]\norganizationName = optional\n"
+        "organizationalUnitName = optional\ncommonName = supplied\n"
+    )
+    src = certs / name
+    run = lambda *a: subprocess.run(a, capture_output=True, check=True)  # noqa: E731
+    run(
+        "openssl", "x509", "-x509toreq", "-in", str(src / "cert.pem"), "-signkey",
+        str(src / "key.pem"), "-copy_extensions", "copyall", "-out", str(out / "req.pem"),
+    )  # fmt: skip
+    run(
+        "openssl", "ca", "-batch", "-config", str(conf), "-cert", str(certs / "ca" / "ca.pem"),
+        "-keyfile", str(certs / "ca" / "ca.key"), "-startdate", "20200101000000Z",
+        "-enddate", "20210101000000Z", "-in", str(out / "req.pem"), "-out", str(out / "cert.pem"),
+    )  # fmt: skip
+    shutil.copy(src / "key.pem", out / "key.pem")
+    return out
+
+
+def test_an_expired_certificate_from_the_fleets_own_ca_cannot_connect(
+    fleet: SecureFleet, certs: Path, tmp_path: Path
+) -> None:
+    expired = _expired_copy(certs, "r1", tmp_path / "expired")
+    assert "notAfter=Jan  1 00:00:00 2021 GMT" in x509(expired / "cert.pem", "-enddate")
+    assert x509(expired / "cert.pem", "-subject") == x509(certs / "r1" / "cert.pem", "-subject")
+    verify = subprocess.run(
+        ["openssl", "verify", "-CAfile", str(certs / "ca" / "ca.pem"), str(expired / "cert.pem")],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert "certificate has expired" in verify.stdout + verify.stderr  # signed, but expired
+    overrides = {
+        "transport/link/tls/connect_certificate": str(expired / "cert.pem"),
+        "transport/link/tls/connect_private_key": str(expired / "key.pem"),
+    }
+    lax_dir = tmp_path / "lax"  # control: a router that takes any client certificate
+    lax_dir.mkdir()
+    lax = open_fleet(
+        lax_dir,
+        "tls",
+        {**tls_paths(certs / "merge-server", "listen"), "transport/link/tls/enable_mtls": False},
+        fleet.client_overrides,
+        scheme="tls",
+        host="localhost",
+    )
+    try:
+        assert lax.client("r1", **overrides).info.routers_zid() == [lax.router.zid()]
+    finally:
+        lax.close()
+    with pytest.raises(SessionError):
+        fleet.client("r1", **overrides)
+    fleet.flush(fleet.client("r1"))  # while the real r1 still gets in
