@@ -102,6 +102,10 @@ class SimSection:
     # a scheduled cable fault of the emulated lidar: [seconds after start, seconds unplugged]
     # (empty: none); for fault-injection runs (benchmarks/chaos.py)
     lidar_unplug: tuple[float, ...] = ()
+    # the simulated robot's true pose, kept here 10 times a second and started from when the
+    # file exists: the world outlives the agent, so a killed robot restarts where it stood
+    # ("" = always start at ``start``)
+    pose_file: str = ""
 
     def seed_for(self, robot_id: str) -> int:
         """The simulation's seed: ``seed`` if set, else one derived from the robot id, so two

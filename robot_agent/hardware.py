@@ -7,10 +7,12 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 
+from protocol.persist import atomic_write_bytes
 from robot_agent.config import AgentConfig
 from robot_agent.hw.interfaces import LidarDriver, MotorDriver
 from robot_agent.hw.motors.registry import make_motors
@@ -68,6 +70,8 @@ def build_hardware(cfg: AgentConfig, stack: ExitStack) -> Hardware:
         world_path = Path(cfg.sim.world) if cfg.sim.world else bundled_world()
         world = World.from_map(world_path)
         start = (cfg.sim.start[0], cfg.sim.start[1], cfg.sim.start[2]) if cfg.sim.start else None
+        if cfg.sim.pose_file and (kept := _read_pose(Path(cfg.sim.pose_file))) is not None:
+            start = kept
         limits = FollowerLimits(max_speed=cfg.sim.max_speed, max_turn_rate=cfg.sim.max_turn_rate)
         sim = Simulation(
             world,
@@ -82,6 +86,10 @@ def build_hardware(cfg: AgentConfig, stack: ExitStack) -> Hardware:
         rt = RealtimeSimulation(sim, tick=1.0 / cfg.sim.physics_hz)
         rt.start()
         stack.callback(rt.stop)
+        if cfg.sim.pose_file:
+            keeper = _PoseKeeper(rt, Path(cfg.sim.pose_file))
+            keeper.start()
+            stack.callback(keeper.stop)
         x, y, th = sim.start_pose
         where = f"simulated {world_path.name} from ({x:.2f}, {y:.2f}, {th:.2f})"
         if cfg.sim.lidar_link == "emulator":
@@ -117,6 +125,62 @@ def build_hardware(cfg: AgentConfig, stack: ExitStack) -> Hardware:
         sim_base=rt,
     )
     return Hardware(lidar, motors, rt, f"{desc}; motors: {cfg.motors.backend}", emu)
+
+
+def _read_pose(path: Path) -> tuple[float, float, float] | None:
+    """The pose a :class:`_PoseKeeper` kept, or None (no file yet); a bad file is named."""
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return None
+    except OSError as e:
+        log.warning("%s: %s; starting at the configured pose", path, e)
+        return None
+    try:
+        x, y, th = (float(v) for v in text.split())
+    except ValueError:
+        log.warning("%s: expected 'x y theta', got %r; starting at the configured pose",
+                    path, text[:80])  # fmt: skip
+        return None
+    if not all(math.isfinite(v) for v in (x, y, th)):
+        log.warning("%s: pose not finite; starting at the configured pose", path)
+        return None
+    log.info("simulated robot starts where it stood: %s (%.2f, %.2f, %.2f)", path, x, y, th)
+    return x, y, th
+
+
+class _PoseKeeper:
+    """Writes the simulated robot's true pose to ``path`` every ``period`` seconds."""
+
+    def __init__(self, rt: RealtimeSimulation, path: Path, period: float = 0.1) -> None:
+        self.rt, self.path, self.period = rt, path, period
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="sim-pose", daemon=True)
+        self._failed = False
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+        self._write()  # where it stands now
+
+    def _run(self) -> None:
+        self._write()
+        while not self._stop.wait(self.period):
+            self._write()
+
+    def _write(self) -> None:
+        with self.rt.lock:
+            x, y, th = self.rt.sim.truth_at(self.rt.sim.time)
+        try:
+            atomic_write_bytes(self.path, f"{x:.6f} {y:.6f} {th:.6f}\n".encode(), fsync=False)
+            self._failed = False
+        except OSError as e:
+            if not self._failed:
+                log.warning("%s: cannot keep the simulated pose: %s", self.path, e)
+            self._failed = True
 
 
 def sim_truth_at(rt: RealtimeSimulation, t: float) -> tuple[float, float, float]:

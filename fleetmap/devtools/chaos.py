@@ -127,6 +127,8 @@ class ChaosResult:
     worst_placement: dict[str, float]
     wheel_stale_s: float
     wheel_checked_s: float
+    stale_windows: list[dict[str, Any]]  # robot, start, end (s after t0), moving_s
+    placements: list[dict[str, Any]]  # every placed transform published, with its error
     daemon_deaths: list[str]
     memory_mb: dict[str, dict[str, float | None]]
     error_lines: dict[str, int]
@@ -261,7 +263,8 @@ def _configs(
             f"[zenoh]\nconnect = {_toml_list([relays[rid].endpoint])}\nshared_memory = false\n"
             '[lidar]\ndriver = "sim"\n[motors]\nbackend = "sim"\n'
             f'[sim]\nworld = "{world}"\nstart = [{x:.4f}, {y:.4f}, {th:.4f}]\n'
-            f'seed = {seed * 100 + i}\ntruth_file = "{out / rid / "truth.csv"}"\n{extra}'
+            f'seed = {seed * 100 + i}\ntruth_file = "{out / rid / "truth.csv"}"\n'
+            f'pose_file = "{out / rid / "pose.txt"}"\n{extra}'
         )
         robots[rid] = path
     return server, robots
@@ -344,8 +347,8 @@ def run_chaos(out: Path, sched: Schedule, seed: int = 1, progress: bool = True) 
         runner = _Runner(w, sched, server, robots, relays, disk, out, progress)
         runner.run()
         truths = runner.stop_robots()
-        stale_s, checked_s = _wheel_stale(truths, runner.stale_windows, t0)
-        wrong, checked, worst = _placements(w, truths, starts, runner.areas)
+        stale_s, checked_s, windows = _wheel_stale(truths, runner.stale_windows, t0)
+        wrong, checked, worst, placements = _placements(w, truths, runner.areas)
         return ChaosResult(
             faults=runner.faults,
             wrong_placements=wrong,
@@ -353,6 +356,8 @@ def run_chaos(out: Path, sched: Schedule, seed: int = 1, progress: bool = True) 
             worst_placement=worst,
             wheel_stale_s=round(stale_s, 2),
             wheel_checked_s=round(checked_s, 1),
+            stale_windows=windows,
+            placements=placements,
             daemon_deaths=runner.deaths,
             memory_mb=runner.memory,
             error_lines={d.name: len(error_lines(d.log)) for d in daemons},
@@ -615,12 +620,13 @@ def _wheel_stale(
     truths: dict[str, tuple[tuple[float, float, float], np.ndarray | None]],
     windows: dict[str, list[tuple[float, float]]],
     t0: float,
-) -> tuple[float, float]:
+) -> tuple[float, float, list[dict[str, Any]]]:
     """Seconds the robot truly moved (between two scans, from the simulator's truth) inside
     windows where its commands were stale or an e-stop was latched; and seconds checked.
     Truth rows are on the robot's clock (CLOCK_MONOTONIC of this machine), windows are
     seconds after ``t0`` on the same clock."""
     moving = checked = 0.0
+    per: list[dict[str, Any]] = []
     for rid, spans in windows.items():
         rows = truths.get(rid, ((0.0, 0.0, 0.0), None))[1]
         if rows is None or len(rows) < 2:
@@ -637,22 +643,27 @@ def _wheel_stale(
             checked += float(dt[inside].sum())
             moved = inside & ((v > MOVING_V) | (w > MOVING_WZ))
             moving += float(dt[moved].sum())
-    return moving, checked
+            per.append(
+                {"robot": rid, "start": round(a, 2), "end": round(b, 2),
+                 "checked_s": round(float(dt[inside].sum()), 2),
+                 "moving_s": round(float(dt[moved].sum()), 2)}
+            )  # fmt: skip
+    return moving, checked, per
 
 
 def _placements(
     w: _Watcher,
     truths: dict[str, tuple[tuple[float, float, float], np.ndarray | None]],
-    starts: dict[str, tuple[float, float, float]],
     areas: dict[str, np.ndarray],
-) -> tuple[int, int, dict[str, float]]:
+) -> tuple[int, int, dict[str, float], list[dict[str, Any]]]:
     """Every placed transform the server published, against the simulator's truth: wrong
     when off by more than 2 degrees, or 0.3 m anywhere over the robot's mapped area."""
     with w.lock:
         tfs = list(w.transforms)
     wrong = checked = 0
     worst = {"deg": 0.0, "m": 0.0}
-    for _, tf in tfs:
+    rows: list[dict[str, Any]] = []
+    for t, tf in tfs:
         if not tf.placed or tf.robot_id not in truths or tf.reference_id not in truths:
             continue
         rot, disp = placement_error(
@@ -663,6 +674,10 @@ def _placements(
         )
         checked += 1
         worst = {"deg": max(worst["deg"], round(rot, 3)), "m": max(worst["m"], round(disp, 3))}
-        if rot > 2.0 or disp > 0.3:
-            wrong += 1
-    return wrong, checked, worst
+        bad = rot > 2.0 or disp > 0.3
+        wrong += bad
+        rows.append(
+            {"t": round(t, 2), "robot": tf.robot_id, "method": tf.method,
+             "deg": round(rot, 3), "m": round(disp, 3), "wrong": bad}
+        )  # fmt: skip
+    return wrong, checked, worst, rows
