@@ -4,7 +4,8 @@
 
 For each fleet size the whole demo runs (merge server + N robot agents as processes on
 loopback, every robot at a random start pose in the bundled small_house world) and its
-report.json is read: per-robot ATE and merge transform error against the simulator's truth,
+report.json is read (each run in a new folder under --out, so nothing is restored from an
+earlier run): per-robot ATE and merge transform error against the simulator's truth,
 time until every robot was placed, map bytes per robot per second, robot -> global map
 latency, and the merge server's CPU share and peak memory. Medians over robots.
 Targets: every robot placed within 60 s of overlapping another's map, ATE < 5 cm, transform
@@ -19,6 +20,7 @@ import json
 import statistics
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 
@@ -30,7 +32,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     rows = []
     for n in (int(v) for v in args.robots.split(",")):
-        out = args.out / f"robots-{n}"
+        args.out.mkdir(parents=True, exist_ok=True)
+        out = Path(tempfile.mkdtemp(prefix=f"robots-{n}-", dir=args.out))  # fresh state
+        print(f"demo_fleet: {n} robots into {out}", file=sys.stderr)
         cmd = [
             sys.executable,
             "-m",

@@ -9,7 +9,7 @@ import pytest
 import zenoh
 
 from protocol.session import close_quietly
-from tests.support import free_port, loopback_config
+from tests.support import CallbackErrors, free_port, loopback_config
 
 SessionFactory = Callable[..., zenoh.Session]
 
@@ -28,6 +28,15 @@ def open_session() -> Iterator[SessionFactory]:
     yield _open
     for s in reversed(opened):
         close_quietly(s)
+
+
+@pytest.fixture
+def callback_errors() -> Iterator[CallbackErrors]:
+    """Wrap zenoh callbacks with ``callback_errors.guard(fn)``: any exception raised in one
+    fails the test at teardown (zenoh itself only prints it)."""
+    errors = CallbackErrors()
+    yield errors
+    errors.check()
 
 
 @pytest.fixture

@@ -4,11 +4,43 @@ from __future__ import annotations
 
 import json
 import socket
+import threading
 import time
+import traceback
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
 
 import zenoh
+
+T = TypeVar("T")
+
+
+class CallbackErrors:
+    """Exceptions raised inside zenoh callbacks. zenoh prints those and carries on, so they
+    never fail a test by themselves: wrap every callback that does work in :meth:`guard`
+    and the test fails on the first one (the ``callback_errors`` fixture checks at
+    teardown; :meth:`check` checks now)."""
+
+    def __init__(self) -> None:
+        self.errors: list[str] = []
+        self._lock = threading.Lock()
+
+    def guard(self, callback: Callable[[T], object]) -> Callable[[T], None]:
+        def guarded(arg: T) -> None:
+            try:
+                callback(arg)
+            except Exception as e:
+                where = getattr(callback, "__qualname__", repr(callback))
+                tb = "".join(traceback.format_exception(e)[-3:])
+                with self._lock:
+                    self.errors.append(f"{where}: {e!r}\n{tb}")
+
+        return guarded
+
+    def check(self) -> None:
+        with self._lock:
+            errors = list(self.errors)
+        assert not errors, f"{len(errors)} zenoh callback(s) raised:\n" + "\n".join(errors)
 
 
 def wait_until(predicate: Callable[[], object], timeout: float = 5.0, step: float = 0.01) -> bool:

@@ -6,6 +6,7 @@
     placements = engine.solve()              # {robot_id: Placement}
     merged = engine.fuse()                   # FusedMap in robot1's map frame
     saved = engine.state(); MergeEngine(...).load_state(saved)   # across restarts
+    engine.update("robot2", grid, map_id="9f...")  # a new map id: a new, unplaced map
 
 Temporal stability: each pair's accepted transform is kept and re-verified on the current
 maps at every solve; a new estimate replaces it only when its evidence is higher by
@@ -13,6 +14,13 @@ maps at every solve; a new estimate replaces it only when its evidence is higher
 is dropped only when the current maps refute it (their walls no longer meet). The reference
 robot never changes, so the merged map never flips to another robot's frame or jumps between
 updates.
+
+A robot's map id changes when it starts a new map (restarted without resume, its state moved
+aside, a new SLAM session). The new map shares nothing with the old one but the robot's
+name: the old map is retired under the node ``robot@old_map_id`` and keeps its edges, so it
+stays in the merged map where it was verified (and other robots placed through it stay put);
+the new map starts with no edge, so it is unplaced, and not fused, until a pair estimate
+places it on its own evidence. A retired reference map stays the global frame.
 """
 
 from __future__ import annotations
@@ -38,6 +46,7 @@ from merge_server.merging.verify import Verification, verify
 __all__ = ["MergeEngine", "Placement"]
 
 STATE_VERSION = 1
+RETIRED_SEP = "@"  # robot ids never contain it (protocol.keys.ROBOT_ID_RE)
 
 
 @dataclass(frozen=True)
@@ -50,14 +59,18 @@ class Placement:
     transform: Rigid2 | None = None
     score: float = 0.0
     method: str = ""
-    via: str | None = None  # the robot it was placed against
+    via: str | None = None  # the robot (or retired map) it was placed against
     reason: str = ""  # why it is not placed
+    map_id: str = ""  # the robot's map this placement is for ("" when not told)
 
 
 class MergeEngine:
     def __init__(self, config: MergeConfig | None = None, reference: str | None = None) -> None:
         self.config = config or MergeConfig()
         self._reference = reference
+        self._root: str | None = reference  # the node whose frame is the global frame
+        self._map_ids: dict[str, str] = {}  # node -> map id (when told)
+        self._retired: dict[str, str] = {}  # retired node -> its robot
         self._grids: dict[str, GridMap] = {}
         self._prepared: dict[str, PreparedMap] = {}
         self._resolution: float | None = None
@@ -76,22 +89,84 @@ class MergeEngine:
 
     @property
     def robots(self) -> list[str]:
-        return list(self._grids)
+        """The robots with a current map (retired maps not included)."""
+        return [r for r in self._grids if r not in self._retired]
 
-    def update(self, robot_id: str, grid: GridMap, *, reestimate: bool = True) -> None:
+    @property
+    def retired(self) -> dict[str, str]:
+        """Retired maps: node id (``robot@map_id``) -> robot id."""
+        return dict(self._retired)
+
+    def retired_grids(self) -> dict[str, GridMap]:
+        """The retired maps' grids (to save them: they are nobody's current map)."""
+        return {n: self._grids[n] for n in self._retired if n in self._grids}
+
+    def update(
+        self,
+        robot_id: str,
+        grid: GridMap,
+        *,
+        reestimate: bool = True,
+        map_id: str | None = None,
+    ) -> None:
         """A robot's latest map (replaces the previous one; work happens in :meth:`solve`).
 
         With ``reestimate=False`` the map is only fused at the robot's current placement
         (a map that grew by a few scans does not move; the next re-estimation, on the
         newest map, still can), or stays unplaced until then: :meth:`solve` costs no pair
-        work for it. A new robot is always estimated."""
+        work for it. A new robot is always estimated. A ``map_id`` other than the one the
+        robot's map had is a new map: the old one is retired (see the module text) and the
+        new one starts unplaced."""
+        if RETIRED_SEP in robot_id:
+            raise ValueError(f"robot id {robot_id!r} must not contain {RETIRED_SEP!r}")
         if self._reference is None:
             self._reference = robot_id
+        if self._root is None:
+            self._root = robot_id
+        old_id = self._map_ids.get(robot_id)
+        if map_id is not None and old_id is not None and old_id != map_id:
+            self._retire(robot_id, old_id)
+        if map_id is not None:
+            self._map_ids[robot_id] = map_id
         new = robot_id not in self._grids
         self._grids[robot_id] = grid
         self._prepared.pop(robot_id, None)
         if reestimate or new:
             self._dirty.add(robot_id)
+
+    def _retire(self, robot_id: str, old_map_id: str) -> None:
+        """Keep ``robot_id``'s current map as the node ``robot_id@old_map_id``: its grid,
+        edges (so its verified placement), initial pose and, for the reference, the global
+        frame; ``robot_id`` itself then has nothing."""
+        node = f"{robot_id}{RETIRED_SEP}{old_map_id}"
+        if node in self._grids:  # the same old map again (ids are random): a fresh name
+            node = f"{node}{RETIRED_SEP}{sum(1 for n in self._grids if n.startswith(node))}"
+
+        def rename(n: str) -> str:
+            return node if n == robot_id else n
+
+        self._grids = {rename(n): g for n, g in self._grids.items()}  # keeps the order
+        if robot_id in self._prepared:
+            self._prepared[node] = self._prepared.pop(robot_id)
+        self._edges = {
+            (rename(a), rename(b)): replace(e, a=rename(e.a), b=rename(e.b))
+            for (a, b), e in self._edges.items()
+        }
+        self._declined = {k: v for k, v in self._declined.items() if robot_id not in k}
+        if robot_id in self._init:
+            self._init[node] = self._init.pop(robot_id)
+        if self._root == robot_id:
+            self._root = node
+        self._map_ids[node] = self._map_ids.pop(robot_id)
+        self._retired[node] = robot_id
+        self._placements.pop(robot_id, None)
+        self._dirty.discard(robot_id)
+
+    def add_retired(self, node: str, grid: GridMap) -> None:
+        """A retired map's grid, after :meth:`load_state` named it (a restart restores it)."""
+        if node not in self._retired:
+            raise ValueError(f"merge state: {node!r} is not a retired map")
+        self._grids[node] = grid
 
     def needs_estimate(self, robot_id: str) -> bool:
         """Whether ``robot_id``'s next update must be re-estimated (new or not placed)."""
@@ -99,13 +174,14 @@ class MergeEngine:
         return robot_id not in self._grids or p is None or not p.placed
 
     def set_initial_pose(self, robot_id: str, pose: Rigid2) -> None:
-        """Known pose of ``robot_id``'s map frame in the reference map frame (metres, rad)."""
+        """Known pose of ``robot_id``'s map frame in the reference map frame (metres, rad);
+        it belongs to the robot's current map (a retired map keeps it, a new one has none)."""
         self._init[robot_id] = pose
         self._dirty.add(robot_id)
 
     # -- work --------------------------------------------------------------------------
     def _prep(self, rid: str) -> PreparedMap:
-        ref = self._reference
+        ref = self._root
         res = self._grids[ref].resolution if ref in self._grids else None
         if res is not None and res != self._resolution:
             self._resolution = res
@@ -120,8 +196,8 @@ class MergeEngine:
 
     def _guess(self, a: str, b: str) -> Rigid2 | None:
         """Transform b -> a implied by known initial poses (the reference's is identity)."""
-        pa = Rigid2() if a == self._reference else self._init.get(a)
-        pb = Rigid2() if b == self._reference else self._init.get(b)
+        pa = Rigid2() if a == self._root else self._init.get(a)
+        pb = Rigid2() if b == self._root else self._init.get(b)
         if pa is None or pb is None or (a not in self._init and b not in self._init):
             return None
         return pa.inverse() @ pb
@@ -170,9 +246,11 @@ class MergeEngine:
         return "init_pose" if init is not None else "kept"
 
     def solve(self) -> dict[str, Placement]:
-        """Re-estimate the pairs whose maps changed, then place every robot."""
+        """Re-estimate the pairs whose maps changed, then place every robot (the returned
+        placements are the robots' current maps'; :attr:`retired_placements` the rest)."""
         ids = list(self._grids)
         order = {r: i for i, r in enumerate(ids)}
+        self._edges = _in_order(self._edges, order)
         pairs = [
             (a, b) if order[a] < order[b] else (b, a)
             for a, b in itertools.combinations(ids, 2)
@@ -191,44 +269,63 @@ class MergeEngine:
             del self._edges[(e.a, e.b)]
             self._declined[(e.a, e.b)] = "inconsistent with a cycle of other robots' transforms"
         self._placements = self._place(ids)
-        return dict(self._placements)
+        return self.placements
+
+    def _known_edges(self) -> list[Edge]:
+        return [e for e in self._edges.values() if e.a in self._grids and e.b in self._grids]
 
     def _connected(self, a: str, b: str) -> bool:
-        return b in place(list(self._grids), list(self._edges.values()), a)
+        return b in place(list(self._grids), self._known_edges(), a)
 
     def _place(self, ids: list[str]) -> dict[str, Placement]:
-        ref = self._reference
+        ref = self._root
         out: dict[str, Placement] = {}
         if ref not in self._grids:
             for r in ids:
-                out[r] = Placement(r, False, reason=f"the reference robot {ref!r} has no map yet")
+                out[r] = Placement(
+                    r,
+                    False,
+                    reason=f"the reference robot {self._reference!r} has no map yet",
+                    map_id=self._map_ids.get(r, ""),
+                )
             return out
-        placed = place(ids, list(self._edges.values()), ref)
+        placed = place(ids, self._known_edges(), ref)
         for r in ids:
+            mid = self._map_ids.get(r, "")
             if r not in placed:
                 why = [self._declined[k] for k in self._declined if r in k]
-                out[r] = Placement(r, False, reason=why[0] if why else "no verified overlap yet")
+                reason = why[0] if why else "no verified overlap yet"
+                if r in self._retired.values():
+                    reason = f"a new map, placed only on its own overlap: {reason}"
+                out[r] = Placement(r, False, reason=reason, map_id=mid)
                 continue
             pose, edge = placed[r]
             if edge is None:
-                out[r] = Placement(r, True, pose, 1.0, "reference")
+                out[r] = Placement(r, True, pose, 1.0, "reference", map_id=mid)
             else:
                 via = edge.a if edge.b == r else edge.b
-                out[r] = Placement(r, True, pose, edge.score, edge.method, via)
+                out[r] = Placement(r, True, pose, edge.score, edge.method, via, map_id=mid)
         return out
 
     @property
     def placements(self) -> dict[str, Placement]:
-        return dict(self._placements)
+        """The robots' current maps' placements (robot id -> placement)."""
+        return {r: p for r, p in self._placements.items() if r not in self._retired}
+
+    @property
+    def retired_placements(self) -> dict[str, Placement]:
+        """The retired maps' placements (node id -> placement; they are fused too)."""
+        return {r: p for r, p in self._placements.items() if r in self._retired}
 
     def fuse(self) -> FusedMap | None:
-        """The global grid of every placed robot (None before the reference has a map)."""
+        """The global grid of every placed map, retired ones included (None before the
+        reference has a map)."""
         poses = {r: p.transform for r, p in self._placements.items() if p.transform is not None}
-        if self._reference not in poses:
+        if self._root is None or self._root not in poses:
             return None
         c = self.config
         return fuse(
-            self._grids, poses, self._reference, occupied_min=c.occupied_min, free_max=c.free_max
+            self._grids, poses, self._root, occupied_min=c.occupied_min, free_max=c.free_max
         )
 
     # -- persistence -------------------------------------------------------------------
@@ -253,6 +350,9 @@ class MergeEngine:
             "initial_poses": {
                 r: {"x": p.x, "y": p.y, "theta": p.theta} for r, p in self._init.items()
             },
+            "root": self._root,
+            "map_ids": dict(self._map_ids),
+            "retired": dict(self._retired),
         }
 
     def load_state(self, state: dict[str, Any]) -> None:
@@ -285,10 +385,38 @@ class MergeEngine:
                 init[str(r)] = Rigid2(float(p["x"]), float(p["y"]), float(p["theta"]))
             except (KeyError, TypeError, ValueError) as err:
                 raise ValueError(f"merge state: initial_poses[{r!r}]: {err!r}") from err
+        root = state.get("root", ref)
+        if root is not None and not isinstance(root, str):
+            raise ValueError("merge state: 'root' must be a map node id")
+        names: dict[str, dict[str, str]] = {}
+        for name in ("map_ids", "retired"):
+            value = state.get(name, {})
+            if not isinstance(value, dict) or not all(
+                isinstance(k, str) and isinstance(v, str) for k, v in value.items()
+            ):
+                raise ValueError(f"merge state: {name!r} must map strings to strings")
+            names[name] = dict(value)
         self._reference = ref if ref is not None else self._reference
+        self._root = root if root is not None else self._reference
         self._edges = edges
         self._init.update(init)
-        self._dirty.update(self._grids)
+        self._map_ids.update(names["map_ids"])
+        self._retired.update(names["retired"])
+        self._dirty.update(r for r in self._grids if r not in self._retired)
+
+
+def _in_order(
+    edges: dict[tuple[str, str], Edge], order: dict[str, int]
+) -> dict[tuple[str, str], Edge]:
+    """The edges keyed (a, b) with ``a`` before ``b`` in ``order`` (flipped where a restore
+    added the maps in another order); edges to maps not in ``order`` are kept as they are."""
+    out = {}
+    for key, e in edges.items():
+        if e.a in order and e.b in order and order[e.a] > order[e.b]:
+            e = replace(e, a=e.b, b=e.a, transform=e.transform.inverse())
+            key = (e.a, e.b)
+        out[key] = e
+    return out
 
 
 def _refuted(v: Verification, cfg: MergeConfig) -> bool:

@@ -62,6 +62,7 @@ class RealtimeSimulation:
         self.tick = tick
         self.max_lag = max_lag
         self.time_offset = clock() - sim.time
+        self._scenes: list[LidarScene] = []  # handed out by scene(): they follow time_offset
         if background_planning:
             # goal choices take up to a few 100 ms: off this thread, or the lidar would stall
             sim.autopilot.plan_in_background()
@@ -90,8 +91,18 @@ class RealtimeSimulation:
             return sim.autopilot.command(sim.pose, sim.time, dt, contact=sim.base.in_contact)
 
     def scene(self, *, noise: bool = True) -> LidarScene:
-        """A scene for the RPLIDAR emulator with times on this object's clock."""
-        return self.sim.scene(noise=noise, time_offset=self.time_offset)
+        """A scene for the RPLIDAR emulator with times on this object's clock; its offset
+        follows this object's when the simulation slips (scans and truth stay together)."""
+        with self.lock:
+            scene = self.sim.scene(noise=noise, time_offset=self.time_offset)
+            self._scenes.append(scene)
+            return scene
+
+    def _set_offset(self, offset: float) -> None:
+        """``time_offset`` and the offset of every scene handed out (under the lock)."""
+        self.time_offset = offset
+        for scene in self._scenes:
+            scene.time_offset = offset
 
     def lidar(self, max_queue: int = 4) -> SimLidarDriver:
         return SimLidarDriver(self, max_queue=max_queue)
@@ -123,7 +134,7 @@ class RealtimeSimulation:
                         behind,
                         self.lag_events,
                     )
-                self.time_offset += behind - self.max_lag
+                self._set_offset(self.time_offset + behind - self.max_lag)
                 behind = self.max_lag
             if behind > 0:
                 self.sim.step(behind)
@@ -140,7 +151,7 @@ class RealtimeSimulation:
             if self._thread is not None:
                 return
             self._stop.clear()
-            self.time_offset = self.clock() - self.sim.time
+            self._set_offset(self.clock() - self.sim.time)
             self._thread = threading.Thread(target=self._run, name="sim-realtime", daemon=True)
             self._thread.start()
 

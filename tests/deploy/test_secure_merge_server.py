@@ -25,7 +25,7 @@ from protocol.messages import (
 from protocol.session import ZenohSettings, close_quietly, open_session, qos
 from tests.deploy.fleet import FAST_FAIL, KEYS, ZENOH_DIR, generate_router_config
 from tests.fleet_support import FakeRobot
-from tests.support import free_port, wait_until
+from tests.support import CallbackErrors, free_port, wait_until
 from tests.unit.merging.helpers import willow_pair
 
 PAIR = willow_pair(0.7, 3)
@@ -97,7 +97,9 @@ def server(tmp_path: Path) -> Iterator[SecureServer]:
     assert not s.thread.is_alive() and s.rc == [0]
 
 
-def test_the_merge_server_works_through_its_own_acl(server: SecureServer) -> None:
+def test_the_merge_server_works_through_its_own_acl(
+    server: SecureServer, callback_errors: CallbackErrors
+) -> None:
     viewer = server.client("viewer")
     transforms: dict[str, Transform] = {}
     statuses: list[ServerStatus] = []
@@ -121,9 +123,11 @@ def test_the_merge_server_works_through_its_own_acl(server: SecureServer) -> Non
             else:
                 global_rx.on_snapshot(msg)
 
-    viewer.declare_subscriber(KEYS.wildcard("global.transform"), on_tf)
-    viewer.declare_subscriber(KEYS.key("global.status"), on_status)
-    viewer.declare_subscriber(KEYS.key("global.map_delta"), on_map)
+    # a sample that does not decode, or a gap in the global stream, raises in the callback:
+    # callback_errors fails the test
+    viewer.declare_subscriber(KEYS.wildcard("global.transform"), callback_errors.guard(on_tf))
+    viewer.declare_subscriber(KEYS.key("global.status"), callback_errors.guard(on_status))
+    viewer.declare_subscriber(KEYS.key("global.map_delta"), callback_errors.guard(on_map))
 
     robots = {rid: FakeRobot(server.client(rid), KEYS, rid) for rid in ("r1", "r2")}
     try:

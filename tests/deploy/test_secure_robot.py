@@ -17,7 +17,7 @@ from protocol.session import qos
 from robot_agent.config import load_config
 from robot_agent.runtime import AgentRuntime
 from tests.deploy.fleet import KEYS, ZENOH_DIR, SecureFleet, usrpwd_fleet
-from tests.support import wait_until
+from tests.support import CallbackErrors, wait_until
 
 
 @pytest.fixture
@@ -25,7 +25,9 @@ def fleet(tmp_path: Path) -> Iterator[SecureFleet]:
     yield from usrpwd_fleet(tmp_path)
 
 
-def test_only_an_operator_moves_the_real_agent(fleet: SecureFleet, tmp_path: Path) -> None:
+def test_only_an_operator_moves_the_real_agent(
+    fleet: SecureFleet, tmp_path: Path, callback_errors: CallbackErrors
+) -> None:
     password = read_users(tmp_path / "users.txt")["r1"]
     cfg = tmp_path / "robot.toml"
     cfg.write_text(
@@ -48,7 +50,9 @@ def test_only_an_operator_moves_the_real_agent(fleet: SecureFleet, tmp_path: Pat
         statuses: list[RobotStatus] = []
         viewer.declare_subscriber(
             KEYS.key("robot.status", "r1"),
-            lambda s: statuses.append(RobotStatus.decode(s.payload.to_bytes())),
+            callback_errors.guard(
+                lambda s: statuses.append(RobotStatus.decode(s.payload.to_bytes()))
+            ),
         )
         assert wait_until(lambda: bool(statuses) and statuses[-1].mode == "mapping", timeout=20)
 

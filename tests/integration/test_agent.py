@@ -28,7 +28,7 @@ from robot_agent.__main__ import main
 from robot_agent.config import load_config
 from robot_agent.runtime import AgentRuntime
 from tests.conftest import SessionFactory
-from tests.support import wait_until
+from tests.support import CallbackErrors, wait_until
 
 KEYS = Keys()
 
@@ -72,14 +72,17 @@ def running(tmp_path: Path, router: zenoh.Session, router_endpoint: str) -> Iter
 
 
 class Listener:
-    def __init__(self, session: zenoh.Session) -> None:
+    """A viewer of r1's streams; a sample that does not decode raises in its callback,
+    which ``errors`` turns into a failure."""
+
+    def __init__(self, session: zenoh.Session, errors: CallbackErrors) -> None:
         self.lock = threading.Lock()
         self.status: list[RobotStatus] = []
         self.poses: list[Pose] = []
         self.maps: list[MapDelta | MapSnapshot] = []
-        session.declare_subscriber(KEYS.key("robot.status", "r1"), self._st)
-        session.declare_subscriber(KEYS.key("robot.pose", "r1"), self._pose)
-        session.declare_subscriber(KEYS.key("robot.map_delta", "r1"), self._map)
+        session.declare_subscriber(KEYS.key("robot.status", "r1"), errors.guard(self._st))
+        session.declare_subscriber(KEYS.key("robot.pose", "r1"), errors.guard(self._pose))
+        session.declare_subscriber(KEYS.key("robot.map_delta", "r1"), errors.guard(self._map))
 
     def _st(self, s: zenoh.Sample) -> None:
         with self.lock:
@@ -103,9 +106,10 @@ def test_publishes_pose_status_and_maps_and_a_late_subscriber_catches_up(
     router_endpoint: str,
     running: list[Running],
     tmp_path: Path,
+    callback_errors: CallbackErrors,
 ) -> None:
     ops = open_session(mode="client", connect=[router_endpoint])
-    early = Listener(ops)
+    early = Listener(ops, callback_errors)
     running.append(Running(write_config(tmp_path, router_endpoint)))
     assert wait_until(lambda: len(early.maps) >= 3 and len(early.poses) >= 10, timeout=30)
     assert wait_until(
@@ -180,11 +184,12 @@ def test_garbage_on_every_subscribed_key_is_survived(
     router_endpoint: str,
     running: list[Running],
     tmp_path: Path,
+    callback_errors: CallbackErrors,
 ) -> None:
     r = Running(write_config(tmp_path, router_endpoint))
     running.append(r)
     ops = open_session(mode="client", connect=[router_endpoint])
-    listener = Listener(ops)
+    listener = Listener(ops, callback_errors)
     junk = [
         b"",
         b"\xc1",
@@ -234,11 +239,12 @@ def test_unplugged_lidar_makes_the_robot_safe_and_the_map_is_still_served(
     router_endpoint: str,
     running: list[Running],
     tmp_path: Path,
+    callback_errors: CallbackErrors,
 ) -> None:
     r = Running(write_config(tmp_path, router_endpoint, link="emulator"))
     running.append(r)
     ops = open_session(mode="client", connect=[router_endpoint])
-    listener = Listener(ops)
+    listener = Listener(ops, callback_errors)
     assert wait_until(
         lambda: (
             (s := listener.last_status()) is not None and s.map_seq >= 2 and s.mode == "mapping"

@@ -24,7 +24,7 @@ from protocol.statefile import load_state
 from robot_agent.agent import STATE_KIND, STATE_VERSION
 from tests.conftest import SessionFactory
 from tests.integration.test_agent import write_config
-from tests.support import free_port, wait_until
+from tests.support import CallbackErrors, free_port, wait_until
 
 KEYS = Keys()
 
@@ -82,13 +82,14 @@ def test_robot_agent_notify_sigterm_and_resume(
     router_endpoint: str,
     open_session: SessionFactory,
     notify: NotifySocket,
+    callback_errors: CallbackErrors,
 ) -> None:
     cfg = write_config(tmp_path, router_endpoint)
     ops = open_session(mode="client", connect=[router_endpoint])
     statuses: list[RobotStatus] = []
     ops.declare_subscriber(
         KEYS.key("robot.status", "r1"),
-        lambda s: statuses.append(RobotStatus.decode(s.payload.to_bytes())),
+        callback_errors.guard(lambda s: statuses.append(RobotStatus.decode(s.payload.to_bytes()))),
     )
     proc = spawn("robot_agent", cfg, notify, tmp_path / "agent1.log")
     try:

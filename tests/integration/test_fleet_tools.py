@@ -26,7 +26,7 @@ from protocol.messages import (
 )
 from protocol.session import declare_publisher
 from tests.conftest import SessionFactory
-from tests.support import wait_until
+from tests.support import CallbackErrors, wait_until
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "maps"
 KEYS = Keys()
@@ -144,12 +144,13 @@ def test_drive_repeats_then_stops(
     open_session: SessionFactory,
     router: zenoh.Session,
     router_endpoint: str,
+    callback_errors: CallbackErrors,
 ) -> None:
     robot = open_session(mode="client", connect=[router_endpoint])
     got: list[VelocityCommand] = []
     robot.declare_subscriber(
         KEYS.key("robot.cmd_vel", "r1"),
-        lambda s: got.append(VelocityCommand.decode(s.payload.to_bytes())),
+        callback_errors.guard(lambda s: got.append(VelocityCommand.decode(s.payload.to_bytes()))),
     )
     probe = open_session(mode="client", connect=[router_endpoint])
     pub = probe.declare_publisher(KEYS.key("robot.cmd_vel", "r1"))

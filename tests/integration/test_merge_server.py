@@ -26,7 +26,7 @@ from protocol.messages import (
 )
 from tests.conftest import SessionFactory
 from tests.fleet_support import FakeRobot
-from tests.support import free_port, wait_until
+from tests.support import CallbackErrors, free_port, wait_until
 from tests.unit.merging.helpers import willow_pair
 
 KEYS = Keys()
@@ -63,19 +63,20 @@ class Server:
 
 
 class Observer:
-    """Follows the global map stream and collects transforms/status like a viewer would."""
+    """Follows the global map stream and collects transforms/status like a viewer would;
+    its callbacks raise on anything unexpected, and ``errors`` turns that into a failure."""
 
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, errors: CallbackErrors) -> None:
         self.session = session
         self.transforms: dict[str, Transform] = {}
         self.status: ServerStatus | None = None
         self.global_rx = MapReceiver()
         self.poses: list[Pose] = []
         self.lock = threading.Lock()
-        session.declare_subscriber(KEYS.wildcard("global.transform"), self._tf)
-        session.declare_subscriber(KEYS.key("global.status"), self._st)
-        session.declare_subscriber(KEYS.key("global.map_delta"), self._map)
-        session.declare_subscriber(KEYS.wildcard("global.pose"), self._pose)
+        session.declare_subscriber(KEYS.wildcard("global.transform"), errors.guard(self._tf))
+        session.declare_subscriber(KEYS.key("global.status"), errors.guard(self._st))
+        session.declare_subscriber(KEYS.key("global.map_delta"), errors.guard(self._map))
+        session.declare_subscriber(KEYS.wildcard("global.pose"), errors.guard(self._pose))
 
     def _tf(self, s: zenoh.Sample) -> None:
         tf = Transform.decode(s.payload.to_bytes())
@@ -95,7 +96,7 @@ class Observer:
         msg = decode_map_message(raw)  # the server only publishes valid ones
         with self.lock:
             if isinstance(msg, MapDelta):
-                self.global_rx.on_delta(msg)  # a gap would raise and fail the test
+                self.global_rx.on_delta(msg)  # a gap raises: callback_errors fails the test
             else:
                 self.global_rx.on_snapshot(msg)
 
@@ -145,10 +146,11 @@ def test_two_robots_merge_to_the_true_transform_and_state_survives_a_restart(
     endpoint: str,
     robots: dict[str, FakeRobot],
     tmp_path: Path,
+    callback_errors: CallbackErrors,
 ) -> None:
     server = Server(tmp_path, endpoint).start()
     try:
-        obs = Observer(_client(open_session, endpoint))
+        obs = Observer(_client(open_session, endpoint), callback_errors)
         for rid in ("r1", "r2"):
             robots[rid] = FakeRobot(_client(open_session, endpoint), KEYS, rid)
         robots["r1"].update(PAIR.a, send=False)
@@ -202,7 +204,7 @@ def test_two_robots_merge_to_the_true_transform_and_state_survives_a_restart(
         tf2: list[Transform] = []
         viewer.declare_subscriber(
             KEYS.wildcard("global.transform"),
-            lambda s: tf2.append(Transform.decode(s.payload.to_bytes())),
+            callback_errors.guard(lambda s: tf2.append(Transform.decode(s.payload.to_bytes()))),
         )
 
         def fetched() -> MapSnapshot | None:
@@ -228,10 +230,11 @@ def test_gap_leave_return_and_garbage(
     endpoint: str,
     robots: dict[str, FakeRobot],
     tmp_path: Path,
+    callback_errors: CallbackErrors,
 ) -> None:
     server = Server(tmp_path, endpoint).start()
     try:
-        obs = Observer(_client(open_session, endpoint))
+        obs = Observer(_client(open_session, endpoint), callback_errors)
         r1 = robots["r1"] = FakeRobot(_client(open_session, endpoint), KEYS, "r1")
         r1.come_up()
         h = PAIR.a.height

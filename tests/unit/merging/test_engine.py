@@ -176,3 +176,72 @@ def test_bad_state_names_the_field() -> None:
         assert "edges[0]" in str(e)
     else:
         raise AssertionError("bad state accepted")
+
+
+def _new_frame(g: GridMap, start: Rigid2) -> GridMap:
+    """The same walls in the frame of a new map started at ``start`` (old map frame): what a
+    robot restarted there without resume builds."""
+    return GridMap(g.data, g.resolution, start.inverse() @ g.origin)
+
+
+def test_a_new_map_id_starts_unplaced_and_the_old_map_stays_where_it_was() -> None:
+    p = willow_pair(0.6, 16)
+    eng = MergeEngine()
+    eng.update("a", grid(p.a), map_id="a1")
+    eng.update("b", grid(p.b), map_id="b1")
+    old = eng.solve()["b"]
+    assert old.placed and old.transform is not None and old.map_id == "b1"
+    before = eng.fuse()
+    assert before is not None
+    # b restarts without resume: its new map has nothing to match yet
+    eng.update("b", featureless(), map_id="b2")
+    assert "b" not in eng.placements  # nothing placed for the new map before a solve
+    out = eng.solve()
+    assert not out["b"].placed and out["b"].transform is None and out["b"].map_id == "b2"
+    assert "new map" in out["b"].reason
+    assert eng.robots == ["a", "b"] and eng.retired == {"b@b1": "b"}
+    assert eng.retired_placements["b@b1"].transform == old.transform
+    after = eng.fuse()  # the old map fused where it was verified, the new one not at all
+    assert after is not None
+    np.testing.assert_array_equal(after.grid.data, before.grid.data)
+    assert after.grid.origin == before.grid.origin
+
+
+def test_a_new_map_is_placed_on_its_own_evidence_not_at_the_old_transform() -> None:
+    p = willow_pair(0.6, 16)
+    eng = MergeEngine()
+    eng.update("a", grid(p.a), map_id="a1")
+    eng.update("b", grid(p.b), map_id="b1")
+    old = eng.solve()["b"].transform
+    assert old is not None
+    start = Rigid2(2.0, -1.5, math.radians(70))  # where b was restarted, in its old frame
+    eng.update("b", _new_frame(grid(p.b), start), map_id="b2")
+    new = eng.solve()["b"]
+    assert new.placed and new.transform is not None and new.method != "kept"
+    want = old @ start  # the new frame in the reference frame
+    dt, dth = new.transform.distance_to(want)
+    assert dt < 0.15 and dth < math.radians(1.0), (new.transform, want)
+    assert old.distance_to(new.transform)[0] > 1.0
+
+
+def test_the_reference_robots_new_map_leaves_the_global_frame_where_it_was() -> None:
+    p = willow_pair(0.6, 16)
+    eng = MergeEngine()
+    eng.update("a", grid(p.a), map_id="a1")
+    eng.update("b", grid(p.b), map_id="b1")
+    tb = eng.solve()["b"].transform
+    eng.update("a", featureless(), map_id="a2")
+    out = eng.solve()
+    assert eng.reference == "a" and not out["a"].placed
+    assert out["b"].placed and out["b"].transform == tb  # placed through a's retired map
+    assert eng.retired_placements["a@a1"].method == "reference"
+    # and across a restart of the server
+    saved = json.loads(json.dumps(eng.state()))
+    again = MergeEngine()
+    again.load_state(saved)
+    again.add_retired("a@a1", grid(p.a))
+    again.update("a", featureless(), map_id="a2")
+    again.update("b", grid(p.b), map_id="b1")
+    out2 = again.solve()
+    assert not out2["a"].placed and out2["b"].transform == tb
+    assert again.retired_placements["a@a1"].transform == Rigid2()
