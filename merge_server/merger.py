@@ -14,6 +14,7 @@ import numpy as np
 
 from merge_server.convert import from_occupancy, to_occupancy
 from merge_server.merging.engine import MergeEngine, Placement
+from merge_server.merging.gridmap import GridMap
 from protocol.daemon import Mailbox
 from protocol.grid import OccupancyGrid
 
@@ -28,6 +29,8 @@ class MergeJob:
     stamps: dict[str, float]  # each robot's newest map stamp included (for latency)
     reestimate: frozenset[str] = frozenset()  # of those, whose placement to re-estimate
     # (the others are fused where they are)
+    map_ids: dict[str, str] = field(default_factory=dict)  # each grid's map id (a new id
+    # is a new map: the engine retires the old one)
 
 
 @dataclass(frozen=True)
@@ -38,6 +41,7 @@ class MergeResult:
     engine_state: dict[str, Any]
     stamps: dict[str, float]
     timings: dict[str, float] = field(default_factory=dict)
+    retired: dict[str, GridMap] = field(default_factory=dict)  # retired maps (to save)
 
 
 class MergeWorker:
@@ -75,7 +79,12 @@ class MergeWorker:
         """One merge on the caller's thread (used before start, e.g. after a restore)."""
         t0 = time.perf_counter()
         for rid, robot_grid in sorted(job.grids.items()):  # deterministic first reference
-            self.engine.update(rid, from_occupancy(robot_grid), reestimate=rid in job.reestimate)
+            self.engine.update(
+                rid,
+                from_occupancy(robot_grid),
+                reestimate=rid in job.reestimate,
+                map_id=job.map_ids.get(rid),
+            )
         t1 = time.perf_counter()
         placements = self.engine.solve()
         t2 = time.perf_counter()
@@ -96,6 +105,7 @@ class MergeWorker:
                 "fuse_ms": 1000 * (t3 - t2),
                 "merge_ms": 1000 * (t3 - t0),
             },
+            self.engine.retired_grids(),
         )
 
     def _run(self) -> None:

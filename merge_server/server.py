@@ -23,16 +23,18 @@ import numpy as np
 
 from merge_server import __version__
 from merge_server.config import ServerConfig
-from merge_server.convert import from_occupancy
+from merge_server.convert import from_occupancy, to_occupancy
 from merge_server.fleet import FleetState
 from merge_server.merger import MergeJob, MergeResult, MergeWorker
-from merge_server.merging.engine import MergeEngine, Placement
+from merge_server.merging.engine import RETIRED_SEP, MergeEngine, Placement
 from merge_server.merging.se2 import Rigid2
 from merge_server.render import render_paths
 from merge_server.state import load_fleet_state, save_fleet_state
 from merge_server.transport import ServerTransport
 from protocol.daemon import Mailbox, Pacer
-from protocol.gridcodec import MapStreamEncoder
+from protocol.errors import DecodeError
+from protocol.grid import OccupancyGrid
+from protocol.gridcodec import MapStreamEncoder, decode_snapshot
 from protocol.keys import Keys
 from protocol.mapfile import write_map, write_png
 from protocol.messages import MapDelta, MapSnapshot, Pose, RobotEntry, ServerStatus, Transform
@@ -100,6 +102,7 @@ class MergeServer:
             engine.set_initial_pose(rid, Rigid2(x, y, th))
         self.worker = MergeWorker(engine)
         self.placements: dict[str, Placement] = {}
+        self._retired: dict[str, tuple[str, OccupancyGrid]] = {}  # node -> (map id, grid)
         self.global_enc = MapStreamEncoder(
             "global",
             secrets.token_hex(8),
@@ -135,19 +138,31 @@ class MergeServer:
         """Load the saved fleet state (if any) so the same global map is served at once."""
         restored, message = load_fleet_state(self.state_path)
         if restored is None:
-            return message
+            self.counters.update(restored_robot_maps=0, restored_placements=0)
+            return f"{message}: starting empty, no robot map or placement restored"
         engine = self.worker.engine
         try:
             engine.load_state(restored.engine_state)
         except ValueError as e:
-            return f"{message}; merge state ignored: {e}"
+            self.counters.update(restored_robot_maps=0, restored_placements=0)
+            return f"{message}; merge state ignored, no placement restored: {e}"
+        for node, snap in restored.retired.items():
+            try:
+                grid = decode_snapshot(snap)
+                engine.add_retired(node, from_occupancy(grid))
+            except (ValueError, DecodeError) as e:
+                log.warning("retired map %s not restored: %s", node, e)
+                continue
+            self._retired[node] = (snap.map_id, grid)
+        map_ids: dict[str, str] = {}
         for rid, snap in restored.robot_maps.items():
             rec = self.fleet.robot(rid)
             self.fleet.on_snapshot(rid, snap, self.clock())
             rec.needs_snapshot = True  # refresh when it comes back
             if rec.grid is not None:
-                engine.update(rid, from_occupancy(rec.grid))
+                engine.update(rid, from_occupancy(rec.grid), map_id=snap.map_id)
                 self.fleet.mark_merged(rec)
+                map_ids[rid] = snap.map_id
         self.placements = {
             rid: Placement(
                 rid,
@@ -155,9 +170,17 @@ class MergeServer:
                 Rigid2(p[0], p[1], p[2]) if p[5] > 0.5 else None,
                 p[3],
                 restored.methods.get(rid, "kept"),
+                map_id=map_ids.get(rid, ""),
             )
             for rid, p in restored.placements.items()
+            if RETIRED_SEP not in rid
         }
+        n_placed = sum(1 for p in self.placements.values() if p.placed)
+        self.counters.update(restored_robot_maps=len(map_ids), restored_placements=n_placed)
+        message = (
+            f"{message}: restored {len(map_ids)} robot maps, {n_placed} placements"
+            f" and {len(self._retired)} retired maps"
+        )
         if restored.global_grid is not None:
             self.global_enc = MapStreamEncoder(
                 "global",
@@ -216,6 +239,7 @@ class MergeServer:
             else:
                 self.fleet.on_gone(p.robot_id, now)
                 log.info("robot %s went away (kept, marked stale)", p.robot_id)
+        map_ids = {rid: rec.receiver.map_id for rid, rec in self.fleet.robots.items()}
         for u in t.map_updates():
             if isinstance(u.msg, MapDelta):
                 self.fleet.on_delta(u.robot_id, u.msg, now)
@@ -226,13 +250,29 @@ class MergeServer:
         for rid, snap in t.snapshots():
             if snap is not None:
                 self.fleet.on_snapshot(rid, snap, now)
+        new_maps = [
+            (rid, old, rec.receiver.map_id)
+            for rid, rec in self.fleet.robots.items()
+            if (old := map_ids.get(rid)) is not None and rec.receiver.map_id != old
+        ]
+        for rid, old, new in new_maps:
+            log.info(
+                "robot %s started a new map %s (was %s): unplaced until placed on its own"
+                " evidence; its old map stays where it was",
+                rid,
+                new,
+                old,
+            )
+        if new_maps:
+            self.counters["new_maps"] = self.counters.get("new_maps", 0) + len(new_maps)
+            self._publish_transforms(wall)  # viewers hear at once that it is unplaced
         for rid, pose in t.poses().items():
             rec = self.fleet.robot(rid)
             rec.pose = pose
             rec.last_seen = now
-            pl = self.placements.get(rid)
-            if pl is not None and pl.transform is not None:
-                fp = to_fleet(pl.transform, pose)
+            tf = self._transform_for(rid)
+            if tf is not None and not rec.needs_snapshot:  # the pose's map is the known one
+                fp = to_fleet(tf, pose)
                 t.publish_pose(fp)
                 self.tracks.setdefault(rid, _Track()).add(fp.x, fp.y)
         result = self.worker.result()
@@ -282,6 +322,11 @@ class MergeServer:
             return
         grids = {rid: rec.grid for rid, rec in changed.items() if rec.grid is not None}
         stamps = {rid: rec.last_map_stamp for rid, rec in changed.items()}
+        map_ids = {
+            rid: rec.receiver.map_id
+            for rid, rec in changed.items()
+            if rec.receiver.map_id is not None
+        }
         placed = {rid for rid, p in self.placements.items() if p.placed}
         # estimates get at most estimate_share of the worker's time: fuse-only merges keep
         # the global map current in between
@@ -294,7 +339,7 @@ class MergeServer:
         self._last_merge = now
         key = "merges_estimated" if estimate else "merges_fused"
         self.counters[key] = self.counters.get(key, 0) + 1
-        self.worker.submit(MergeJob(grids, stamps, estimate))
+        self.worker.submit(MergeJob(grids, stamps, estimate, map_ids))
 
     def _on_result(self, r: MergeResult, now: float, wall: float) -> None:
         if self._estimating_since is not None:
@@ -304,6 +349,10 @@ class MergeServer:
             self._estimating_since = None
         before = {k: (p.placed, p.transform) for k, p in self.placements.items()}
         self.placements = r.placements
+        if set(r.retired) != set(self._retired):
+            self._retired = {
+                node: (node.split(RETIRED_SEP)[1], to_occupancy(g)) for node, g in r.retired.items()
+            }
         self._engine_state = dict(r.engine_state)
         self.timings.update(r.timings)
         self.counters["conflict_cells"] = r.conflicts
@@ -312,7 +361,7 @@ class MergeServer:
             for rid, p in r.placements.items():
                 if p.placed and not (before.get(rid) or (False, None))[0]:
                     log.info("robot %s placed (%s, score %.2f)", rid, p.method, p.score)
-        placed = [p for p in r.placements.values() if p.placed]
+        placed = [rid for rid in r.placements if self._transform_for(rid) is not None]
         if placed and len(placed) == len(self.fleet.robots) and self._all_placed_at is None:
             self._all_placed_at = now - self._t0
         if r.grid is not None:
@@ -323,14 +372,25 @@ class MergeServer:
                     if stamp > 0:
                         self.latency_ms.append(1000.0 * max(0.0, wall - stamp))
 
+    def _transform_for(self, rid: str) -> Rigid2 | None:
+        """The robot's placement, if it is placed and for the map the server has of it now
+        (a placement never applies to a newer map, not even until the engine hears of it)."""
+        p = self.placements.get(rid)
+        rec = self.fleet.robots.get(rid)
+        if p is None or p.transform is None or not p.placed or rec is None:
+            return None
+        if p.map_id and p.map_id != rec.receiver.map_id:
+            return None
+        return p.transform
+
     def _publish_transforms(self, wall: float) -> None:
         ref = self.worker.engine.reference
         for rid in self.fleet.robots:
             p = self.placements.get(rid)
             if p is None or ref is None:
                 tf = Transform(rid, ref or rid, False, wall, method="")
-            elif p.transform is None:
-                tf = Transform(rid, ref, False, wall, method=p.method)
+            elif p.transform is None or self._transform_for(rid) is None:
+                tf = Transform(rid, ref, False, wall, method=p.method if not p.placed else "")
             else:
                 tf = Transform(
                     rid,
@@ -363,7 +423,7 @@ class MergeServer:
                 RobotEntry(
                     rid,
                     rec.alive,
-                    bool(p and p.placed),
+                    self._transform_for(rid) is not None,
                     max(rec.receiver.seq, 0),
                     p.score if p else 0.0,
                     max(0.0, now - rec.last_seen),
@@ -413,6 +473,7 @@ class MergeServer:
             "robots": robots,
             "engine": self._engine_state or self.worker.engine.state(),
             "placements": dict(self.placements),
+            "retired": dict(self._retired),
             "global": (self.global_enc.map_id, self.global_enc.seq, self.global_enc.last),
         }
 

@@ -1,5 +1,6 @@
-"""The merge server's fleet state on disk: each robot's last map, the accepted transforms and
-the global map, so that a restarted server serves the same global map at once."""
+"""The merge server's fleet state on disk: each robot's last map, the maps robots left behind
+when they started new ones (retired), the accepted transforms and the global map, so that a
+restarted server serves the same global map at once."""
 
 from __future__ import annotations
 
@@ -30,6 +31,7 @@ class RestoredFleet:
         default_factory=dict
     )  # x, y, theta, score, 0, placed (1.0/0.0)
     methods: dict[str, str] = field(default_factory=dict)
+    retired: dict[str, MapSnapshot] = field(default_factory=dict)  # node -> its last map
     global_map_id: str = ""
     global_seq: int = 0
     global_grid: OccupancyGrid | None = None
@@ -50,6 +52,10 @@ def save_fleet_state(path: Path, snap: dict[str, Any]) -> int:
             else [0.0, 0.0, 0.0, p.score, 0.0, 0.0]
         )
         methods[rid] = p.method
+    retired = {
+        node: encode_snapshot(grid, source="retired", map_id=mid, seq=0, stamp=0.0).encode()
+        for node, (mid, grid) in snap.get("retired", {}).items()
+    }
     map_id, seq, grid = snap["global"]
     glob = (
         None
@@ -61,6 +67,7 @@ def save_fleet_state(path: Path, snap: dict[str, Any]) -> int:
         "engine": snap["engine"],
         "placements": placements,
         "methods": methods,
+        "retired": retired,
         "global": {"map_id": map_id, "seq": seq, "snapshot": glob},
     }
     return save_state(path, KIND, VERSION, data)
@@ -82,6 +89,8 @@ def load_fleet_state(path: Path) -> tuple[RestoredFleet | None, str]:
                 raise ValueError(f"placements.{rid}: expected 6 numbers")
             out.placements[str(rid)] = (vals[0], vals[1], vals[2], vals[3], vals[4], vals[5])
         out.methods = {str(k): str(v) for k, v in dict(data.get("methods", {})).items()}
+        for node, raw in dict(data.get("retired", {})).items():  # absent before map ids
+            out.retired[str(node)] = MapSnapshot.decode(raw)
         glob = dict(data["global"])
         if glob.get("snapshot") is not None:
             snap = MapSnapshot.decode(glob["snapshot"])

@@ -9,11 +9,13 @@ import threading
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 import zenoh
 
 from merge_server.__main__ import main
-from merge_server.merging.se2 import angle_diff
+from merge_server.merging.se2 import Rigid2, angle_diff
+from protocol.grid import OccupancyGrid
 from protocol.gridcodec import MapReceiver
 from protocol.keys import Keys
 from protocol.messages import (
@@ -72,6 +74,8 @@ class Observer:
         self.status: ServerStatus | None = None
         self.global_rx = MapReceiver()
         self.poses: list[Pose] = []
+        self.versions: list[OccupancyGrid] = []  # every global map seen, when recording
+        self.recording = False
         self.lock = threading.Lock()
         session.declare_subscriber(KEYS.wildcard("global.transform"), errors.guard(self._tf))
         session.declare_subscriber(KEYS.key("global.status"), errors.guard(self._st))
@@ -99,6 +103,8 @@ class Observer:
                 self.global_rx.on_delta(msg)  # a gap raises: callback_errors fails the test
             else:
                 self.global_rx.on_snapshot(msg)
+            if self.recording and self.global_rx.grid is not None:
+                self.versions.append(self.global_rx.grid)
 
     def placed(self, rid: str) -> Transform | None:
         with self.lock:
@@ -314,3 +320,111 @@ def test_bad_config_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert main(["--config", str(cfg)]) == 2
     err = capsys.readouterr().err
     assert "server.toml" in err and "[merging]" in err and "interval_s" in err
+
+
+def _origin(g: OccupancyGrid) -> Rigid2:
+    return Rigid2(g.origin_x, g.origin_y, g.origin_yaw)
+
+
+def _walls_hit(src: OccupancyGrid, tf: Rigid2, dst: OccupancyGrid) -> float:
+    """The share of ``src``'s wall cells, put into the fleet frame by ``tf``, that land on a
+    wall of ``dst`` (a global map): about 1 where ``src`` was fused at ``tf``."""
+    rows, cols = np.nonzero(src.data >= 50)
+    pts = np.stack([(cols + 0.5) * src.resolution, (rows + 0.5) * src.resolution], axis=1)
+    fleet = (tf @ _origin(src)).apply(pts)
+    local = _origin(dst).inverse().apply(fleet) / dst.resolution
+    c, r = np.floor(local[:, 0]).astype(int), np.floor(local[:, 1]).astype(int)
+    inside = (r >= 0) & (r < dst.data.shape[0]) & (c >= 0) & (c < dst.data.shape[1])
+    hits = np.zeros(len(pts), dtype=bool)
+    hits[inside] = dst.data[r[inside], c[inside]] >= 50
+    return float(hits.mean())
+
+
+def test_a_robot_restarted_without_resume_is_a_new_unplaced_map(
+    open_session: SessionFactory,
+    endpoint: str,
+    robots: dict[str, FakeRobot],
+    tmp_path: Path,
+    callback_errors: CallbackErrors,
+) -> None:
+    """r2 restarts at another pose with resume = false: a new map id, a map in a new frame.
+    The server reports it unplaced, never fuses the new map at r2's old transform, keeps the
+    old map where it was, and places the new one on its own overlap."""
+    server = Server(tmp_path, endpoint).start()
+    try:
+        obs = Observer(_client(open_session, endpoint), callback_errors)
+        for rid in ("r1", "r2"):
+            robots[rid] = FakeRobot(_client(open_session, endpoint), KEYS, rid)
+        robots["r1"].update(PAIR.a, send=False)
+        robots["r2"].update(PAIR.b, send=False)
+        robots["r1"].come_up()
+        robots["r2"].come_up()
+        assert wait_until(lambda: obs.placed("r2") is not None, timeout=60.0)
+        old = obs.placed("r2")
+        assert old is not None
+        old_tf = Rigid2(old.x, old.y, old.theta)
+        assert wait_until(
+            lambda: (g := obs.global_rx.grid) is not None and _walls_hit(PAIR.b, old_tf, g) > 0.8,
+            timeout=20.0,
+        )
+
+        # the restart: a new process (session), a new map id, its map in a new frame
+        robots["r2"].go_away()
+        robots["r2"].close()
+        start = Rigid2(2.0, -1.5, math.radians(70))  # where it restarted, in its old frame
+        o = start.inverse() @ _origin(PAIR.b)
+        new = OccupancyGrid(PAIR.b.data, PAIR.b.resolution, o.x, o.y, o.theta)
+        r0 = int(np.argmax((new.data >= 50).any(axis=1)))  # the first row with a wall
+
+        def first_scans(rows: int) -> OccupancyGrid:  # too little to place it
+            band = (np.arange(new.height)[:, None] >= r0) & (
+                np.arange(new.height)[:, None] < r0 + rows
+            )
+            return OccupancyGrid(
+                np.where(band, new.data, -1).astype(np.int8), new.resolution, o.x, o.y, o.theta
+            )
+
+        with obs.lock:
+            obs.recording = True
+        r2 = robots["r2"] = FakeRobot(
+            _client(open_session, endpoint), KEYS, "r2", map_id="00000000000000b2"
+        )
+        r2.update(first_scans(4), send=False)
+        r2.come_up()
+
+        def unplaced() -> bool:
+            with obs.lock:
+                st, tf = obs.status, obs.transforms.get("r2")
+            entry = next((e for e in st.robots if e.robot_id == "r2"), None) if st else None
+            return tf is not None and not tf.placed and entry is not None and not entry.placed
+
+        def merges() -> int:
+            with obs.lock:
+                return obs.status.counters.get("merges", 0) if obs.status else 0
+
+        assert wait_until(unplaced, timeout=20.0), "the restarted robot was not reported unplaced"
+        assert wait_until(lambda: r2.queries >= 1, timeout=10.0)
+        for rows in (6, 8, 10):  # merges of its first maps go by: still unplaced
+            before = merges()
+            r2.update(first_scans(rows))
+            assert wait_until(lambda b=before: merges() > b, timeout=20.0)
+            assert unplaced()
+        r2.update(new)  # it explored: now its map overlaps r1's
+        placed = lambda: (t := obs.placed("r2")) is not None and t.stamp > old.stamp  # noqa: E731
+        assert wait_until(placed, timeout=60.0), "the new map was never placed"
+        tf = obs.placed("r2")
+        assert tf is not None
+        want = old_tf @ start
+        dt, dth = Rigid2(tf.x, tf.y, tf.theta).distance_to(want)
+        assert dt < 0.15 and dth < math.radians(1.0), (tf, want)
+        with obs.lock:  # every global map since the restart (none if nothing changed)
+            versions = list(obs.versions)
+            final = obs.global_rx.grid
+        assert final is not None
+        versions.append(final)
+        # the old map stays at its old transform (positive control: the measure sees a map)
+        assert _walls_hit(PAIR.b, old_tf, final) > 0.8
+        worst = max(_walls_hit(new, old_tf, v) for v in versions)
+        assert worst < 0.3, f"the new map was fused at the old transform ({worst:.2f})"
+    finally:
+        assert server.halt() == 0
