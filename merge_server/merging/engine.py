@@ -168,11 +168,6 @@ class MergeEngine:
             raise ValueError(f"merge state: {node!r} is not a retired map")
         self._grids[node] = grid
 
-    def needs_estimate(self, robot_id: str) -> bool:
-        """Whether ``robot_id``'s next update must be re-estimated (new or not placed)."""
-        p = self._placements.get(robot_id)
-        return robot_id not in self._grids or p is None or not p.placed
-
     def set_initial_pose(self, robot_id: str, pose: Rigid2) -> None:
         """Known pose of ``robot_id``'s map frame in the reference map frame (metres, rad);
         it belongs to the robot's current map (a retired map keeps it, a new one has none)."""

@@ -7,9 +7,8 @@ import numpy as np
 import pytest
 
 from robot_agent.drive.kinematics import KiwiGeometry, Twist
-from robot_agent.hardware import sim_truth_at
 from robot_agent.hw.interfaces import LidarDriver, WheelBase
-from robot_agent.hw.sim_motors import SimMotors
+from robot_agent.hw.motors.sim import SimMotors
 from robot_agent.sim.realtime import RealtimeSimulation
 from robot_agent.sim.simulation import Simulation
 from tests.support import wait_until
@@ -80,7 +79,7 @@ def test_the_emulator_scene_follows_the_clock_when_the_simulation_slips() -> Non
         rt.poll()
     assert rt.sim.time == pytest.approx(2.5)
     t = clock() - 1.0  # 1.5 s of simulated time
-    truth = sim_truth_at(rt, t)  # what the truth log writes for a scan at t
+    truth = rt.sim.truth_at(t - rt.time_offset)  # the truth log's pose for a scan at t
     assert truth == pytest.approx(rt.sim.truth_at(1.5))
     back = float(scene(np.array([math.pi]), t)[0])
     want = float(rt.sim.caster.cast(truth[0], truth[1], truth[2] + math.pi, 12.0))
