@@ -5,6 +5,11 @@ each robot in the same bundled world at a random start pose that nobody tells th
 each explores along automatic routes with the real SLAM, the real RPLIDAR driver talking to
 the byte-exact emulator, and the real drive controller. This process watches the fleet like
 any zenoh client would, then scores the result against the simulator's ground truth.
+
+Every run starts empty: the state a previous run left in ``--out`` (the server's placements
+and maps, the robots' maps) is deleted first, so no placement of an earlier run is reported
+as this one's. ``--resume`` keeps it: the server restores its fleet, the robots their maps,
+and each simulated robot starts where the previous run's truth log left it.
 """
 
 from __future__ import annotations
@@ -13,6 +18,8 @@ import argparse
 import json
 import math
 import os
+import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -65,6 +72,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="emulator: the real RPLIDAR driver on the byte-exact emulator",
     )
     p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from the state a previous demo left in --out (default: start empty)",
+    )
+    p.add_argument(
         "--keep-going",
         action="store_true",
         help="run the whole duration even after every robot is placed",
@@ -82,6 +94,7 @@ class Observer:
     status: ServerStatus | None = None
     bytes_by_robot: dict[str, dict[str, int]] = field(default_factory=dict)
     placed_at: dict[str, float] = field(default_factory=dict)
+    first_map_at: dict[str, float] = field(default_factory=dict)  # first map sample seen
     lock: threading.Lock = field(default_factory=threading.Lock)
     errors: int = 0
 
@@ -151,6 +164,8 @@ class Observer:
         with self.lock:
             d = self.bytes_by_robot.setdefault(rid, {})
             d[stream] = d.get(stream, 0) + len(s.payload)
+            if stream == "robot.map_delta" and rid not in self.first_map_at:
+                self.first_map_at[rid] = time.monotonic() - self.t0
 
 
 def free_port() -> int:
@@ -172,12 +187,13 @@ def _write_configs(
     starts: list[tuple[float, float, float]],
     seed: int,
     link: str,
+    resume: bool,
 ) -> tuple[Path, list[Path]]:
     cfg_dir = out / "config"
     cfg_dir.mkdir(parents=True, exist_ok=True)
     server = cfg_dir / "server.toml"
     server.write_text(
-        "# written by fleetmap demo\n[server]\n"
+        f"{MARKER}\n[server]\n"
         f'state_dir = "{out / "server"}"\nreference = "r1"\nsave_interval_s = 10.0\n'
         f"[zenoh]\nlisten = {_toml_list([endpoint])}\nshared_memory = false\n"
         "[merging]\nmin_new_cells = 150\n"
@@ -188,8 +204,8 @@ def _write_configs(
         x, y, th = starts[i]
         path = cfg_dir / f"{rid}.toml"
         path.write_text(
-            "# written by fleetmap demo\n[robot]\n"
-            f'id = "{rid}"\nstate_dir = "{out / rid}"\nresume = false\n'
+            f"{MARKER}\n[robot]\n"
+            f'id = "{rid}"\nstate_dir = "{out / rid}"\nresume = {str(resume).lower()}\n'
             f"[zenoh]\nconnect = {_toml_list([endpoint])}\nshared_memory = false\n"
             '[lidar]\ndriver = "sim"\n[motors]\nbackend = "sim"\n'
             f'[sim]\nworld = "{world}"\nstart = [{x:.4f}, {y:.4f}, {th:.4f}]\n'
@@ -198,6 +214,46 @@ def _write_configs(
         )
         robots.append(path)
     return server, robots
+
+
+MARKER = "# written by fleetmap demo"
+_STATE_DIR = re.compile(r"^(server|r[0-9]+)$")
+
+
+def _clear_state(out: Path) -> str | None:
+    """Delete the state a previous demo left in ``out`` (server/, r1/, r2/ ...); an error
+    message instead when those folders are there but ``out`` is not a demo's folder."""
+    dirs = [p for p in out.iterdir() if p.is_dir() and _STATE_DIR.match(p.name)]
+    if not dirs:
+        return None
+    cfg = out / "config" / "server.toml"
+    try:
+        ours = cfg.read_text().startswith(MARKER)
+    except OSError:
+        ours = False
+    if not ours:
+        names = ", ".join(sorted(p.name for p in dirs))
+        return f"{out} has {names} but no {cfg} of a demo: pick an empty --out folder"
+    for p in dirs:
+        shutil.rmtree(p)
+    return None
+
+
+def _resumed_starts(
+    out: Path, starts: list[tuple[float, float, float]]
+) -> list[tuple[float, float, float]]:
+    """Each robot's last true pose from the previous run's truth log (its resumed map and
+    pose continue from there), or its start pose when there is none."""
+    got = []
+    for i, start in enumerate(starts):
+        try:
+            tr = read_truth(out / f"r{i + 1}" / "truth.csv")
+        except (OSError, ValueError):
+            got.append(start)
+            continue
+        x, y, th = (float(v) for v in tr.true[-1]) if len(tr.t) else start
+        got.append((x, y, th))
+    return got
 
 
 def _spawn(module: str, config: Path, log: IO[bytes]) -> subprocess.Popen[bytes]:
@@ -239,9 +295,19 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(args.seed)
     starts = random_start_poses(world, args.robots, rng, min_separation=2.0, max_separation=6.0)
+    if args.resume:
+        starts = _resumed_starts(out, starts)
+    else:
+        try:
+            problem = _clear_state(out)
+        except OSError as e:
+            problem = f"could not clear the previous run's state in {out}: {e}"
+        if problem is not None:
+            print(f"fleetmap demo: {problem}", file=sys.stderr)
+            return 2
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     server_cfg, robot_cfgs = _write_configs(
-        out, world_path, endpoint, args.robots, starts, args.seed, args.lidar_link
+        out, world_path, endpoint, args.robots, starts, args.seed, args.lidar_link, args.resume
     )
     (out / "logs").mkdir(exist_ok=True)
     logs = [open(out / "logs" / "merge-server.log", "wb")]  # noqa: SIM115
@@ -266,6 +332,7 @@ def run(args: argparse.Namespace) -> int:
             transforms = dict(obs.transforms)
             grid = obs.global_rx.grid
             placed_at = dict(obs.placed_at)
+            first_map_at = dict(obs.first_map_at)
             bytes_by_robot = {k: dict(v) for k, v in obs.bytes_by_robot.items()}
         server_code = _stop(procs[:1])[0]
     finally:
@@ -281,6 +348,7 @@ def run(args: argparse.Namespace) -> int:
         transforms,
         status,
         placed_at,
+        first_map_at,
         bytes_by_robot,
         mapped_s,
         robot_codes,
@@ -367,6 +435,7 @@ def _report(
     transforms: dict[str, Transform],
     status: ServerStatus | None,
     placed_at: dict[str, float],
+    first_map_at: dict[str, float],
     bytes_by_robot: dict[str, dict[str, int]],
     mapped_s: float,
     robot_codes: list[int],
@@ -387,6 +456,8 @@ def _report(
             "placed": bool(tf and tf.placed),
             "method": tf.method if tf else "",
             "placed_after_s": round(placed_at[rid], 1) if rid in placed_at else None,
+            # its first map on the stream in this run: a placement before it is not this run's
+            "first_map_after_s": round(first_map_at[rid], 1) if rid in first_map_at else None,
             "map_bytes_per_s": round(map_bytes / mapped_s, 1),
             "total_bytes_per_s": round(total / mapped_s, 1),
         }
@@ -396,6 +467,7 @@ def _report(
             entry["transform_error_m"] = round(trans, 4)
         robots.append(entry)
     timings = status.timings if status is not None else {}
+    counters = status.counters if status is not None else {}
     placed = [r["placed_after_s"] for r in robots if r["placed_after_s"] is not None]
     return {
         "robots": robots,
@@ -407,6 +479,11 @@ def _report(
         "latency_ms_p95": round(timings.get("latency_ms_p95", math.nan), 1),
         "merge_ms": round(timings.get("merge_ms", math.nan), 1),
         "exit_codes": {"robots": robot_codes, "server": server_code},
+        "resumed": bool(args.resume),
+        "server_restored": {  # what the merge server restored at its start (its status)
+            "robot_maps": counters.get("restored_robot_maps"),
+            "placements": counters.get("restored_placements"),
+        },
         "world": str(args.world or "bundled small_house"),
         "seed": args.seed,
         "lidar_link": args.lidar_link,

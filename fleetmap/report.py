@@ -114,6 +114,13 @@ def render_report(r: dict[str, Any]) -> str:
         f"robot -> global map latency median {r['latency_ms_median']} ms "
         f"(p95 {r['latency_ms_p95']}); merge {r['merge_ms']} ms; {r['duration_s']} s mapped"
     )
+    restored = r.get("server_restored") or {}
+    if "resumed" in r:
+        rows.append(
+            ("resumed from the previous run's state" if r["resumed"] else "started empty")
+            + f"; the merge server restored {restored.get('robot_maps', '-')} robot maps and"
+            f" {restored.get('placements', '-')} placements"
+        )
     procs = r.get("processes", {})
     if procs:
         rows.append(
