@@ -365,7 +365,15 @@ class Agent:
         )
 
     def state(self) -> dict[str, Any]:
-        return {"robot_id": self.robot_id, "slam": self.slam.state_dict(), "saved_at": self.wall()}
+        """What a resumed agent continues from: the SLAM, and the map stream's id and seq
+        (a resumed map is the same map to the merge server; a new id is a new map)."""
+        return {
+            "robot_id": self.robot_id,
+            "slam": self.slam.state_dict(),
+            "saved_at": self.wall(),
+            "map_id": self.publisher.encoder.map_id,
+            "map_seq": self.publisher.seq,
+        }
 
     def _write_state(self, state: dict[str, Any]) -> None:
         save_state(self.cfg.state_path, STATE_KIND, STATE_VERSION, state)

@@ -35,7 +35,7 @@ class MapPublisher:
         self._grids: Mailbox[OccupancyGrid] = Mailbox()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="map-publisher", daemon=True)
-        self._seq = 0
+        self._seq = encoder.seq  # a resumed stream goes on from its saved seq
         self.published = 0
         self.errors = 0
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import re
 import secrets
 import threading
 import time
@@ -58,22 +59,40 @@ def open_transport(cfg: AgentConfig, stop: threading.Event) -> AgentTransport | 
     return None
 
 
-def resume_slam(cfg: AgentConfig) -> tuple[HectorSlam, str]:
-    """The SLAM, resumed from the saved state when configured; a state file that cannot be
-    used is moved aside (never silently used or deleted) and a new map starts."""
+# a resumed map stream continues above every seq published before: a crash after the last
+# save may have published more versions than were saved (one or two a second, saves every
+# few seconds), and the merge server ignores a snapshot older than the one it holds
+RESUME_SEQ_GAP = 1_000_000
+
+
+def resume_slam(cfg: AgentConfig) -> tuple[HectorSlam, tuple[str, int] | None, str]:
+    """The SLAM, resumed from the saved state when configured, with the map stream's saved
+    (id, seq) to continue (None: a new map, so a new id); a state file that cannot be used
+    is moved aside (never silently used or deleted) and a new map starts."""
     if not cfg.robot.resume:
-        return HectorSlam(cfg.slam), "starting a new map (resume is off)"
+        return HectorSlam(cfg.slam), None, "starting a new map (resume is off)"
     data, message = load_or_move_aside(cfg.state_path, STATE_KIND, STATE_VERSION)
     if data is None:
-        return HectorSlam(cfg.slam), message + "; starting a new map"
+        return HectorSlam(cfg.slam), None, message + "; starting a new map"
     try:
         if data.get("robot_id") != cfg.robot.id:
             raise ValueError(f"state belongs to robot {data.get('robot_id')!r}")
-        return HectorSlam.from_state_dict(data["slam"]), message
+        slam = HectorSlam.from_state_dict(data["slam"])
+        stream = None
+        if "map_id" in data:  # states saved before map ids were kept start a new map id
+            map_id, seq = data["map_id"], data["map_seq"]
+            if not (isinstance(map_id, str) and re.fullmatch(r"[0-9a-f]{8,32}", map_id)):
+                raise ValueError(f"map_id: expected 8-32 hex digits, got {map_id!r}")
+            if not isinstance(seq, int) or seq < 0:
+                raise ValueError(f"map_seq: expected a count, got {seq!r}")
+            stream = (map_id, seq + RESUME_SEQ_GAP)
+        return slam, stream, message + ("" if stream else "; with a new map id")
     except (KeyError, TypeError, ValueError) as e:
         moved = move_aside(cfg.state_path)
-        return HectorSlam(cfg.slam), (
-            f"{cfg.state_path}: unusable ({e}); moved aside to {moved}; starting a new map"
+        return (
+            HectorSlam(cfg.slam),
+            None,
+            (f"{cfg.state_path}: unusable ({e}); moved aside to {moved}; starting a new map"),
         )
 
 
@@ -119,14 +138,16 @@ class AgentRuntime:
             DriveTrain(DriveController(cfg.drive), motors, shutdown=self.stop)
         )
         drive.start()
-        slam, message = resume_slam(cfg)
-        log.info("%s", message)
+        slam, stream, message = resume_slam(cfg)
+        map_id, seq = stream or (secrets.token_hex(8), 0)
+        log.info("%s; map %s from seq %d", message, map_id, seq)
         encoder = MapStreamEncoder(
             cfg.robot.id,
-            secrets.token_hex(8),
+            map_id,
             compression=cfg.publish.compression,
             level=cfg.publish.level,
             tile_size=cfg.publish.tile_size,
+            seq=seq,
         )
         publisher = MapPublisher(transport, encoder)
         publisher.start()

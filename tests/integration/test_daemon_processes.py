@@ -104,8 +104,11 @@ def test_robot_agent_notify_sigterm_and_resume(
     assert notify.has("STOPPING=1")
     state = load_state(tmp_path / "state" / "r1.state", STATE_KIND, STATE_VERSION)
     assert state["robot_id"] == "r1" and state["slam"]["levels"]
+    assert state["map_seq"] >= 3  # the map stream it continues on resume
 
-    # a new start resumes the saved map: the first map it serves already knows the area
+    # a new start resumes the saved map: the first map it serves already knows the area,
+    # and it is the same map to the merge server (same id, a later seq)
+    served: list[MapSnapshot] = []
     proc = spawn("robot_agent", cfg, notify, tmp_path / "agent2.log")
     try:
         assert wait_until(
@@ -120,6 +123,7 @@ def test_robot_agent_notify_sigterm_and_resume(
             for reply in ops.get(KEYS.key("robot.map", "r1"), timeout=2.0):
                 if reply.ok is not None:
                     snap = MapSnapshot.decode(reply.ok.payload.to_bytes())
+                    served.append(snap)
                     return snap.width * snap.height
             return 0
 
@@ -130,6 +134,7 @@ def test_robot_agent_notify_sigterm_and_resume(
         if proc.poll() is None:
             proc.kill()
     assert "resumed from" in (tmp_path / "agent2.log").read_text()
+    assert served[-1].map_id == state["map_id"] and served[-1].seq > state["map_seq"]
 
 
 def test_corrupt_state_is_moved_aside_not_used(
