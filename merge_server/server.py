@@ -170,7 +170,8 @@ class MergeServer:
                 Rigid2(p[0], p[1], p[2]) if p[5] > 0.5 else None,
                 p[3],
                 restored.methods.get(rid, "kept"),
-                map_id=map_ids.get(rid, ""),
+                # the map it was made for (files from before map ids: the restored map's)
+                map_id=restored.placement_maps.get(rid, map_ids.get(rid, "")),
             )
             for rid, p in restored.placements.items()
             if RETIRED_SEP not in rid

@@ -31,6 +31,7 @@ class RestoredFleet:
         default_factory=dict
     )  # x, y, theta, score, 0, placed (1.0/0.0)
     methods: dict[str, str] = field(default_factory=dict)
+    placement_maps: dict[str, str] = field(default_factory=dict)  # the map each is for
     retired: dict[str, MapSnapshot] = field(default_factory=dict)  # node -> its last map
     global_map_id: str = ""
     global_seq: int = 0
@@ -43,6 +44,7 @@ def save_fleet_state(path: Path, snap: dict[str, Any]) -> int:
         robots[rid] = encode_snapshot(grid, source=rid, map_id=map_id, seq=seq, stamp=0.0).encode()
     placements: dict[str, list[float]] = {}
     methods: dict[str, str] = {}
+    placement_maps: dict[str, str] = {}
     for rid, p in snap["placements"].items():
         assert isinstance(p, Placement)
         t = p.transform
@@ -52,6 +54,8 @@ def save_fleet_state(path: Path, snap: dict[str, Any]) -> int:
             else [0.0, 0.0, 0.0, p.score, 0.0, 0.0]
         )
         methods[rid] = p.method
+        if p.map_id:
+            placement_maps[rid] = p.map_id
     retired = {
         node: encode_snapshot(grid, source="retired", map_id=mid, seq=0, stamp=0.0).encode()
         for node, (mid, grid) in snap.get("retired", {}).items()
@@ -67,6 +71,7 @@ def save_fleet_state(path: Path, snap: dict[str, Any]) -> int:
         "engine": snap["engine"],
         "placements": placements,
         "methods": methods,
+        "placement_maps": placement_maps,
         "retired": retired,
         "global": {"map_id": map_id, "seq": seq, "snapshot": glob},
     }
@@ -89,6 +94,9 @@ def load_fleet_state(path: Path) -> tuple[RestoredFleet | None, str]:
                 raise ValueError(f"placements.{rid}: expected 6 numbers")
             out.placements[str(rid)] = (vals[0], vals[1], vals[2], vals[3], vals[4], vals[5])
         out.methods = {str(k): str(v) for k, v in dict(data.get("methods", {})).items()}
+        out.placement_maps = {
+            str(k): str(v) for k, v in dict(data.get("placement_maps", {})).items()
+        }
         for node, raw in dict(data.get("retired", {})).items():  # absent before map ids
             out.retired[str(node)] = MapSnapshot.decode(raw)
         glob = dict(data["global"])

@@ -125,7 +125,11 @@ class MergeEngine:
             self._root = robot_id
         old_id = self._map_ids.get(robot_id)
         if map_id is not None and old_id is not None and old_id != map_id:
-            self._retire(robot_id, old_id)
+            if robot_id in self._grids:
+                self._retire(robot_id, old_id)
+            else:  # restored edges of a map whose grid never came: not for this map
+                self._edges = {k: e for k, e in self._edges.items() if robot_id not in k}
+                self._init.pop(robot_id, None)
         if map_id is not None:
             self._map_ids[robot_id] = map_id
         new = robot_id not in self._grids

@@ -243,3 +243,19 @@ def test_the_reference_robots_new_map_leaves_the_global_frame_where_it_was() -> 
     out2 = again.solve()
     assert not out2["a"].placed and out2["b"].transform == tb
     assert again.retired_placements["a@a1"].transform == Rigid2()
+
+
+def test_restored_edges_never_apply_to_a_map_with_another_id() -> None:
+    p = willow_pair(0.6, 16)
+    eng = MergeEngine()
+    eng.update("a", grid(p.a), map_id="a1")
+    eng.update("b", grid(p.b), map_id="b1")
+    assert eng.solve()["b"].placed
+    saved = json.loads(json.dumps(eng.state()))
+    again = MergeEngine()
+    again.load_state(saved)  # the server restarts; b comes back with a new map meanwhile
+    again.update("a", grid(p.a), map_id="a1")
+    again.update("b", featureless(), map_id="b2")
+    out = again.solve()
+    assert not out["b"].placed and out["b"].map_id == "b2"
+    assert again.retired == {}  # b1's grid never came back: nothing to keep in the map

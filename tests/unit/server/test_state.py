@@ -27,7 +27,9 @@ def test_retired_maps_survive_a_save_and_load(tmp_path: Path) -> None:
         "engine": {"version": 1, "retired": {"r2@00000000000000b1": "r2"}},
         "placements": {
             "r1": Placement("r1", True, Rigid2(), 1.0, "reference"),
-            "r2": Placement("r2", False, reason="a new map"),
+            "r2": Placement(
+                "r2", True, Rigid2(1.0, 2.0, 0.5), 0.9, "orb", map_id="00000000000000b1"
+            ),
         },
         "retired": {"r2@00000000000000b1": ("00000000000000b1", old)},
         "global": ("00000000000000ff", 7, ref),
@@ -39,5 +41,6 @@ def test_retired_maps_survive_a_save_and_load(tmp_path: Path) -> None:
     assert node == "r2@00000000000000b1" and got.retired[node].map_id == "00000000000000b1"
     assert decode_snapshot(got.retired[node]).equals(old)
     assert got.robot_maps["r2"].map_id == "00000000000000b2"
-    assert got.placements["r2"][5] == 0.0 and got.placements["r1"][5] == 1.0
+    assert got.placements["r2"] == (1.0, 2.0, 0.5, 0.9, 0.0, 1.0)
+    assert got.placement_maps == {"r2": "00000000000000b1"}  # the old map's, not r2's current
     assert got.engine_state["retired"] == {node: "r2"}
