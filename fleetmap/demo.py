@@ -21,7 +21,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -33,6 +32,7 @@ from typing import IO, Any
 import numpy as np
 import zenoh
 
+from fleetmap.devtools.loopback import free_port
 from fleetmap.devtools.procstat import ProcUsage, proc_usage
 from fleetmap.devtools.progress import Progress
 from fleetmap.report import (
@@ -49,6 +49,7 @@ from protocol.gridcodec import MapReceiver
 from protocol.keys import Keys
 from protocol.mapfile import read_map, write_map, write_png
 from protocol.messages import MapSnapshot, ServerStatus, Transform, decode_map_message
+from protocol.se2 import transform_points
 from protocol.session import ZenohSettings, close_quietly, open_session
 from robot_agent.sim.simulation import random_start_poses
 from robot_agent.sim.world import World
@@ -166,13 +167,6 @@ class Observer:
             d[stream] = d.get(stream, 0) + len(s.payload)
             if stream == "robot.map_delta" and rid not in self.first_map_at:
                 self.first_map_at[rid] = time.monotonic() - self.t0
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago (the fleet's router binds it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _toml_list(values: list[str]) -> str:
@@ -498,8 +492,6 @@ def _fleet_paths(
         tf = transforms.get(rid)
         if tf is None or not tf.placed or len(tr.t) == 0:
             continue
-        c, s = math.cos(tf.theta), math.sin(tf.theta)
-        x = tf.x + c * tr.est[:, 0] - s * tr.est[:, 1]
-        y = tf.y + s * tr.est[:, 0] + c * tr.est[:, 1]
+        x, y = transform_points((tf.x, tf.y, tf.theta), tr.est[:, 0], tr.est[:, 1])
         out[rid] = np.stack([x, y], axis=1)
     return out

@@ -16,7 +16,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -29,12 +29,11 @@ from merge_server.merger import MergeJob, MergeResult, MergeWorker
 from merge_server.merging.engine import RETIRED_SEP, MergeEngine, Placement
 from merge_server.merging.se2 import Rigid2
 from merge_server.render import render_paths
-from merge_server.state import load_fleet_state, save_fleet_state
+from merge_server.state import FleetSnapshot, RobotMap, load_fleet_state, save_fleet_state
 from merge_server.transport import ServerTransport
+from protocol import se2
 from protocol.daemon import Mailbox, Pacer
-from protocol.errors import DecodeError
-from protocol.grid import OccupancyGrid
-from protocol.gridcodec import MapStreamEncoder, decode_snapshot
+from protocol.gridcodec import MapStreamEncoder, encode_snapshot
 from protocol.keys import Keys
 from protocol.mapfile import write_map, write_png
 from protocol.messages import MapDelta, MapSnapshot, Pose, RobotEntry, ServerStatus, Transform
@@ -60,22 +59,20 @@ class _Track:
 
 def to_fleet(tf: Rigid2, pose: Pose) -> Pose:
     """A robot's pose in its own map frame -> the fleet frame (covariance rotated)."""
+    x, y, th = se2.compose(tf.pose, (pose.x, pose.y, pose.theta))
     c, s = math.cos(tf.theta), math.sin(tf.theta)
-    x = tf.x + c * pose.x - s * pose.y
-    y = tf.y + s * pose.x + c * pose.y
-    th = math.atan2(math.sin(pose.theta + tf.theta), math.cos(pose.theta + tf.theta))
     cov = np.asarray(pose.covariance, dtype=np.float64).reshape(3, 3)
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     cov_f = rot @ cov @ rot.T
     return Pose(
-        pose.robot_id,
-        pose.stamp,
-        x,
-        y,
-        th,
-        tuple(float(v) for v in cov_f.ravel()),
-        "fleet",
-        pose.seq,
+        robot_id=pose.robot_id,
+        stamp=pose.stamp,
+        x=x,
+        y=y,
+        theta=th,
+        covariance=tuple(float(v) for v in cov_f.ravel()),
+        frame="fleet",
+        seq=pose.seq,
     )
 
 
@@ -102,7 +99,7 @@ class MergeServer:
             engine.set_initial_pose(rid, Rigid2(x, y, th))
         self.worker = MergeWorker(engine)
         self.placements: dict[str, Placement] = {}
-        self._retired: dict[str, tuple[str, OccupancyGrid]] = {}  # node -> (map id, grid)
+        self._retired: dict[str, RobotMap] = {}  # robot@map_id -> the map it left behind
         self.global_enc = MapStreamEncoder(
             "global",
             secrets.token_hex(8),
@@ -111,7 +108,7 @@ class MergeServer:
         )
         self._global_snapshot: tuple[int, bytes] | None = None
         self._publish: Mailbox[MapDelta | MapSnapshot] = Mailbox()
-        self._save: Mailbox[dict[str, object]] = Mailbox()
+        self._save: Mailbox[FleetSnapshot] = Mailbox()
         self._engine_state: dict[str, object] | None = None
         self.tracks: dict[str, _Track] = {}
         self.latency_ms: deque[float] = deque(maxlen=200)
@@ -142,44 +139,38 @@ class MergeServer:
             return f"{message}: starting empty, no robot map or placement restored"
         engine = self.worker.engine
         try:
-            engine.load_state(restored.engine_state)
+            engine.load_state(restored.engine)
         except ValueError as e:
             self.counters.update(restored_robot_maps=0, restored_placements=0)
             return f"{message}; merge state ignored, no placement restored: {e}"
-        for node, snap in restored.retired.items():
+        for node, m in restored.retired.items():
             try:
-                grid = decode_snapshot(snap)
-                engine.add_retired(node, from_occupancy(grid))
-            except (ValueError, DecodeError) as e:
+                engine.add_retired(node, from_occupancy(m.grid))
+            except ValueError as e:
                 log.warning("retired map %s not restored: %s", node, e)
                 continue
-            self._retired[node] = (snap.map_id, grid)
-        map_ids: dict[str, str] = {}
-        for rid, snap in restored.robot_maps.items():
+            self._retired[node] = m
+        for rid, m in restored.robots.items():
             rec = self.fleet.robot(rid)
+            snap = encode_snapshot(m.grid, source=rid, map_id=m.map_id, seq=m.seq, stamp=0.0)
             self.fleet.on_snapshot(rid, snap, self.clock())
             rec.needs_snapshot = True  # refresh when it comes back
             if rec.grid is not None:
-                engine.update(rid, from_occupancy(rec.grid), map_id=snap.map_id)
+                engine.update(rid, from_occupancy(rec.grid), map_id=m.map_id)
                 self.fleet.mark_merged(rec)
-                map_ids[rid] = snap.map_id
+        # a placement is for the map it was made for (files from before map ids: the
+        # restored map's); the retired maps' are the engine's
         self.placements = {
-            rid: Placement(
-                rid,
-                p[5] > 0.5,
-                Rigid2(p[0], p[1], p[2]) if p[5] > 0.5 else None,
-                p[3],
-                restored.methods.get(rid, "kept"),
-                # the map it was made for (files from before map ids: the restored map's)
-                map_id=restored.placement_maps.get(rid, map_ids.get(rid, "")),
-            )
+            rid: p
+            if p.map_id or rid not in restored.robots
+            else replace(p, map_id=restored.robots[rid].map_id)
             for rid, p in restored.placements.items()
             if RETIRED_SEP not in rid
         }
-        n_placed = sum(1 for p in self.placements.values() if p.placed)
-        self.counters.update(restored_robot_maps=len(map_ids), restored_placements=n_placed)
+        n_placed = sum(1 for rid in self.placements if self._transform_for(rid) is not None)
+        self.counters.update(restored_robot_maps=len(restored.robots), restored_placements=n_placed)
         message = (
-            f"{message}: restored {len(map_ids)} robot maps, {n_placed} placements"
+            f"{message}: restored {len(restored.robots)} robot maps, {n_placed} placements"
             f" and {len(self._retired)} retired maps"
         )
         if restored.global_grid is not None:
@@ -350,10 +341,6 @@ class MergeServer:
             self._estimating_since = None
         before = {k: (p.placed, p.transform) for k, p in self.placements.items()}
         self.placements = r.placements
-        if set(r.retired) != set(self._retired):
-            self._retired = {
-                node: (node.split(RETIRED_SEP)[1], to_occupancy(g)) for node, g in r.retired.items()
-            }
         self._engine_state = dict(r.engine_state)
         self.timings.update(r.timings)
         self.counters["conflict_cells"] = r.conflicts
@@ -362,6 +349,11 @@ class MergeServer:
             for rid, p in r.placements.items():
                 if p.placed and not (before.get(rid) or (False, None))[0]:
                     log.info("robot %s placed (%s, score %.2f)", rid, p.method, p.score)
+        if set(r.retired) != set(self._retired):
+            self._retired = {
+                node: RobotMap(node.split(RETIRED_SEP)[1], 0, to_occupancy(g))
+                for node, g in r.retired.items()
+            }
         placed = [rid for rid in r.placements if self._transform_for(rid) is not None]
         if placed and len(placed) == len(self.fleet.robots) and self._all_placed_at is None:
             self._all_placed_at = now - self._t0
@@ -389,20 +381,23 @@ class MergeServer:
         for rid in self.fleet.robots:
             p = self.placements.get(rid)
             if p is None or ref is None:
-                tf = Transform(rid, ref or rid, False, wall, method="")
+                tf = Transform(robot_id=rid, reference_id=ref or rid, placed=False, stamp=wall)
             elif p.transform is None or self._transform_for(rid) is None:
-                tf = Transform(rid, ref, False, wall, method=p.method if not p.placed else "")
+                method = p.method if not p.placed else ""  # placed, but for an older map
+                tf = Transform(
+                    robot_id=rid, reference_id=ref, placed=False, stamp=wall, method=method
+                )
             else:
                 tf = Transform(
-                    rid,
-                    ref,
-                    True,
-                    wall,
-                    p.transform.x,
-                    p.transform.y,
-                    p.transform.theta,
-                    p.score,
-                    p.method,
+                    robot_id=rid,
+                    reference_id=ref,
+                    placed=True,
+                    stamp=wall,
+                    x=p.transform.x,
+                    y=p.transform.y,
+                    theta=p.transform.theta,
+                    score=p.score,
+                    method=p.method,
                 )
             self.transport.publish_transform(tf)
 
@@ -422,13 +417,13 @@ class MergeServer:
             p = self.placements.get(rid)
             entries.append(
                 RobotEntry(
-                    rid,
-                    rec.alive,
-                    self._transform_for(rid) is not None,
-                    max(rec.receiver.seq, 0),
-                    p.score if p else 0.0,
-                    max(0.0, now - rec.last_seen),
-                    p.method if p else "",
+                    robot_id=rid,
+                    alive=rec.alive,
+                    placed=self._transform_for(rid) is not None,
+                    map_seq=max(rec.receiver.seq, 0),
+                    score=p.score if p else 0.0,
+                    last_seen_s=max(0.0, now - rec.last_seen),
+                    method=p.method if p else "",
                 )
             )
         timings = dict(self.timings)
@@ -449,14 +444,14 @@ class MergeServer:
             for k, v in rec.counters.items():
                 counters[k] = counters.get(k, 0) + v
         return ServerStatus(
-            wall,
-            now - self._t0,
-            __version__,
-            self.worker.engine.reference,
-            tuple(entries),
-            self.global_enc.seq,
-            counters,
-            timings,
+            stamp=wall,
+            uptime_s=now - self._t0,
+            version=__version__,
+            reference_id=self.worker.engine.reference,
+            robots=tuple(entries),
+            global_seq=self.global_enc.seq,
+            counters=counters,
+            timings=timings,
         )
 
     def _publisher(self) -> None:
@@ -465,18 +460,20 @@ class MergeServer:
             if msg is not None:
                 self.transport.publish_global_map(msg)
 
-    def _state_snapshot(self) -> dict[str, object]:
+    def _state_snapshot(self) -> FleetSnapshot:
         robots = {}
         for rid, rec in self.fleet.robots.items():
             if rec.grid is not None and rec.receiver.map_id is not None:
-                robots[rid] = (rec.receiver.map_id, rec.receiver.seq, rec.grid)
-        return {
-            "robots": robots,
-            "engine": self._engine_state or self.worker.engine.state(),
-            "placements": dict(self.placements),
-            "retired": dict(self._retired),
-            "global": (self.global_enc.map_id, self.global_enc.seq, self.global_enc.last),
-        }
+                robots[rid] = RobotMap(rec.receiver.map_id, rec.receiver.seq, rec.grid)
+        return FleetSnapshot(
+            robots=robots,
+            engine=self._engine_state or self.worker.engine.state(),
+            placements=dict(self.placements),
+            retired=dict(self._retired),
+            global_map_id=self.global_enc.map_id,
+            global_seq=self.global_enc.seq,
+            global_grid=self.global_enc.last,
+        )
 
     def _save_now(self) -> None:
         snap = self._state_snapshot()

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import re
 import secrets
 import threading
 import time
@@ -24,15 +23,16 @@ from protocol.persist import move_aside
 from protocol.session import SessionError
 from protocol.statefile import load_or_move_aside
 from protocol.systemd import Notifier
-from robot_agent.agent import STATE_KIND, STATE_VERSION, Agent
+from robot_agent.agent import STATE_KIND, STATE_VERSION, Agent, AgentState, ScanObserver
 from robot_agent.config import AgentConfig
 from robot_agent.drive.controller import DriveController
 from robot_agent.drivetrain import DriveTrain
 from robot_agent.hardware import Hardware, build_hardware, sim_truth_at
 from robot_agent.hw.motors.registry import motor_guard, stop_quietly
 from robot_agent.mappub import MapPublisher
+from robot_agent.recording import ScanRecorder
 from robot_agent.scanlog.fleetmap_log import ScanLogWriter
-from robot_agent.sim.truthlog import write_truth
+from robot_agent.sim.truthlog import TruthRecorder
 from robot_agent.slam.hector import HectorSlam
 from robot_agent.transport import AgentTransport
 
@@ -75,18 +75,8 @@ def resume_slam(cfg: AgentConfig) -> tuple[HectorSlam, tuple[str, int] | None, s
     if data is None:
         return HectorSlam(cfg.slam), None, message + "; starting a new map"
     try:
-        if data.get("robot_id") != cfg.robot.id:
-            raise ValueError(f"state belongs to robot {data.get('robot_id')!r}")
-        slam = HectorSlam.from_state_dict(data["slam"])
-        stream = None
-        if "map_id" in data:  # states saved before map ids were kept start a new map id
-            map_id, seq = data["map_id"], data["map_seq"]
-            if not (isinstance(map_id, str) and re.fullmatch(r"[0-9a-f]{8,32}", map_id)):
-                raise ValueError(f"map_id: expected 8-32 hex digits, got {map_id!r}")
-            if not isinstance(seq, int) or seq < 0:
-                raise ValueError(f"map_seq: expected a count, got {seq!r}")
-            stream = (map_id, seq + RESUME_SEQ_GAP)
-        return slam, stream, message + ("" if stream else "; with a new map id")
+        state = AgentState.from_dict(data, cfg.robot.id)
+        slam = HectorSlam.from_state(state.slam)
     except (KeyError, TypeError, ValueError) as e:
         moved = move_aside(cfg.state_path)
         return (
@@ -94,6 +84,9 @@ def resume_slam(cfg: AgentConfig) -> tuple[HectorSlam, tuple[str, int] | None, s
             None,
             (f"{cfg.state_path}: unusable ({e}); moved aside to {moved}; starting a new map"),
         )
+    if not state.map_id:
+        return slam, None, message + "; with a new map id (saved before map ids were kept)"
+    return slam, (state.map_id, state.map_seq + RESUME_SEQ_GAP), message
 
 
 @dataclass
@@ -152,7 +145,11 @@ class AgentRuntime:
         publisher = MapPublisher(transport, encoder)
         publisher.start()
         stack.callback(publisher.stop)
-        recorder = None
+        sim = hw.sim
+        truth = None
+        if sim is not None and cfg.sim.truth_file:
+            truth = lambda t: sim_truth_at(sim, t)  # noqa: E731
+        observers: list[ScanObserver] = []
         if cfg.record.enabled:
             logs = Path(cfg.record.dir or Path(cfg.robot.state_dir) / "logs")
             name = f"{cfg.robot.id}-{time.strftime('%Y%m%dT%H%M%S')}.fmlog"
@@ -163,11 +160,12 @@ class AgentRuntime:
                 max_segments=cfg.record.max_files,
             )
             stack.callback(recorder.close)
-        sim = hw.sim
+            observers.append(ScanRecorder(recorder, lambda: drive.status().odometry, truth))
+        truth_recorder = None
+        if sim is not None and truth is not None:
+            truth_recorder = TruthRecorder(truth)
+            observers.append(truth_recorder)
         autopilot = sim.route_command if sim is not None and cfg.sim.autopilot else None
-        truth = None
-        if sim is not None and cfg.sim.truth_file:
-            truth = lambda t: sim_truth_at(sim, t)  # noqa: E731
         agent = self.agent = Agent(
             cfg,
             hw.lidar,
@@ -177,13 +175,14 @@ class AgentRuntime:
             publisher,
             notifier=self.notifier,
             stop=self.stop,
-            autopilot=autopilot,
-            truth=truth,
-            recorder=recorder,
+            command_source=autopilot,
+            observers=observers,
         )
         stack.callback(agent.shutdown)
-        if sim is not None and cfg.sim.truth_file:
-            stack.callback(write_truth, Path(cfg.sim.truth_file), agent, sim)
+        if sim is not None and truth_recorder is not None:
+            stack.callback(
+                truth_recorder.write, Path(cfg.sim.truth_file), cfg.robot.id, sim.sim.start_pose
+            )
         stack.callback(stop_quietly, motors)  # runs first: the motors stop before anything
 
     def __enter__(self) -> AgentRuntime:

@@ -17,8 +17,29 @@ Modules (one concept each):
 * ``realtime``    the same against a real clock for the agent (:class:`RealtimeSimulation`,
                   whose ``lidar()`` is a LidarDriver and ``set_wheel_rates`` the motors' target)
 * ``render``  the PNG ``fleetmap sim-log`` writes (its log is a fleetmap scan log)
-
-Import from the modules: this package re-exports nothing, so importing one of them (as
-``robot_agent.nav`` does with ``raycast`` and ``world``) never imports the rest, which
-import ``robot_agent.nav`` (a cycle that broke ``python -m robot_agent``).
 """
+
+from robot_agent.nav.routes import RouteSpec
+from robot_agent.sim.autopilot import Autopilot
+from robot_agent.sim.base import BaseSpec, OmniBase
+from robot_agent.sim.lidar import LidarScene, LidarSpec, SimulatedLidar
+from robot_agent.sim.raycast import RayCaster
+from robot_agent.sim.realtime import RealtimeSimulation, SimLidarDriver
+from robot_agent.sim.simulation import Simulation, random_start_poses
+from robot_agent.sim.world import World
+
+__all__ = [
+    "Autopilot",
+    "BaseSpec",
+    "LidarScene",
+    "LidarSpec",
+    "OmniBase",
+    "RayCaster",
+    "RealtimeSimulation",
+    "RouteSpec",
+    "SimLidarDriver",
+    "SimulatedLidar",
+    "Simulation",
+    "World",
+    "random_start_poses",
+]

@@ -28,17 +28,14 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from protocol.grid import OccupancyGrid
+from protocol.grid import FREE_MAX, OCCUPIED_MIN, OccupancyGrid
 from protocol.mapfile import read_map
+from protocol.se2 import transform_points
+from robot_agent.errors import WorldError
 
-__all__ = ["World", "WorldError"]
+__all__ = ["World"]
 
 FloatArray = NDArray[np.float64]
-
-
-class WorldError(ValueError):
-    """A map that cannot be simulated (no free space, bad thresholds, ...), or a pose that
-    does not fit the world; the message names the map or the pose."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,8 +71,8 @@ class World:
         cls,
         path: str | os.PathLike[str],
         *,
-        wall_threshold: int = 65,
-        free_threshold: int = 25,
+        wall_threshold: int = OCCUPIED_MIN,
+        free_threshold: int = FREE_MAX,
         unknown_is_wall: bool = False,
     ) -> World:
         """Load a map_server YAML (PGM or PNG image); errors name the file (DecodeError)."""
@@ -93,8 +90,8 @@ class World:
         cls,
         grid: OccupancyGrid,
         *,
-        wall_threshold: int = 65,
-        free_threshold: int = 25,
+        wall_threshold: int = OCCUPIED_MIN,
+        free_threshold: int = FREE_MAX,
         unknown_is_wall: bool = False,
         name: str = "world",
     ) -> World:
@@ -152,10 +149,9 @@ class World:
     ) -> tuple[FloatArray, FloatArray]:
         """Inverse of :meth:`to_cells`."""
         g = self.grid
-        c, s = math.cos(g.origin_yaw), math.sin(g.origin_yaw)
         uu = np.asarray(u, dtype=np.float64) * g.resolution
         vv = np.asarray(v, dtype=np.float64) * g.resolution
-        return g.origin_x + c * uu - s * vv, g.origin_y + s * uu + c * vv
+        return transform_points((g.origin_x, g.origin_y, g.origin_yaw), uu, vv)
 
     def cell_index(
         self, x: FloatArray | float, y: FloatArray | float

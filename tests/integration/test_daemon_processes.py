@@ -18,13 +18,14 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from fleetmap.devtools.loopback import free_port, wait_until
 from protocol.keys import Keys
 from protocol.messages import MapSnapshot, RobotStatus
 from protocol.statefile import load_state
 from robot_agent.agent import STATE_KIND, STATE_VERSION
 from tests.conftest import SessionFactory
 from tests.integration.test_agent import write_config
-from tests.support import CallbackErrors, free_port, wait_until
+from tests.support import CallbackErrors
 
 KEYS = Keys()
 

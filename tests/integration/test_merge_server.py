@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 import zenoh
 
+from fleetmap.devtools.loopback import free_port, wait_until
 from merge_server.__main__ import main
-from merge_server.merging.se2 import Rigid2, angle_diff
+from merge_server.merging.se2 import Rigid2
 from protocol.grid import OccupancyGrid
 from protocol.gridcodec import MapReceiver
 from protocol.keys import Keys
@@ -26,9 +27,10 @@ from protocol.messages import (
     Transform,
     decode_map_message,
 )
+from protocol.se2 import wrap
 from tests.conftest import SessionFactory
 from tests.fleet_support import FakeRobot
-from tests.support import CallbackErrors, free_port, wait_until
+from tests.support import CallbackErrors
 from tests.unit.merging.helpers import willow_pair
 
 KEYS = Keys()
@@ -143,7 +145,7 @@ def _client(open_session: SessionFactory, endpoint: str) -> zenoh.Session:
 
 def _check_truth(tf: Transform) -> None:
     t = PAIR.truth
-    assert math.degrees(abs(angle_diff(tf.theta, t.theta))) < 1.0
+    assert math.degrees(abs(wrap(tf.theta - t.theta))) < 1.0
     assert math.hypot(tf.x - t.x, tf.y - t.y) < 0.15, (tf, t)
 
 
