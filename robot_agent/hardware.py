@@ -114,4 +114,4 @@ def build_hardware(cfg: AgentConfig, stack: ExitStack) -> Hardware:
 def sim_truth_at(rt: RealtimeSimulation, t: float) -> tuple[float, float, float]:
     """The simulated robot's true world pose at clock time ``t``."""
     with rt.lock:
-        return rt.sim.truth_at(t - rt.time_offset)
+        return rt.sim.truth_at(float(rt.sim_time(t)))

@@ -18,6 +18,7 @@ rotation rate. Each turn's period wobbles by ``rate_jitter`` (motor speed).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -201,7 +202,9 @@ class LidarScene:
 
     ``angles``: float64 array of REP-103 angles (rad, counter-clockwise, lidar frame) that
     the emulated device reports; ``t``: a scalar time or one time per angle, on the
-    caller's clock (``sim_time = t - time_offset``). Returns metres, ``inf`` = no return
+    caller's clock (``sim_time = t - time_offset``, or ``to_sim(t)`` when given: the
+    real-time runner's clock-to-simulation mapping, which moves when the simulation slips).
+    Returns metres, ``inf`` = no return
     (beyond range, too close, or a dropout). With ``noise`` the lidar spec's range noise,
     angle error and dropouts are applied (the emulator adds only the wire format's
     quantisation); without it the result equals :class:`SimulatedLidar`'s noiseless ranges.
@@ -214,15 +217,19 @@ class LidarScene:
         truth: PoseHistory,
         rng: np.random.Generator | None = None,
         time_offset: float = 0.0,
+        to_sim: Callable[[FloatArray], FloatArray] | None = None,
     ) -> None:
         # the emulator's wire format quantises; do not do it twice
         self._beams = _Beams(replace(spec, quantum=0.0), caster, truth)
         self._rng = rng
         self.time_offset = time_offset
+        self._to_sim = to_sim
 
     per_sample_times = True  # the emulator may pass one time per angle
 
     def __call__(self, angles: FloatArray, t: FloatArray | float) -> FloatArray:
         a = np.asarray(angles, dtype=np.float64)
-        times = np.broadcast_to(np.asarray(t, dtype=np.float64) - self.time_offset, a.shape)
+        tq = np.asarray(t, dtype=np.float64)
+        sim_t = tq - self.time_offset if self._to_sim is None else self._to_sim(tq)
+        times = np.broadcast_to(sim_t, a.shape)
         return self._beams.measure(a, np.ascontiguousarray(times), self._rng)

@@ -61,8 +61,10 @@ class RealtimeSimulation:
         self.clock = clock
         self.tick = tick
         self.max_lag = max_lag
+        self.history_seconds = history_seconds
         self.time_offset = clock() - sim.time
-        self._scenes: list[LidarScene] = []  # handed out by scene(): they follow time_offset
+        # (clock, simulation time) where the mapping bent at a slip: see sim_time()
+        self._knots: list[tuple[float, float]] = []
         if background_planning:
             # goal choices take up to a few 100 ms: off this thread, or the lidar would stall
             sim.autopilot.plan_in_background()
@@ -91,18 +93,45 @@ class RealtimeSimulation:
             return sim.autopilot.command(sim.pose, sim.time, dt, contact=sim.base.in_contact)
 
     def scene(self, *, noise: bool = True) -> LidarScene:
-        """A scene for the RPLIDAR emulator with times on this object's clock; its offset
-        follows this object's when the simulation slips (scans and truth stay together)."""
-        with self.lock:
-            scene = self.sim.scene(noise=noise, time_offset=self.time_offset)
-            self._scenes.append(scene)
-            return scene
+        """A scene for the RPLIDAR emulator with times on this object's clock, mapped to
+        simulation time by :meth:`sim_time` (as the truth log is: scans and truth stay
+        together when the simulation slips)."""
+        return self.sim.scene(noise=noise, to_sim=self.sim_time)
 
-    def _set_offset(self, offset: float) -> None:
-        """``time_offset`` and the offset of every scene handed out (under the lock)."""
-        self.time_offset = offset
-        for scene in self._scenes:
-            scene.time_offset = offset
+    def sim_time(self, t: NDArray[np.float64] | float) -> NDArray[np.float64]:
+        """Simulation time at clock time(s) ``t``: ``t - time_offset``, except across a
+        slip, where the stall (the clock ran, the simulation stood) maps onto the
+        ``max_lag`` seconds the simulation then stepped: monotonic, so a scan the emulator
+        catches up on after a stall never replays simulated time, and continuous."""
+        tq = np.asarray(t, dtype=np.float64)
+        knots, offset = self._knots, self.time_offset  # replaced, never mutated
+        out = tq - offset
+        if knots:
+            c = np.array([k[0] for k in knots])
+            s = np.array([k[1] for k in knots])
+            bent = np.interp(tq, c, s)
+            out = np.where(tq < c[-1], np.where(tq < c[0], tq - (c[0] - s[0]), bent), out)
+        return np.asarray(out, dtype=np.float64)
+
+    def clock_time(self, s: NDArray[np.float64] | float) -> NDArray[np.float64]:
+        """The inverse of :meth:`sim_time`: the clock time of simulation time(s) ``s``."""
+        sq = np.asarray(s, dtype=np.float64)
+        knots, offset = self._knots, self.time_offset
+        out = sq + offset
+        if knots:
+            c = np.array([k[0] for k in knots])
+            st = np.array([k[1] for k in knots])
+            bent = np.interp(sq, st, c)
+            out = np.where(sq < st[-1], np.where(sq < st[0], sq + (c[0] - st[0]), bent), out)
+        return np.asarray(out, dtype=np.float64)
+
+    def _slip(self, now: float, behind: float) -> None:
+        """The simulation is ``behind`` seconds behind clock ``now``: from now on it runs
+        ``max_lag`` behind (under the lock)."""
+        stood = self.sim.time  # where it stood since clock now - behind
+        keep = [k for k in self._knots if k[0] > now - 2 * self.history_seconds]
+        self._knots = [*keep, (now - behind, stood), (now, stood + self.max_lag)]
+        self.time_offset = now - (stood + self.max_lag)
 
     def lidar(self, max_queue: int = 4) -> SimLidarDriver:
         return SimLidarDriver(self, max_queue=max_queue)
@@ -123,7 +152,8 @@ class RealtimeSimulation:
     def poll(self) -> int:
         """Step the simulation up to the clock's present; returns revolutions produced."""
         with self.lock:
-            behind = self.clock() - self.time_offset - self.sim.time
+            now = self.clock()
+            behind = now - self.time_offset - self.sim.time
             if behind > self.max_lag:
                 # this machine cannot keep up: let simulated time slip rather than
                 # stalling the agent with an ever longer catch-up step
@@ -134,11 +164,11 @@ class RealtimeSimulation:
                         behind,
                         self.lag_events,
                     )
-                self._set_offset(self.time_offset + behind - self.max_lag)
+                self._slip(now, behind)
                 behind = self.max_lag
             if behind > 0:
                 self.sim.step(behind)
-            revs = [_shifted(r, self.time_offset) for r in self.sim.revolutions()]
+            revs = [_on_clock(r, self.clock_time) for r in self.sim.revolutions()]
             listeners = list(self._listeners)
             self.polls += 1
         if revs:
@@ -151,7 +181,8 @@ class RealtimeSimulation:
             if self._thread is not None:
                 return
             self._stop.clear()
-            self._set_offset(self.clock() - self.sim.time)
+            self.time_offset = self.clock() - self.sim.time
+            self._knots = []
             self._thread = threading.Thread(target=self._run, name="sim-realtime", daemon=True)
             self._thread.start()
 
@@ -184,14 +215,18 @@ class RealtimeSimulation:
             self._stop.wait(wait)
 
 
-def _shifted(rev: Revolution, offset: float) -> Revolution:
+def _on_clock(
+    rev: Revolution, clock_time: Callable[[NDArray[np.float64]], NDArray[np.float64]]
+) -> Revolution:
+    times = clock_time(rev.times)
+    first, last = clock_time(np.array([rev.t_first, rev.t_last]))
     return Revolution(
         angles=rev.angles,
         ranges=rev.ranges,
         quality=rev.quality,
-        times=rev.times + offset,
-        t_first=rev.t_first + offset,
-        t_last=rev.t_last + offset,
+        times=times,
+        t_first=float(first),
+        t_last=float(last),
     )
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Literal
 
 import numpy as np
@@ -230,11 +230,17 @@ class Simulation:
             self.step(min(step, end - self.time))
             yield from self.revolutions()
 
-    def scene(self, *, noise: bool = True, time_offset: float = 0.0) -> LidarScene:
+    def scene(
+        self,
+        *,
+        noise: bool = True,
+        time_offset: float = 0.0,
+        to_sim: Callable[[FloatArray], FloatArray] | None = None,
+    ) -> LidarScene:
         """This robot's lidar as a scene for the RPLIDAR emulator (see :class:`LidarScene`);
         someone else steps the simulation (e.g. :class:`RealtimeSimulation`)."""
         rng = np.random.default_rng(self._scene_seed) if noise else None
-        return LidarScene(self.lidar_spec, self.caster, self.base.truth, rng, time_offset)
+        return LidarScene(self.lidar_spec, self.caster, self.base.truth, rng, time_offset, to_sim)
 
     def stepping_scene(self, *, noise: bool = True, time_offset: float = 0.0) -> SteppingScene:
         """A scene that first runs this simulation up to the time it is asked about: an

@@ -60,8 +60,9 @@ def test_a_lagging_machine_slips_simulated_time_instead_of_stalling() -> None:
 
 
 def test_the_emulator_scene_follows_the_clock_when_the_simulation_slips() -> None:
-    """A lag shifts time_offset: the scene handed out before it must shift too, or the
-    scans show where the robot was not while the truth log says where it was."""
+    """A lag moves the clock-to-simulation mapping: the scene handed out before it must
+    follow (or the scans show where the robot was not while the truth log says where it
+    was), and a scan of the stall, caught up on afterwards, never replays simulated time."""
     clock = FakeClock(100.0)
     rt = RealtimeSimulation(_sim(with_lidar=False), clock, max_lag=0.5)
     scene = rt.scene(noise=False)  # as the emulator takes it, once, at start
@@ -78,15 +79,21 @@ def test_the_emulator_scene_follows_the_clock_when_the_simulation_slips() -> Non
         clock.advance(0.1)
         rt.poll()
     assert rt.sim.time == pytest.approx(2.5)
-    t = clock() - 1.0  # 1.5 s of simulated time
-    truth = rt.sim.truth_at(t - rt.time_offset)  # the truth log's pose for a scan at t
-    assert truth == pytest.approx(rt.sim.truth_at(1.5))
-    back = float(scene(np.array([math.pi]), t)[0])
-    want = float(rt.sim.caster.cast(truth[0], truth[1], truth[2] + math.pi, 12.0))
-    assert back == pytest.approx(want, abs=1e-9)
+    assert float(rt.sim_time(clock())) == pytest.approx(rt.sim.time)
+    # the stall (clock 101-106) maps onto the 0.5 s the simulation then stepped, in order
+    during = np.linspace(100.5, 107.0, 200)
+    s = rt.sim_time(during)
+    assert np.all(np.diff(s) >= 0) and s[0] == pytest.approx(0.5) and s[-1] == pytest.approx(2.5)
+    np.testing.assert_allclose(rt.clock_time(rt.sim_time(during)), during, atol=1e-9)
+    for t in (clock() - 1.0, 103.0, 100.7):  # after, within and before the stall
+        truth = rt.sim.truth_at(float(rt.sim_time(t)))  # the truth log's pose for a scan at t
+        back = float(scene(np.array([math.pi]), t)[0])
+        want = float(rt.sim.caster.cast(truth[0], truth[1], truth[2] + math.pi, 12.0))
+        assert back == pytest.approx(want, abs=1e-9), t
     # the old offset would have looked from the newest pose (2.5 s), 25 cm further on
+    t = clock() - 1.0
     old = rt.sim.truth_at(t - 100.0)
-    assert old[0] - truth[0] > 0.15
+    assert old[0] - rt.sim.truth_at(float(rt.sim_time(t)))[0] > 0.15
     motors.close()
 
 
