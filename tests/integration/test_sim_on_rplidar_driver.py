@@ -78,7 +78,7 @@ def test_a_real_time_simulated_robot_on_the_real_driver(bookstore: World) -> Non
         rt.stop()
     r = revs[-1]
     assert 300 < len(r) < 400
-    expected = rt.sim.scene(noise=False, time_offset=rt.time_offset)(r.angles, r.times)
+    expected = rt.sim.scene(noise=False, to_sim=rt.sim_time)(r.angles, r.times)
     err = np.abs(r.ranges - expected)
     assert np.median(err) < 0.05  # A1 noise (~1 % of range) and real-time jitter
     assert math.isclose(r.t_last - r.t_first, 1 / 5.5, rel_tol=0.1)
