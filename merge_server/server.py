@@ -100,6 +100,7 @@ class MergeServer:
         self.worker = MergeWorker(engine)
         self.placements: dict[str, Placement] = {}
         self._retired: dict[str, RobotMap] = {}  # robot@map_id -> the map it left behind
+        self._resumed: set[str] = set()  # robots from the saved state, not back yet
         self.global_enc = MapStreamEncoder(
             "global",
             secrets.token_hex(8),
@@ -173,6 +174,7 @@ class MergeServer:
             f"{message}: restored {len(restored.robots)} robot maps, {n_placed} placements"
             f" and {len(self._retired)} retired maps"
         )
+        self._resumed = set(restored.robots)
         if restored.global_grid is not None:
             self.global_enc = MapStreamEncoder(
                 "global",
@@ -203,6 +205,8 @@ class MergeServer:
             self._save_now()
         except OSError as e:
             log.error("could not save state on shutdown: %s", e)
+        else:
+            log.info("state saved: %s", self.state_path)
         try:
             self.write_global_map()
         except OSError as e:
@@ -226,7 +230,15 @@ class MergeServer:
             if p.alive:
                 was = self.fleet.robots.get(p.robot_id)
                 self.fleet.on_alive(p.robot_id, now)
-                if was is None or not was.alive:
+                if p.robot_id in self._resumed:
+                    self._resumed.discard(p.robot_id)
+                    pl = self.placements.get(p.robot_id)
+                    log.info(
+                        "robot %s is back (its map from the saved state, %s)",
+                        p.robot_id,
+                        "placed" if pl is not None and pl.placed else "not placed yet",
+                    )
+                elif was is None or not was.alive:
                     log.info("robot %s is up", p.robot_id)
             else:
                 self.fleet.on_gone(p.robot_id, now)

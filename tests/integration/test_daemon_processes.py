@@ -106,6 +106,7 @@ def test_robot_agent_notify_sigterm_and_resume(
     state = load_state(tmp_path / "state" / "r1.state", STATE_KIND, STATE_VERSION)
     assert state["robot_id"] == "r1" and state["slam"]["levels"]
     assert state["map_seq"] >= 3  # the map stream it continues on resume
+    assert "state saved: " in (tmp_path / "agent1.log").read_text()
 
     # a new start resumes the saved map: the first map it serves already knows the area,
     # and it is the same map to the merge server (same id, a later seq)
@@ -180,3 +181,4 @@ def test_merge_server_notify_and_sigterm(tmp_path: Path, notify: NotifySocket) -
             proc.kill()
     assert notify.has("STOPPING=1")
     assert (tmp_path / "state" / "merge-server.state").exists()
+    assert "state saved: " in (tmp_path / "server.log").read_text()
