@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import threading
 import time
 from collections import deque
@@ -43,18 +44,30 @@ __all__ = ["STATE_KIND", "STATE_VERSION", "Agent"]
 log = logging.getLogger(__name__)
 STATE_KIND, STATE_VERSION = "robot-agent", 1
 
+_MAP_ID = re.compile(r"[0-9a-f]{8,32}")  # as protocol.messages checks a map id
+
 
 @dataclass(eq=False)
 class AgentState:
     """What the agent saves (``[robot] state_dir``) and resumes from: whose map it is, the
-    SLAM's state and when it was saved (wall clock)."""
+    SLAM's state, when it was saved (wall clock), and the map stream's id and sequence (a
+    resumed map is the same map to the merge server; a new map gets a new id). States
+    saved before map ids were kept have none: the resumed map then gets a new id."""
 
     robot_id: str
     slam: SlamState
     saved_at: float
+    map_id: str = ""
+    map_seq: int = 0
 
     def to_dict(self) -> dict[str, Any]:
-        return {"robot_id": self.robot_id, "slam": self.slam.to_dict(), "saved_at": self.saved_at}
+        return {
+            "robot_id": self.robot_id,
+            "slam": self.slam.to_dict(),
+            "saved_at": self.saved_at,
+            "map_id": self.map_id,
+            "map_seq": self.map_seq,
+        }
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], robot_id: str) -> AgentState:
@@ -67,7 +80,12 @@ class AgentState:
         saved_at = data.get("saved_at", 0.0)
         if not isinstance(saved_at, int | float):
             raise ValueError(f"'saved_at' must be a number, got {saved_at!r}")
-        return cls(robot_id, SlamState.from_dict(slam), float(saved_at))
+        map_id, map_seq = data.get("map_id", ""), data.get("map_seq", 0)
+        if not (isinstance(map_id, str) and (map_id == "" or _MAP_ID.fullmatch(map_id))):
+            raise ValueError(f"'map_id' must be 8-32 hex digits, got {map_id!r}")
+        if not isinstance(map_seq, int) or isinstance(map_seq, bool) or map_seq < 0:
+            raise ValueError(f"'map_seq' must be a count, got {map_seq!r}")
+        return cls(robot_id, SlamState.from_dict(slam), float(saved_at), map_id, map_seq)
 
 
 class ScanObserver(Protocol):
@@ -329,7 +347,13 @@ class Agent:
         )
 
     def state(self) -> AgentState:
-        return AgentState(self.robot_id, self.slam.state(), self.wall())
+        return AgentState(
+            self.robot_id,
+            self.slam.state(),
+            self.wall(),
+            self.publisher.encoder.map_id,
+            self.publisher.seq,
+        )
 
     def _write_state(self, state: AgentState) -> None:
         save_state(self.cfg.state_path, STATE_KIND, STATE_VERSION, state.to_dict())

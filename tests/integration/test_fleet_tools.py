@@ -27,6 +27,7 @@ from protocol.messages import (
 )
 from protocol.session import declare_publisher
 from tests.conftest import SessionFactory
+from tests.support import CallbackErrors
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "maps"
 KEYS = Keys()
@@ -145,6 +146,7 @@ def test_drive_repeats_then_stops(
     router: zenoh.Session,
     router_endpoint: str,
     capsys: pytest.CaptureFixture[str],
+    callback_errors: CallbackErrors,
 ) -> None:
     robot = open_session(mode="client", connect=[router_endpoint])
     got: list[VelocityCommand] = []
@@ -155,7 +157,7 @@ def test_drive_repeats_then_stops(
         if listening.is_set():
             got.append(VelocityCommand.decode(s.payload.to_bytes()))
 
-    robot.declare_subscriber(KEYS.key("robot.cmd_vel", "r1"), on_command)
+    robot.declare_subscriber(KEYS.key("robot.cmd_vel", "r1"), callback_errors.guard(on_command))
     # the robot's status counts the commands it received, as the agent's does
     status = declare_publisher(robot, KEYS, "robot.status", "r1")
     halt = threading.Event()

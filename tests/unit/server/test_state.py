@@ -103,3 +103,37 @@ def test_bad_placements_name_the_robot(tmp_path: Path, raw: object) -> None:
     )
     got, message = load_fleet_state(path)
     assert got is None and "placements.r9" in message
+
+
+def test_retired_maps_and_placement_map_ids_survive_a_save_and_load(tmp_path: Path) -> None:
+    path = tmp_path / "merge-server.state"
+    rng = np.random.default_rng(1)
+    old, new, ref = (
+        OccupancyGrid(rng.choice(np.array([-1, 0, 100], dtype=np.int8), (40, 30)), 0.05, 1.0)
+        for _ in range(3)
+    )
+    node = "r2@00000000000000b1"
+    snap = FleetSnapshot(
+        robots={
+            "r1": RobotMap("00000000000000a1", 4, ref),
+            "r2": RobotMap("00000000000000b2", 2, new),
+        },
+        engine={"version": 1, "retired": {node: "r2"}},
+        placements={
+            "r1": Placement("r1", True, Rigid2(), 1.0, "reference", map_id="00000000000000a1"),
+            # placed, but for r2's old map: it must come back saying so
+            "r2": Placement(
+                "r2", True, Rigid2(1.0, 2.0, 0.5), 0.9, "orb", map_id="00000000000000b1"
+            ),
+        },
+        retired={node: RobotMap("00000000000000b1", 0, old)},
+    )
+    save_fleet_state(path, snap)
+    got, message = load_fleet_state(path)
+    assert got is not None, message
+    assert list(got.retired) == [node] and got.retired[node].map_id == "00000000000000b1"
+    assert got.retired[node].grid.equals(old)
+    assert got.robots["r2"].map_id == "00000000000000b2"
+    assert got.placements["r2"].map_id == "00000000000000b1"
+    assert got.placements["r2"].transform == Rigid2(1.0, 2.0, 0.5)
+    assert got.engine["retired"] == {node: "r2"}
