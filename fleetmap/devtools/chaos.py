@@ -53,6 +53,7 @@ __all__ = ["ChaosResult", "Schedule", "run_chaos"]
 KEYS = Keys()
 ROBOTS = ("r1", "r2", "r3")
 TELEOP_WZ = 0.6  # rad/s: r2 turns on the spot while this process drives it
+TELEOP_AFTER_S = 20.0  # r2 is driven from then on
 MOVING_WZ, MOVING_V = 0.05, 0.02  # rad/s, m/s between two scans: a wheel turned
 STALE_GRACE_S = 0.8  # command_timeout 0.5 s + the stop itself: wheels must be still after
 AREA_TOLERANCE = 0.02  # "no area lost": the global map keeps >= 98 % of its known cells
@@ -127,6 +128,7 @@ class ChaosResult:
     worst_placement: dict[str, float]
     wheel_stale_s: float
     wheel_checked_s: float
+    t0_monotonic: float  # CLOCK_MONOTONIC at the robots' start: "t" everywhere is after it
     stale_windows: list[dict[str, Any]]  # robot, start, end (s after t0), moving_s
     placements: list[dict[str, Any]]  # every placed transform published, with its error
     daemon_deaths: list[str]
@@ -343,8 +345,10 @@ def run_chaos(out: Path, sched: Schedule, seed: int = 1, progress: bool = True) 
             d.start()
         t0 = time.monotonic()
         w = _Watcher(session, t0)
-        teleop = _Teleop(session, "r2")
         runner = _Runner(w, sched, server, robots, relays, disk, out, progress)
+        # r2 first maps standing still, as a user would start it, then turns on teleop
+        runner.wait_until(min(TELEOP_AFTER_S, sched.cut_at))
+        teleop = _Teleop(session, "r2")
         runner.run()
         truths = runner.stop_robots()
         stale_s, checked_s, windows = _wheel_stale(truths, runner.stale_windows, t0)
@@ -356,6 +360,7 @@ def run_chaos(out: Path, sched: Schedule, seed: int = 1, progress: bool = True) 
             worst_placement=worst,
             wheel_stale_s=round(stale_s, 2),
             wheel_checked_s=round(checked_s, 1),
+            t0_monotonic=t0,
             stale_windows=windows,
             placements=placements,
             daemon_deaths=runner.deaths,
