@@ -58,13 +58,16 @@ def rogue(endpoint: str, seconds: float) -> int:
             time.sleep(0.01)
 
     threading.Thread(target=queries, daemon=True).start()
-    s.put(KEYS.key("robot.map_delta", "r1"), os.urandom(50 * 1024 * 1024))
+    # BLOCK: with the default DROP, zenoh's own send queue drops a 50 MB put
+    big = os.urandom(50 * 1024 * 1024)
+    s.put(KEYS.key("robot.map_delta", "r1"), big, congestion_control=zenoh.CongestionControl.BLOCK)
     seq = 0
     while time.monotonic() < stop:
         pub.put(VelocityCommand(0.3, 0.0, 0.5, time.time(), "rogue", seq).encode())
         seq += 1
         time.sleep(0.001)
     close_quietly(s)
+    print(json.dumps({"cmd_vel_sent": seq, "map_put_bytes": len(big)}))
     return 0
 
 
@@ -195,7 +198,8 @@ def main(argv: list[str] | None = None) -> int:
         m = w.mark()
         attacker = subprocess.Popen(
             [sys.executable, "-m", "benchmarks.chaos_load", "--rogue", ep,
-             "--phase-s", str(args.phase_s)]
+             "--phase-s", str(args.phase_s)],
+            stdout=subprocess.PIPE,
         )  # fmt: skip
         cpu0 = time.monotonic()
         peak = 0.0
@@ -206,6 +210,8 @@ def main(argv: list[str] | None = None) -> int:
             time.sleep(0.2)
         share = min(1.0, peak / max(time.monotonic() - cpu0, 1e-3))
         result["flood"] = _phase(w, m)
+        assert attacker.stdout is not None
+        result["flood"]["rogue_sent"] = json.loads(attacker.stdout.read() or b"{}")
         result["flood"]["attacker_cpu_share"] = round(share, 2)
         time.sleep(1.0)
         with w.lock:
@@ -236,7 +242,8 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"flood / same-CPU scan-to-publish rate: {result['flood_vs_same_cpu_pose_rate']:.3f} "
         f"(attacker {f['attacker_cpu_share']:.0%} of a core); wheels after the flood: "
-        f"{f['motor_state_after']}; daemons alive: {result['daemons_alive']}"
+        f"{f['motor_state_after']}; daemons alive: {result['daemons_alive']}; "
+        f"the rogue sent {f['rogue_sent']}"
     )
     return 0
 

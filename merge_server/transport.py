@@ -36,6 +36,7 @@ from protocol.session import (
     finish_query,
     open_session,
 )
+from protocol.wire import MAX_MAP_MESSAGE_BYTES
 
 __all__ = ["MapUpdate", "Presence", "ServerTransport"]
 
@@ -113,6 +114,17 @@ class ServerTransport(SessionTransport):
     def map_updates(self, limit: int = 512) -> list[MapUpdate]:
         out: list[MapUpdate] = []
         while len(out) < limit and (s := self._maps.try_recv()) is not None:
+            if (n := len(s.payload)) > MAX_MAP_MESSAGE_BYTES:
+                with self._lock:
+                    self.counters["map_oversize"] += 1
+                self._bad(
+                    "map",
+                    DecodeError(
+                        f"{s.key_expr}: {n} bytes exceed the map limit of "
+                        f"{MAX_MAP_MESSAGE_BYTES}; dropped undecoded"
+                    ),
+                )
+                continue
             raw = s.payload.to_bytes()
             try:
                 rid = self._robot_of(str(s.key_expr), "robot.map_delta")

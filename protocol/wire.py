@@ -19,11 +19,23 @@ import msgpack
 
 from protocol.errors import DecodeError
 
-__all__ = ["MAX_JSON_BYTES", "MAX_MESSAGE_BYTES", "SCHEMA_VERSION", "Fields", "pack", "unpack"]
+__all__ = [
+    "MAX_JSON_BYTES",
+    "MAX_MAP_MESSAGE_BYTES",
+    "MAX_MESSAGE_BYTES",
+    "SCHEMA_VERSION",
+    "Fields",
+    "pack",
+    "unpack",
+]
 
 SCHEMA_VERSION = 1
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024  # a whole compressed map fits many times over
 MAX_JSON_BYTES = 1024 * 1024
+# one robot map message (snapshot or delta): a 4000 x 4000 grid (200 m square at 5 cm) is
+# 16 MiB before compression, and maps are compressed; checked on the payload's length
+# before a byte is copied or decoded
+MAX_MAP_MESSAGE_BYTES = 16 * 1024 * 1024
 
 
 def pack(tag: str, fields: Mapping[str, Any], *, as_json: bool = False) -> bytes:
