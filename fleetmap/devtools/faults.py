@@ -261,8 +261,9 @@ def error_lines(log: Path) -> list[str]:
         text = log.read_text(errors="replace")
     except OSError:
         return []
-    return [
-        line
-        for line in text.splitlines()
-        if " ERROR " in line or " CRITICAL " in line or line.startswith("Traceback")
-    ]
+    out = []
+    for line in text.splitlines():
+        parts = line.split(maxsplit=3)  # "date time LEVEL ..." (protocol.daemon's format)
+        if line.startswith("Traceback") or (len(parts) > 2 and parts[2] in ("ERROR", "CRITICAL")):
+            out.append(line)
+    return out
