@@ -6,6 +6,7 @@ no known area is lost, no wrong placement is published, no wheel turns on stale 
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -22,10 +23,12 @@ pytestmark = [
 
 def test_the_fleet_survives_the_chaos_schedule(tmp_path: Path) -> None:
     r = run_chaos(tmp_path / "fleet", Schedule.short(), progress=False)
+    summary = {k: v for k, v in r.to_dict().items() if k not in ("timeline", "placements")}
+    (tmp_path / "chaos.json").write_text(json.dumps(summary, indent=1, default=str))
     assert r.daemon_deaths == []
     assert r.disk_full_bytes > 0  # the state directory was really full
     names = [f.name for f in r.faults]
-    assert len(names) == 8, names
+    assert len(names) == 9, names
     for f in r.faults:
         assert f.area_before_m2 is not None and f.area_before_m2 > 0, f
         assert f.area_after_m2 is not None, f
