@@ -56,6 +56,12 @@ def render(r: ChaosResult) -> str:
         f"{k} {_fmt(v.get('start'), '')} -> {_fmt(v.get('end'), '')} MB"
         for k, v in r.memory_mb.items()
     )
+    for f in r.faults:
+        if f.modes:
+            rows.append(
+                f"{f.name}: the robot's modes meanwhile {f.modes}; replug -> mapping again "
+                f"{_fmt(f.mapping_s)}"
+            )
     rows += [
         "recovery times are from the fault's end (inf: not within the time to the next fault)",
         f"wrong placements: {r.wrong_placements} of {r.placements_checked} published "

@@ -118,6 +118,9 @@ class Fault:
     seen_s: dict[str, float | None] = field(default_factory=dict)
     in_sync_s: dict[str, float | None] = field(default_factory=dict)
     placed_s: dict[str, float | None] = field(default_factory=dict)
+    # the lidar unplug: the robot's modes during the fault, and replug -> "mapping" again
+    modes: list[str] = field(default_factory=list)
+    mapping_s: float | None = None
 
 
 @dataclass
@@ -541,8 +544,23 @@ class _Runner:
 
             self.wait_until(s.unplug_at)
             f = self._begin("r1 lidar unplugged", ("r1",))
-            f.end = s.unplug_at + s.unplug_s  # the robot's own schedule (its config)
-            self.wait_until(f.end)
+            # the robot's own schedule (its config), on its clock: from its uptime
+            st = self.w.robot_status.get("r1")
+            born = st[0] - st[1].uptime_s if st is not None else 0.0
+            f.end = born + s.unplug_at + s.unplug_s
+
+            def mode() -> None:
+                st = self.w.robot_status.get("r1")
+                if st is not None and st[0] > f.start and st[1].mode not in f.modes:
+                    f.modes.append(st[1].mode)
+
+            self.wait_until(f.end, mode)
+            while (now := self.w.now()) < s.estop_at and f.mapping_s is None:
+                self._tick(now)
+                st = self.w.robot_status.get("r1")
+                if st is not None and st[0] > f.end and st[1].mode == "mapping":
+                    f.mapping_s = round(st[0] - f.end, 2)
+                time.sleep(0.1)
             self._recover(f, ("r1",), s.estop_at)
 
             self.wait_until(s.estop_at)
