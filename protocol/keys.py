@@ -280,9 +280,13 @@ class Keys:
             rel = rel.replace("{verb}", verb)
         return f"{self.prefix}/{rel}"
 
-    def wildcard(self, stream: str) -> str:
-        """A key expression matching ``stream`` of every robot (``fleet/robot/*/pose``)."""
-        rel = _stream(stream).pattern.replace("{id}", "*").replace("{verb}", "*")
+    def wildcard(self, stream: str, verb: str | None = None) -> str:
+        """A key expression matching ``stream`` of every robot (``fleet/robot/*/pose``);
+        with ``verb``, that command of every robot (``fleet/robot/*/cmd/estop``)."""
+        spec = _stream(stream)
+        if verb is not None and (verb not in COMMAND_VERBS or "{verb}" not in spec.pattern):
+            raise KeyExprError(f"stream {stream} has no command verb {verb!r}")
+        rel = spec.pattern.replace("{id}", "*").replace("{verb}", verb or "*")
         return f"{self.prefix}/{rel}"
 
     def pattern(self, stream: str, robot_id: str | None = None) -> str:
