@@ -29,7 +29,7 @@ from protocol.session import declare_publisher, finish_query
 KEYS = Keys()
 
 
-def test_grid(width: int = 300, height: int = 200, seed: int = 3) -> OccupancyGrid:
+def sample_grid(width: int = 300, height: int = 200, seed: int = 3) -> OccupancyGrid:
     """A map with unknown, free, occupied and in-between cells in known places."""
     rng = np.random.default_rng(seed)
     d = np.full((height, width), -1, np.int8)

@@ -28,7 +28,7 @@
     robots: {}, order: [], server: {}, layers: {}, poses: {}, paths: {},
     selected: null, connected: false,
   };
-  const stats = { latencies: [], drawMs: [], frames: 0, bytes: 0, mapFrames: 0 };
+  const stats = { latencies: [], drawMs: [], frames: 0, bytes: 0, mapFrames: 0, ticks: 0, lastMap: null };
   let pendingStamps = [];
   const view = { scale: 1, left: 0, top: 0, fitted: false };
 
@@ -66,6 +66,7 @@
       at += w * hh;
     }
     stats.mapFrames++;
+    stats.lastMap = { src: h.src, seq: h.seq, full: h.full, rects: h.rects.length };
     if (h.src === "global") {
       if (h.stamp > 0) pendingStamps.push(h.stamp);
       if (!view.fitted) fit();
@@ -310,6 +311,7 @@
     return { vx, vy, wz };
   }
   function tick() { // 10 Hz while anything is held; one stop when released
+    stats.ticks++;
     const active = canSteer() && (held.size > 0 || joy.active || turning !== 0);
     if (active) {
       send({ t: "drive", robot: state.selected, ...velocity() });
