@@ -88,8 +88,11 @@ def decode_map_frame(frame: bytes) -> tuple[dict[str, Any], list[np.ndarray]]:
     if len(frame) < _HEAD.size:
         raise ValueError("map frame shorter than its header length")
     (n,) = _HEAD.unpack_from(frame)
-    header = json.loads(frame[_HEAD.size : _HEAD.size + n])
-    raw = zlib.decompress(frame[_HEAD.size + n :])
+    try:
+        header = json.loads(frame[_HEAD.size : _HEAD.size + n])
+        raw = zlib.decompress(frame[_HEAD.size + n :])
+    except (ValueError, zlib.error) as e:
+        raise ValueError(f"map frame: {e}") from e
     out, at = [], 0
     for _c, _r, w, h in header["rects"]:
         out.append(np.frombuffer(raw, np.int8, w * h, at).reshape(h, w))

@@ -50,6 +50,17 @@ def test_wildcards_never_match_global_keys() -> None:
     assert keys.key("global.map") == "fleet/global/map"
 
 
+def test_one_command_of_every_robot() -> None:
+    keys = Keys()
+    key = keys.wildcard("robot.cmd", verb="estop")
+    assert key == "fleet/robot/*/cmd/estop"
+    assert keys.parse("fleet/robot/r1/cmd/estop") == ("robot.cmd", "r1")
+    with pytest.raises(KeyExprError, match="no command verb"):
+        keys.wildcard("robot.cmd", verb="launch")
+    with pytest.raises(KeyExprError, match="no command verb"):
+        keys.wildcard("robot.pose", verb="estop")
+
+
 @pytest.mark.parametrize(
     "bad", ["", "R1", "a/b", "r*", "r$1", "#x", "@r", "-r", "x" * 64, "r 1", "r?"]
 )
