@@ -13,6 +13,7 @@ import argparse
 import json
 import math
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -63,6 +64,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         choices=("emulator", "direct"),
         default="emulator",
         help="emulator: the real RPLIDAR driver on the byte-exact emulator",
+    )
+    p.add_argument(
+        "--no-view", action="store_true", help="do not start `fleetmap view` (the browser view)"
+    )
+    p.add_argument(
+        "--view-listen",
+        default="127.0.0.1:8080",
+        metavar="HOST:PORT",
+        help="where the browser view listens (default 127.0.0.1:8080)",
     )
     p.add_argument(
         "--keep-going",
@@ -247,11 +257,14 @@ def run(args: argparse.Namespace) -> int:
     logs = [open(out / "logs" / "merge-server.log", "wb")]  # noqa: SIM115
     procs = [_spawn("merge_server", server_cfg, logs[0])]
     session = None
+    view: subprocess.Popen[bytes] | None = None
     t_start = time.monotonic()
     try:
         session = _connect(endpoint, procs[0])
         obs = Observer(session, t_start)
         obs.start()
+        if not args.no_view:
+            view = _start_view(out, endpoint, args.view_listen)
         for cfg in robot_cfgs:
             logs.append(open(out / "logs" / f"{cfg.stem}.log", "wb"))  # noqa: SIM115
             procs.append(_spawn("robot_agent", cfg, logs[-1]))
@@ -269,6 +282,8 @@ def run(args: argparse.Namespace) -> int:
             bytes_by_robot = {k: dict(v) for k, v in obs.bytes_by_robot.items()}
         server_code = _stop(procs[:1])[0]
     finally:
+        if view is not None:
+            _stop([view], timeout=5.0)
         if session is not None:
             close_quietly(session)
         _stop(procs, timeout=5.0)
@@ -303,6 +318,46 @@ def run(args: argparse.Namespace) -> int:
     print(render_report(report))
     print(f"outputs in {out}")
     return 0 if report["merged"] else 1
+
+
+def _start_view(out: Path, endpoint: str, listen: str) -> subprocess.Popen[bytes] | None:
+    """``fleetmap view`` on the demo's fleet; prints its addresses. A view that cannot start
+    (port taken, websockets not installed) is reported and the demo goes on without it."""
+    token = out / "config" / "view-token"
+    token.write_text(secrets.token_urlsafe(18) + "\n")
+    token.chmod(0o600)
+    log_path = out / "logs" / "view.log"
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "fleetmap.cli",
+                "view",
+                "--listen",
+                listen,
+                "--connect",
+                endpoint,
+                "--token-file",
+                str(token),
+            ],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline and proc.poll() is None:
+        lines = log_path.read_text(errors="replace").splitlines()
+        urls = [ln.removeprefix("fleetmap view: ") for ln in lines if "http://" in ln]
+        if len(urls) >= 2:
+            print(f"view: {urls[1]}", flush=True)
+            print(f"      {urls[0]}", flush=True)
+            return proc
+        time.sleep(0.1)
+    _stop([proc], timeout=5.0)
+    why = log_path.read_text(errors="replace").strip().splitlines()[-1:] or ["no output"]
+    print(f"fleetmap demo: the view did not start ({why[0]}); see {log_path}", file=sys.stderr)
+    return None
 
 
 def _usage(

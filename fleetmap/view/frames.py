@@ -6,7 +6,8 @@ cells of the changed rectangles, concatenated in header order, each rectangle ro
 from its bottom row (row 0 is the bottom of the map, as in :mod:`protocol.grid`). The page
 inflates them with the browser's own ``DecompressionStream("deflate")``.
 
-A rectangle is ``[col, row, width, height]`` in cells. ``full`` means the rectangle list
+A rectangle is ``[col, row, width, height]`` in cells; ``known`` is the bounding box
+``[col0, row0, col1, row1)`` of the known cells (what "fit" shows), or null. ``full`` means the rectangle list
 covers the whole grid and the page starts the map afresh (new map, grown or shifted grid).
 """
 
@@ -63,6 +64,9 @@ def map_frame(
     todo: list[Rect] = [(0, 0, grid.width, grid.height)] if rects is None else rects
     cells = grid.data.view(np.uint8)
     parts = [np.ascontiguousarray(cells[r : r + h, c : c + w]).tobytes() for c, r, w, h in todo]
+    known = grid.data >= 0
+    cols, rows = np.flatnonzero(known.any(axis=0)), np.flatnonzero(known.any(axis=1))
+    bbox = [int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1] if cols.size else None
     header = json_frame(
         {
             "t": "map",
@@ -77,6 +81,7 @@ def map_frame(
             "full": full,
             "placed": placed,
             "rects": [list(r) for r in todo],
+            "known": bbox,
         }
     ).encode()
     return _HEAD.pack(len(header)) + header + zlib.compress(b"".join(parts), 6)

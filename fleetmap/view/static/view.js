@@ -30,7 +30,8 @@
   };
   const stats = { latencies: [], drawMs: [], frames: 0, bytes: 0, mapFrames: 0, ticks: 0, lastMap: null };
   let pendingStamps = [];
-  const view = { scale: 1, left: 0, top: 0, fitted: false };
+  // auto: follow the growing map (fit it) until the user pans or zooms; F or "fit" resumes
+  const view = { scale: 1, left: 0, top: 0, auto: true };
 
   // --- map layers: one offscreen canvas per map, 1 px per cell ---------------------------
   async function inflate(bytes) {
@@ -52,7 +53,7 @@
       canvas.height = h.h;
       L = state.layers[h.src] = { canvas, ctx: canvas.getContext("2d"), w: h.w, h: h.h };
     }
-    Object.assign(L, { map_id: h.map_id, seq: h.seq, res: h.res, origin: h.origin });
+    Object.assign(L, { map_id: h.map_id, seq: h.seq, res: h.res, origin: h.origin, known: h.known });
     let at = 0;
     for (const [c0, r0, w, hh] of h.rects) {
       const img = L.ctx.createImageData(w, hh);
@@ -69,7 +70,7 @@
     stats.lastMap = { src: h.src, seq: h.seq, full: h.full, rects: h.rects.length };
     if (h.src === "global") {
       if (h.stamp > 0) pendingStamps.push(h.stamp);
-      if (!view.fitted) fit();
+      if (view.auto) fit();
       requestDraw();
     } else {
       drawOwnMaps();
@@ -84,14 +85,17 @@
   }
   function cellToScreen(L, u, v) { return [view.left + u * view.scale, view.top + (L.h - v) * view.scale]; }
 
-  function fit() {
+  function fit() { // the known part of the global map, centred
     const L = state.layers.global, cv = $("map");
+    view.auto = true;
     if (!L) return;
+    const [c0, r0, c1, r1] = L.known || [0, 0, L.w, L.h];
+    const w = Math.max(c1 - c0, 20), h = Math.max(r1 - r0, 20);
     const cw = cv.clientWidth, ch = cv.clientHeight;
-    view.scale = Math.max(0.05, Math.min(cw / L.w, ch / L.h) * 0.95);
-    view.left = (cw - L.w * view.scale) / 2;
-    view.top = (ch - L.h * view.scale) / 2;
-    view.fitted = true;
+    view.scale = Math.max(0.05, Math.min(64, Math.min(cw / w, ch / h) * 0.92));
+    // screen centre <- centre of the box; screen y of map row r is top + (L.h - r) * scale
+    view.left = cw / 2 - ((c0 + c1) / 2) * view.scale;
+    view.top = ch / 2 - (L.h - (r0 + r1) / 2) * view.scale;
     requestDraw();
   }
 
@@ -200,7 +204,9 @@
   (() => {
     const cv = $("map");
     let drag = null;
-    cv.addEventListener("pointerdown", (e) => { drag = [e.clientX, e.clientY]; cv.setPointerCapture(e.pointerId); });
+    cv.addEventListener("pointerdown", (e) => {
+      drag = [e.clientX, e.clientY]; view.auto = false; cv.setPointerCapture(e.pointerId);
+    });
     cv.addEventListener("pointermove", (e) => {
       if (!drag) return;
       view.left += e.clientX - drag[0]; view.top += e.clientY - drag[1];
@@ -219,6 +225,7 @@
     $("fit").addEventListener("click", fit);
   })();
   function zoomAt(mx, my, f) {
+    view.auto = false;
     const s = Math.min(64, Math.max(0.05, view.scale * f));
     f = s / view.scale;
     view.left = mx - (mx - view.left) * f; view.top = my - (my - view.top) * f; view.scale = s;
@@ -457,7 +464,7 @@
   // for tests and benchmarks (the page itself uses none of this)
   window.fleetmap = {
     state, stats, view,
-    setView(scale, left, top) { Object.assign(view, { scale, left, top, fitted: true }); requestDraw(); },
+    setView(scale, left, top) { Object.assign(view, { scale, left, top, auto: false }); requestDraw(); },
     select, zoomAt, requestDraw,
   };
 })();
