@@ -7,8 +7,9 @@ from its bottom row (row 0 is the bottom of the map, as in :mod:`protocol.grid`)
 inflates them with the browser's own ``DecompressionStream("deflate")``.
 
 A rectangle is ``[col, row, width, height]`` in cells; ``known`` is the bounding box
-``[col0, row0, col1, row1)`` of the known cells (what "fit" shows), or null. ``full`` means the rectangle list
-covers the whole grid and the page starts the map afresh (new map, grown or shifted grid).
+``[col0, row0, col1, row1)`` of the known cells (what "fit" shows), or null. ``full``
+means the rectangle list covers the whole grid and the page starts the map afresh (new
+map, grown or shifted grid).
 """
 
 from __future__ import annotations

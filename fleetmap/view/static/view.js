@@ -28,7 +28,7 @@
     robots: {}, order: [], server: {}, layers: {}, poses: {}, paths: {},
     selected: null, connected: false,
   };
-  const stats = { latencies: [], drawMs: [], frames: 0, bytes: 0, mapFrames: 0, ticks: 0, lastMap: null };
+  const stats = { arrivals: [], latencies: [], drawMs: [], frames: 0, bytes: 0, mapFrames: 0, ticks: 0, lastMap: null };
   let pendingStamps = [];
   // auto: follow the growing map (fit it) until the user pans or zooms; F or "fit" resumes
   const view = { scale: 1, left: 0, top: 0, auto: true };
@@ -39,10 +39,11 @@
     return new Uint8Array(await new Response(stream).arrayBuffer());
   }
 
-  async function onMapFrame(buf) {
+  async function onMapFrame(buf, arrived) {
     const dv = new DataView(buf);
     const n = dv.getUint32(0, true);
     const h = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
+    if (h.src === "global" && h.stamp > 0) stats.arrivals.push(arrived / 1000 - h.stamp);
     const cells = await inflate(new Uint8Array(buf, 4 + n));
     let L = state.layers[h.src];
     if (!h.full && L && L.map_id === h.map_id && h.seq < L.seq) return; // older than we hold
@@ -56,6 +57,7 @@
     Object.assign(L, { map_id: h.map_id, seq: h.seq, res: h.res, origin: h.origin, known: h.known });
     let at = 0;
     for (const [c0, r0, w, hh] of h.rects) {
+      if (w * hh === 0) continue;
       const img = L.ctx.createImageData(w, hh);
       const px = new Uint32Array(img.data.buffer);
       for (let i = 0; i < hh; i++) {
@@ -128,7 +130,7 @@
     ctx.fillStyle = "#c8ccd2";
     ctx.fillRect(0, 0, cw, ch);
     const L = state.layers.global;
-    if (L) {
+    if (L && L.w * L.h > 0) {
       const s = view.scale;
       const x0 = Math.max(0, Math.floor(-view.left / s)), y0 = Math.max(0, Math.floor(-view.top / s));
       const x1 = Math.min(L.w, Math.ceil((cw - view.left) / s)), y1 = Math.min(L.h, Math.ceil((ch - view.top) / s));
@@ -168,7 +170,7 @@
 
   function drawOwnMaps() {
     const box = $("own-maps");
-    const ids = state.order.filter((id) => state.robots[id] && !state.robots[id].placed && state.layers[id]);
+    const ids = state.order.filter((id) => state.robots[id] && !state.robots[id].placed && state.layers[id] && state.layers[id].w * state.layers[id].h > 0);
     for (const fig of [...box.querySelectorAll("figure")]) {
       if (!ids.includes(fig.dataset.id)) fig.remove();
     }
@@ -417,12 +419,10 @@
     ws.onopen = () => ws.send(JSON.stringify({ t: "hello", token }));
     ws.onmessage = (ev) => {
       stats.bytes += typeof ev.data === "string" ? ev.data.length : ev.data.byteLength;
-      if (typeof ev.data !== "string") { // map frames in order: inflating is asynchronous
-        chain = chain.then(() => onMapFrame(ev.data)).catch((e) => console.error("map frame", e));
-        return;
-      }
-      const m = JSON.parse(ev.data);
-      chain = chain.then(() => onJson(m)); // keep JSON and map frames in arrival order
+      // frames in arrival order (inflating a map is asynchronous); a frame that fails is
+      // logged and skipped, it never stalls the ones after it
+      const handle = typeof ev.data === "string" ? () => onJson(JSON.parse(ev.data)) : ((t) => () => onMapFrame(ev.data, t))(Date.now());
+      chain = chain.then(handle).catch((e) => { stats.errors = (stats.errors || 0) + 1; console.error("frame", e); });
     };
     ws.onclose = () => {
       state.connected = false;
