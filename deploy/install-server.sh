@@ -13,7 +13,12 @@
 #   4. copies deploy/config/server*.toml and the router, operator and viewer zenoh configs
 #      into /etc/fleetmap, never overwriting local changes (a changed shipped version lands
 #      as FILE.new); the router's users.txt and TLS key are made readable by fleetmap only;
-#   5. installs merge-server.service, enables it (and starts it with --start).
+#   5. installs merge-server.service, enables it (and starts it with --start);
+#   6. with --with-view: also the browser view (fleetmap[view]) and fleetmap-view.service,
+#      with a steering token in /etc/fleetmap/view-token (made once, readable by fleetmap).
+#
+# Options of this script:
+#   --with-view              also install `fleetmap view` as a service (see step 6)
 set -euo pipefail
 PROG=install-server.sh
 # shellcheck source=deploy/install-lib.sh
@@ -25,9 +30,11 @@ usage() {
 }
 
 parse_common "$@"
+WITH_VIEW=0
 for arg in ${REST[@]+"${REST[@]}"}; do
     case "$arg" in
         -h|--help) usage; exit 0 ;;
+        --with-view) WITH_VIEW=1 ;;
         *) usage >&2; die "unknown argument: $arg" ;;
     esac
 done
@@ -36,7 +43,7 @@ header server
 check_python
 ensure_user ""
 ensure_venv
-pip_install ""
+if [ "$WITH_VIEW" = 1 ]; then pip_install view; else pip_install ""; fi
 install_configs server router-lan.json5 router-tls.json5 \
     operator-lan.json5 operator-tls.json5 viewer-lan.json5 viewer-tls.json5
 install_certs
@@ -44,6 +51,17 @@ step "secrets readable by $SERVICE_USER only"
 secrets_readable /etc/fleetmap/zenoh/users.txt /etc/fleetmap/tls/key.pem
 
 install_unit merge-server.service
+
+if [ "$WITH_VIEW" = 1 ]; then
+    step "steering token of the view: /etc/fleetmap/view-token"
+    if [ -e "$(at /etc/fleetmap/view-token)" ]; then
+        say "    exists: /etc/fleetmap/view-token (kept)"
+    else
+        run sh -c "umask 077; od -An -N18 -tx1 /dev/urandom | tr -d ' \\n' > '$(at /etc/fleetmap/view-token)'"
+    fi
+    secrets_readable /etc/fleetmap/view-token
+    install_unit fleetmap-view.service
+fi
 
 say "done. Next:"
 say "  - access control for your fleet (robot ids), in the router config you use:"
@@ -55,3 +73,9 @@ say "          --config /etc/fleetmap/zenoh/router-lan.json5 --users /etc/fleetm
 say "    and re-run this script so users.txt is readable by the service"
 say "  - edit /etc/fleetmap/server.toml ([zenoh] config_file = one of the router configs)"
 say "  - sudo systemctl start merge-server; journalctl -u merge-server -f"
+if [ "$WITH_VIEW" = 1 ]; then
+    say "  - the browser view: sudo systemctl start fleetmap-view; the address to open (with"
+    say "    the steering token) is in: journalctl -u fleetmap-view"
+else
+    say "  - optional, the fleet live in a browser: re-run with --with-view (fleetmap-view.service)"
+fi

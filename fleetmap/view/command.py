@@ -15,6 +15,7 @@ import logging
 import secrets
 import sys
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -98,6 +99,10 @@ class RunningView:
     def operator_url(self) -> str | None:
         return f"{self.url}?token={self.token}" if self.server.can_steer else None
 
+    def healthy(self) -> bool:
+        """Both sides still run: the web server's thread and the feed's."""
+        return self._thread.is_alive() and self.feed.running()
+
     def close(self) -> None:
         if self._thread.is_alive():
             self._loop.call_soon_threadsafe(self._stop.set)
@@ -179,6 +184,7 @@ def run(args: argparse.Namespace) -> int:
         return 1
     stop = threading.Event()
     notifier = Notifier()
+    code = 1
     try:
         try:
             view = start_view(
@@ -192,13 +198,18 @@ def run(args: argparse.Namespace) -> int:
             if view.operator_url:
                 print(f"fleetmap view: {view.operator_url}  (steering)", flush=True)
             notifier.ready(f"serving {view.url}")
+            code = 0
             with stop_on_signals(stop):
                 while not stop.wait(1.0):
-                    pass
+                    if not view.healthy():
+                        log.error("the view's web or zenoh side stopped; exiting")
+                        code = 1
+                        break
+                    notifier.keepalive(time.monotonic())
             notifier.stopping()
         finally:
             view.close()
     finally:
         close_quietly(session)
         notifier.close()
-    return 0
+    return code

@@ -158,6 +158,9 @@ class FleetFeed:
         self._fetch(GLOBAL)
         self._thread.start()
 
+    def running(self) -> bool:
+        return self._thread.is_alive()
+
     def close(self) -> None:
         self._halt.set()
         if self._thread.is_alive():

@@ -109,6 +109,19 @@ def test_dry_run_prints_the_plan_and_changes_nothing(tmp_path: Path, kind: str) 
     assert not log.exists(), log.read_text()
 
 
+def test_the_server_install_offers_the_view(tmp_path: Path) -> None:
+    src = checkout(tmp_path)
+    root = tmp_path / "root"
+    plain = install(src, "server", "--dry-run", "--root", str(root))
+    assert "fleetmap-view.service" not in plain.replace("(fleetmap-view.service)", "")
+    assert "re-run with --with-view" in plain
+    out = install(src, "server", "--dry-run", "--root", str(root), "--with-view")
+    assert f"{root}/etc/systemd/system/fleetmap-view.service" in out
+    assert "(extras: view)" in out and "view-token" in out
+    assert "systemctl start fleetmap-view" in out
+    assert not root.exists()
+
+
 @pytest.mark.skipif(os.geteuid() != 0, reason="the live plan needs root (it checks users)")
 def test_live_dry_run_plans_the_user_udev_and_systemd_steps(tmp_path: Path) -> None:
     src = checkout(tmp_path)

@@ -96,7 +96,9 @@ def test_units_have_what_the_daemons_rely_on(name: str, daemon: str, config: str
 
 
 @needs_analyze
-@pytest.mark.parametrize("name", ["robot-agent.service", "merge-server.service"])
+@pytest.mark.parametrize(
+    "name", ["robot-agent.service", "merge-server.service", "fleetmap-view.service"]
+)
 def test_systemd_analyze_verify_accepts_the_units(name: str, tmp_path: Path) -> None:
     assert ANALYZE is not None
     unit = installed_copy(UNITS / name, tmp_path, fake_daemon(tmp_path))
@@ -124,7 +126,9 @@ def test_systemd_analyze_verify_accepts_the_units(name: str, tmp_path: Path) -> 
 
 
 @needs_analyze
-@pytest.mark.parametrize("name", ["robot-agent.service", "merge-server.service"])
+@pytest.mark.parametrize(
+    "name", ["robot-agent.service", "merge-server.service", "fleetmap-view.service"]
+)
 def test_hardening_scores_ok(name: str, tmp_path: Path) -> None:
     assert ANALYZE is not None
     unit = installed_copy(UNITS / name, tmp_path, fake_daemon(tmp_path))
@@ -140,6 +144,20 @@ def test_hardening_scores_ok(name: str, tmp_path: Path) -> None:
     found = re.search(r"Overall exposure level for \S+: (\d+\.\d)", done.stdout)
     assert found, done.stdout + done.stderr
     assert float(found.group(1)) <= 2.0, done.stdout  # "OK"; a bare unit scores 9.6 UNSAFE
+
+
+def test_the_view_unit_serves_localhost_with_a_token_and_the_operator_identity() -> None:
+    one = {k: v[-1] for k, v in settings(UNITS / "fleetmap-view.service").items()}
+    assert one["Type"] == "notify" and re.fullmatch(r"\d+s", one["WatchdogSec"])
+    args = one["ExecStart"].split()
+    assert args[:2] == ["/opt/fleetmap/venv/bin/fleetmap", "view"]
+    opts = dict(zip(args[2::2], args[3::2], strict=True))
+    assert opts["--listen"] == "127.0.0.1:8080"
+    assert opts["--token-file"] == "/etc/fleetmap/view-token"
+    assert opts["--zenoh-config"] == "/etc/fleetmap/zenoh/operator-lan.json5"
+    assert (ROOT / "deploy" / "zenoh" / "operator-lan.json5").exists()
+    assert "merge-server.service" in one["After"]
+    assert one["User"] == "fleetmap" and one["PrivateDevices"] == "yes"
 
 
 def test_udev_rule_names_the_rplidar() -> None:
