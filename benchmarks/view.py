@@ -10,7 +10,8 @@
    ``--updates`` single-tile changes 0.3 s apart (median, p95). Frame time: the page pans the
    map by 7 px per animation frame for 300 frames at two zooms (whole map fitted; 2 px per
    cell); reported are the p95 of the draw call's time (map blit + robots) and of the
-   interval between animation frames (what the eye sees; headless Chromium paces at 60 Hz).
+   interval between animation frames (what the eye sees; headless Chromium paces at 60 Hz),
+   next to the same page's interval while it draws nothing (the machine's baseline).
 2. A whole ``fleetmap demo`` (2 robots, ``--duration`` s, --keep-going) runs ``--rounds``
    times with no scripted WebSocket client and as often with 10, alternating (A B A B):
    bytes per second received by each client (one browser's worth) and the merge server's
@@ -59,7 +60,7 @@ ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
-PAN_JS = """async (frames) => {
+PAN_JS = """async ([frames, pan]) => {
     const fm = window.fleetmap, gaps = [];
     fm.stats.drawMs.length = 0;
     let last = null;
@@ -68,8 +69,7 @@ PAN_JS = """async (frames) => {
         const step = (t) => {
             if (last !== null) gaps.push(t - last);
             last = t;
-            fm.view.left += (n % 100 < 50 ? 7 : -7);
-            fm.requestDraw();
+            if (pan) { fm.view.left += (n % 100 < 50 ? 7 : -7); fm.requestDraw(); }
             if (++n < frames) requestAnimationFrame(step); else done();
         };
         requestAnimationFrame(step);
@@ -136,12 +136,14 @@ def browser_numbers(updates: int) -> dict[str, Any]:
                 ("2px_per_cell", "fleetmap.setView(2, -1000, -1000)"),
             ):
                 page.evaluate(setup)
-                page.evaluate(PAN_JS, 30)  # warm-up
-                res = page.evaluate(PAN_JS, 300)
+                page.evaluate(PAN_JS, [30, True])  # warm-up
+                idle = page.evaluate(PAN_JS, [300, False])  # baseline: same page, no drawing
+                res = page.evaluate(PAN_JS, [300, True])
                 out[f"pan_{name}"] = {
                     "draw_ms_p95": p95(res["draw"]),
                     "draw_ms_median": statistics.median(res["draw"]),
                     "frame_interval_ms_p95": p95(res["gaps"]),
+                    "frame_interval_ms_p95_idle_baseline": p95(idle["gaps"]),
                     "frames": len(res["draw"]),
                 }
             b.close()
@@ -275,7 +277,8 @@ def main(argv: list[str] | None = None) -> int:
     for k in ("pan_fitted", "pan_2px_per_cell"):
         print(
             f"{k}: draw p95 {b[k]['draw_ms_p95']:.2f} ms (median {b[k]['draw_ms_median']:.2f}), "
-            f"frame interval p95 {b[k]['frame_interval_ms_p95']:.1f} ms"
+            f"frame interval p95 {b[k]['frame_interval_ms_p95']:.1f} ms "
+            f"(idle page, same run: {b[k]['frame_interval_ms_p95_idle_baseline']:.1f} ms)"
         )
     if "demo" in result:
         d = result["demo"]

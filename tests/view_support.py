@@ -117,11 +117,12 @@ class StandInFleet:
         self._halt.set()
         self._thread.join(2.0)
 
-    def publish_global(self, grid: OccupancyGrid) -> None:
+    def publish_global(self, grid: OccupancyGrid, *, send: bool = True) -> None:
+        """The merge server's next global map (``send=False``: an update that got lost)."""
         with self.lock:
             self.grid = grid
             msg = self.enc.update(grid, time.time())
-        if msg is not None:
+        if msg is not None and send:
             self.global_pub.put(msg.encode())
 
     def publish_robot_map(self, robot: str, grid: OccupancyGrid) -> None:

@@ -191,7 +191,7 @@ class FleetFeed:
                 )
             )
             out.append(self._poses_frame(only_dirty=False))
-            return out
+            return [f for f in out if f]
 
     # --- steering (called from the web side; non-blocking except command) ---------------
 

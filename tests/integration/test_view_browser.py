@@ -191,7 +191,7 @@ def test_the_map_canvas_shows_the_global_map_and_robots_where_the_fleet_says(
     shot = tmp_path / "view.png"
     page.screenshot(path=str(shot))
     assert cv2.imread(str(shot)).shape == (800, 1280, 3)
-    assert page.errors == []
+    assert page.errors == [] and page.evaluate("fleetmap.stats.errors || 0") == 0
 
 
 def test_a_tile_change_is_drawn_without_reloading_the_map(
