@@ -40,12 +40,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from fleetmap.devtools.progress import Progress
 from fleetmap.view.command import start_view
 from protocol.grid import OccupancyGrid
 from protocol.mapfile import read_map
-from protocol.progress import Progress
 from protocol.session import close_quietly, open_session
-from robot_agent.hardware import bundled_world
+from robot_agent.sim.worlds import bundled_world
 from tests.support import free_port, loopback_config
 from tests.view_support import KEYS, StandInFleet
 
