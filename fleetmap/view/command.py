@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import ipaddress
 import logging
 import secrets
 import sys
@@ -132,7 +133,9 @@ def start_view(
             holder[0].publish(frame)
 
     feed = FleetFeed(session, keys, sink)
-    server = ViewServer(feed, token=token, can_steer=can_steer, limits=limits)
+    server = ViewServer(
+        feed, token=token, can_steer=can_steer, limits=limits, local_only=_is_loopback(host)
+    )
     holder.append(server)
 
     async def main() -> None:
@@ -163,6 +166,13 @@ def start_view(
         raise OSError(f"cannot listen on {host}:{port}: {err or 'timed out'}")
     feed.start()
     return RunningView(host, int(str(box["port"])), token, server, feed, loop, stop, thread)
+
+
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
 
 
 def run(args: argparse.Namespace) -> int:

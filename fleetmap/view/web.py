@@ -48,6 +48,7 @@ STATIC = {
     "/view.js": ("view.js", "text/javascript; charset=utf-8"),
     "/view.css": ("view.css", "text/css; charset=utf-8"),
 }
+LOOPBACK_NAMES = {"localhost", "127.0.0.1", "::1"}
 CSP = (
     "default-src 'self'; img-src 'self' data: blob:; style-src 'self'; script-src 'self'; "
     "connect-src 'self'; frame-ancestors 'none'"
@@ -102,9 +103,18 @@ class ViewServer:
     """Serves the page and the browsers' WebSockets for one :class:`Feed`."""
 
     def __init__(
-        self, feed: Feed, *, token: str | None, can_steer: bool, limits: Limits = DEFAULT_LIMITS
+        self,
+        feed: Feed,
+        *,
+        token: str | None,
+        can_steer: bool,
+        limits: Limits = DEFAULT_LIMITS,
+        local_only: bool = False,
     ) -> None:
         self.feed = feed
+        # listening on loopback: only loopback names in the Host header (a page whose DNS
+        # name was rebound to 127.0.0.1 must not read the fleet's map)
+        self.local_only = local_only
         self.token = token
         self.can_steer = can_steer and bool(token)
         self.limits = limits
@@ -184,9 +194,12 @@ class ViewServer:
 
     def _http(self, connection: ServerConnection, request: Request) -> Response | None:
         path = urlsplit(request.path).path
+        host = request.headers.get("Host") or ""
+        if self.local_only and urlsplit(f"//{host}").hostname not in LOOPBACK_NAMES:
+            self.counters["refused_host"] += 1
+            return connection.respond(403, f"this view answers on localhost only, not {host!r}\n")
         if path == "/ws":
             origin = request.headers.get("Origin")
-            host = request.headers.get("Host")
             if origin is not None and urlsplit(origin).netloc != host:
                 self.counters["refused_origin"] += 1
                 return connection.respond(403, "cross-origin WebSocket refused\n")

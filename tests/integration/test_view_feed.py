@@ -5,13 +5,17 @@ snapshot fetch, and what a browser receives rebuilds the global map exactly."""
 from __future__ import annotations
 
 import json
+import urllib.error
+import urllib.request
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
 import pytest
+from websockets.exceptions import InvalidStatus
 from websockets.sync.client import ClientConnection, connect
+from websockets.typing import Origin
 
 from fleetmap.view.command import RunningView, start_view
 from fleetmap.view.frames import decode_map_frame
@@ -145,3 +149,22 @@ def test_garbage_on_every_followed_key_is_counted_and_survived(
         assert b.pump(lambda b: b.seq == fleet.enc.seq)
         assert np.array_equal(b.grid, fleet.grid.data)
         assert view.healthy()
+
+
+def test_other_hosts_and_origins_are_refused(view: RunningView, fleet: StandInFleet) -> None:
+    url = f"http://127.0.0.1:{view.port}/"
+    req = urllib.request.Request(url, headers={"Host": f"rebound.example:{view.port}"})
+    with pytest.raises(urllib.error.HTTPError) as e:
+        urllib.request.urlopen(req, timeout=5)
+    assert e.value.code == 403
+    e.value.close()
+    with (
+        pytest.raises(InvalidStatus) as refused,
+        connect(f"ws://127.0.0.1:{view.port}/ws", origin=Origin("http://elsewhere.example")),
+    ):
+        pass
+    assert refused.value.response.status_code == 403
+    assert view.server.counters["refused_host"] == 1
+    assert view.server.counters["refused_origin"] == 1
+    with urllib.request.urlopen(f"http://localhost:{view.port}/", timeout=5) as r:
+        assert r.status == 200
