@@ -32,6 +32,7 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -40,14 +41,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from fleetmap.devtools.loopback import free_port
 from fleetmap.devtools.progress import Progress
 from fleetmap.view.command import start_view
 from protocol.grid import OccupancyGrid
 from protocol.mapfile import read_map
-from protocol.session import close_quietly, open_session
+from protocol.session import ZenohSettings, close_quietly, open_session
 from robot_agent.sim.worlds import bundled_world
-from tests.support import free_port, loopback_config
-from tests.view_support import KEYS, StandInFleet
+from synthetic.view_fleet import KEYS, StandInFleet
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = [
@@ -92,8 +93,9 @@ def browser_numbers(updates: int) -> dict[str, Any]:
     from playwright.sync_api import sync_playwright
 
     ep = f"tcp/127.0.0.1:{free_port()}"
-    sessions = [open_session(loopback_config("router", listen=[ep]))]
-    sessions += [open_session(loopback_config("client", connect=[ep])) for _ in range(2)]
+    local = ZenohSettings(multicast_scouting=False, shared_memory=False)
+    sessions = [open_session(replace(local, mode="router", listen=(ep,)))]
+    sessions += [open_session(replace(local, mode="client", connect=(ep,))) for _ in range(2)]
     fleet = StandInFleet(sessions[1])
     grid = big_map()
     fleet.poses["r1"] = (0.0, 0.0, 0.3)

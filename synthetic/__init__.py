@@ -1,4 +1,5 @@
 """Synthetic data with known ground truth, shared by the tests and the benchmarks (neither
 imports the other): ``slam_world`` (line-segment worlds, exact ray casting, lidar scans
 along a drive) and ``merge_views`` (pairs of overlapping robot maps cut from one real map
-with a known transform). Not installed: run from the repository root, as tests are."""
+with a known transform), ``view_fleet`` (a stand-in merge server and robots on real zenoh
+sessions, for ``fleetmap view``). Not installed: run from the repository root, as tests are."""

@@ -21,13 +21,13 @@ import cv2
 import numpy as np
 import pytest
 
+from fleetmap.devtools.loopback import wait_until
 from fleetmap.view.command import RunningView, start_view
 from fleetmap.view.feed import FleetFeed
 from protocol.grid import OccupancyGrid
 from protocol.session import close_quietly
+from synthetic.view_fleet import KEYS, StandInFleet, sample_grid
 from tests.conftest import SessionFactory
-from tests.support import wait_until
-from tests.view_support import KEYS, StandInFleet, sample_grid
 
 CHROMIUM = os.environ.get("FLEETMAP_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = [

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import zenoh
 
-from tests.support import free_port
+from fleetmap.devtools.loopback import free_port
 
 
 def test_the_view_prints_its_addresses_serves_the_page_and_stops_on_sigterm(
