@@ -41,6 +41,7 @@ BENCHMARKS: list[tuple[str, list[str], list[str], bool]] = [
     ("agent_resources", ["--duration", "300", "--baseline"], ["--duration", "30"], False),
     ("security", [], ["--maps", "20"], False),
     ("demo_fleet", [], ["--robots", "2", "--duration", "40"], False),
+    ("view", [], ["--updates", "10", "--duration", "30", "--rounds", "1"], False),
 ]
 
 
