@@ -16,7 +16,9 @@
    times with no scripted WebSocket client and as often with 10, alternating (A B A B):
    bytes per second received by each client (one browser's worth) and the merge server's
    robot -> global map latency (its report's median) with 10 clients over none, as a ratio
-   of the medians over rounds. The clients talk to the view, never to the merge server.
+   of the medians over rounds, and the view process's CPU share (the cost that could reach
+   the merge server, /proc over 3/4 of the run). The clients talk to the view, never to
+   the merge server.
 Targets (issue 20): latency < 0.5 s median; frame time p95 < 16 ms; < 20 KB/s per browser;
 merge latency with 10 clients within 10 % of none. Timing is noisy on a shared machine.
 """
@@ -42,6 +44,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fleetmap.devtools.loopback import free_port
+from fleetmap.devtools.procstat import proc_usage
 from fleetmap.devtools.progress import Progress
 from fleetmap.view.command import start_view
 from protocol.grid import OccupancyGrid
@@ -197,6 +200,20 @@ def shoot(url: str, path: Path) -> None:
     cv2.imwrite(str(path), img, [cv2.IMWRITE_PNG_COMPRESSION, 9])
 
 
+def _view_pid(out: Path) -> int | None:
+    """The pid of the demo's ``fleetmap view`` (its command line names the round's token)."""
+    token = str(out.resolve() / "config" / "view-token")
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                args = (d / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"view" in args and token.encode() in args:
+                return int(d.name)
+    return None
+
+
 def demo_round(clients: int, duration: float, out: Path, screenshot: Path | None) -> dict[str, Any]:
     cmd = [
         sys.executable,
@@ -226,8 +243,11 @@ def demo_round(clients: int, duration: float, out: Path, screenshot: Path | None
     threads = [Client(ws_url) for _ in range(clients)]
     for t in threads:
         t.start()
+    view_pid = _view_pid(out)
+    t0, cpu0 = time.monotonic(), proc_usage(view_pid) if view_pid else None
+    time.sleep(0.75 * duration)
+    t1, cpu1 = time.monotonic(), proc_usage(view_pid) if view_pid else None
     if screenshot is not None:
-        time.sleep(0.75 * duration)
         shoot(url, screenshot)
     proc.stdout.read()
     proc.wait()
@@ -235,8 +255,10 @@ def demo_round(clients: int, duration: float, out: Path, screenshot: Path | None
         t.join(10.0)
     report = json.loads((out / "report.json").read_text())
     rates = [t.bytes / (t.t1 - t.t0) for t in threads if t.t1 > t.t0]
+    view_cpu = round(100.0 * (cpu1.cpu_s - cpu0.cpu_s) / (t1 - t0), 1) if cpu0 and cpu1 else None
     return {
         "clients": clients,
+        "view_cpu_pct_of_one_core": view_cpu,
         "merge_latency_ms_median": report["latency_ms_median"],
         "bytes_per_s_per_client": statistics.median(rates) if rates else None,
     }
@@ -249,9 +271,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--screenshot", type=Path, help="also write a screenshot of the demo here")
     ap.add_argument("--skip-demo", action="store_true")
+    ap.add_argument("--skip-browser", action="store_true", help="only the demo rounds")
     args = ap.parse_args(argv)
-    result: dict[str, Any] = {"browser": browser_numbers(args.updates)}
-    print(json.dumps(result["browser"], indent=1), flush=True)
+    result: dict[str, Any] = {}
+    if not args.skip_browser:
+        result["browser"] = browser_numbers(args.updates)
+        print(json.dumps(result["browser"], indent=1), flush=True)
     if not args.skip_demo:
         rounds = []
         with tempfile.TemporaryDirectory() as tmp:
@@ -264,13 +289,32 @@ def main(argv: list[str] | None = None) -> int:
         none = [r["merge_latency_ms_median"] for r in rounds if r["clients"] == 0]
         ten = [r["merge_latency_ms_median"] for r in rounds if r["clients"] == 10]
         rates = [r["bytes_per_s_per_client"] for r in rounds if r["bytes_per_s_per_client"]]
+        cpu = {
+            n: [r["view_cpu_pct_of_one_core"] for r in rounds if r["clients"] == n] for n in (0, 10)
+        }
         result["demo"] = {
             "rounds": rounds,
             "merge_latency_ratio_10_over_0": statistics.median(ten) / statistics.median(none),
             "bytes_per_s_per_browser_median": statistics.median(rates),
+            "merge_latency_ms": {"none": none, "ten": ten},
+            "view_cpu_pct": cpu,
         }
-    b = result["browser"]
     print("\n--- summary ---")
+    if "browser" in result:
+        _print_browser(result["browser"])
+    if "demo" in result:
+        d = result["demo"]
+        print(f"bytes/s to one browser over the demo: {d['bytes_per_s_per_browser_median']:.0f}")
+        print(
+            f"merge latency, 10 clients / none: {d['merge_latency_ratio_10_over_0']:.3f} "
+            f"(medians per round: none {d['merge_latency_ms']['none']}, "
+            f"ten {d['merge_latency_ms']['ten']} ms)"
+        )
+        print(f"the view's CPU, % of one core: {d['view_cpu_pct']}")
+    return 0
+
+
+def _print_browser(b: dict[str, Any]) -> None:
     print(
         f"tile change on screen: median {b['tile_latency_s']['median'] * 1000:.0f} ms, "
         f"p95 {b['tile_latency_s']['p95'] * 1000:.0f} ms (n={b['tile_latency_s']['n']}); "
@@ -282,11 +326,6 @@ def main(argv: list[str] | None = None) -> int:
             f"frame interval p95 {b[k]['frame_interval_ms_p95']:.1f} ms "
             f"(idle page, same run: {b[k]['frame_interval_ms_p95_idle_baseline']:.1f} ms)"
         )
-    if "demo" in result:
-        d = result["demo"]
-        print(f"bytes/s to one browser over the demo: {d['bytes_per_s_per_browser_median']:.0f}")
-        print(f"merge latency, 10 clients / none: {d['merge_latency_ratio_10_over_0']:.3f}")
-    return 0
 
 
 if __name__ == "__main__":
