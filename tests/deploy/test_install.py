@@ -177,7 +177,7 @@ def test_the_server_install_offers_the_view(tmp_path: Path) -> None:
     assert "re-run with --with-view" in plain
     out = install(src, "server", "--dry-run", "--root", str(root), "--with-view")
     assert f"{root}/etc/systemd/system/fleetmap-view.service" in out
-    assert "(extras: view)" in out and "view-token" in out
+    assert "(extras from the lock: view)" in out and "view-token" in out
     assert "systemctl start fleetmap-view" in out
     assert not root.exists()
 
