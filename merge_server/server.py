@@ -16,17 +16,17 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from merge_server import __version__
 from merge_server.config import ServerConfig
-from merge_server.convert import from_occupancy
+from merge_server.convert import from_occupancy, to_occupancy
 from merge_server.fleet import FleetState
 from merge_server.merger import MergeJob, MergeResult, MergeWorker
-from merge_server.merging.engine import MergeEngine, Placement
+from merge_server.merging.engine import RETIRED_SEP, MergeEngine, Placement
 from merge_server.merging.se2 import Rigid2
 from merge_server.render import render_paths
 from merge_server.state import FleetSnapshot, RobotMap, load_fleet_state, save_fleet_state
@@ -99,6 +99,7 @@ class MergeServer:
             engine.set_initial_pose(rid, Rigid2(x, y, th))
         self.worker = MergeWorker(engine)
         self.placements: dict[str, Placement] = {}
+        self._retired: dict[str, RobotMap] = {}  # robot@map_id -> the map it left behind
         self._resumed: set[str] = set()  # robots from the saved state, not back yet
         self.global_enc = MapStreamEncoder(
             "global",
@@ -135,21 +136,44 @@ class MergeServer:
         """Load the saved fleet state (if any) so the same global map is served at once."""
         restored, message = load_fleet_state(self.state_path)
         if restored is None:
-            return message
+            self.counters.update(restored_robot_maps=0, restored_placements=0)
+            return f"{message}: starting empty, no robot map or placement restored"
         engine = self.worker.engine
         try:
             engine.load_state(restored.engine)
         except ValueError as e:
-            return f"{message}; merge state ignored: {e}"
+            self.counters.update(restored_robot_maps=0, restored_placements=0)
+            return f"{message}; merge state ignored, no placement restored: {e}"
+        for node, m in restored.retired.items():
+            try:
+                engine.add_retired(node, from_occupancy(m.grid))
+            except ValueError as e:
+                log.warning("retired map %s not restored: %s", node, e)
+                continue
+            self._retired[node] = m
         for rid, m in restored.robots.items():
             rec = self.fleet.robot(rid)
             snap = encode_snapshot(m.grid, source=rid, map_id=m.map_id, seq=m.seq, stamp=0.0)
             self.fleet.on_snapshot(rid, snap, self.clock())
             rec.needs_snapshot = True  # refresh when it comes back
             if rec.grid is not None:
-                engine.update(rid, from_occupancy(rec.grid))
+                engine.update(rid, from_occupancy(rec.grid), map_id=m.map_id)
                 self.fleet.mark_merged(rec)
-        self.placements = dict(restored.placements)
+        # a placement is for the map it was made for (files from before map ids: the
+        # restored map's); the retired maps' are the engine's
+        self.placements = {
+            rid: p
+            if p.map_id or rid not in restored.robots
+            else replace(p, map_id=restored.robots[rid].map_id)
+            for rid, p in restored.placements.items()
+            if RETIRED_SEP not in rid
+        }
+        n_placed = sum(1 for rid in self.placements if self._transform_for(rid) is not None)
+        self.counters.update(restored_robot_maps=len(restored.robots), restored_placements=n_placed)
+        message = (
+            f"{message}: restored {len(restored.robots)} robot maps, {n_placed} placements"
+            f" and {len(self._retired)} retired maps"
+        )
         self._resumed = set(restored.robots)
         if restored.global_grid is not None:
             self.global_enc = MapStreamEncoder(
@@ -219,6 +243,7 @@ class MergeServer:
             else:
                 self.fleet.on_gone(p.robot_id, now)
                 log.info("robot %s went away (kept, marked stale)", p.robot_id)
+        map_ids = {rid: rec.receiver.map_id for rid, rec in self.fleet.robots.items()}
         for u in t.map_updates():
             if isinstance(u.msg, MapDelta):
                 self.fleet.on_delta(u.robot_id, u.msg, now)
@@ -229,13 +254,29 @@ class MergeServer:
         for rid, snap in t.snapshots():
             if snap is not None:
                 self.fleet.on_snapshot(rid, snap, now)
+        new_maps = [
+            (rid, old, rec.receiver.map_id)
+            for rid, rec in self.fleet.robots.items()
+            if (old := map_ids.get(rid)) is not None and rec.receiver.map_id != old
+        ]
+        for rid, old, new in new_maps:
+            log.info(
+                "robot %s started a new map %s (was %s): unplaced until placed on its own"
+                " evidence; its old map stays where it was",
+                rid,
+                new,
+                old,
+            )
+        if new_maps:
+            self.counters["new_maps"] = self.counters.get("new_maps", 0) + len(new_maps)
+            self._publish_transforms(wall)  # viewers hear at once that it is unplaced
         for rid, pose in t.poses().items():
             rec = self.fleet.robot(rid)
             rec.pose = pose
             rec.last_seen = now
-            pl = self.placements.get(rid)
-            if pl is not None and pl.transform is not None:
-                fp = to_fleet(pl.transform, pose)
+            tf = self._transform_for(rid)
+            if tf is not None and not rec.needs_snapshot:  # the pose's map is the known one
+                fp = to_fleet(tf, pose)
                 t.publish_pose(fp)
                 self.tracks.setdefault(rid, _Track()).add(fp.x, fp.y)
         result = self.worker.result()
@@ -285,6 +326,11 @@ class MergeServer:
             return
         grids = {rid: rec.grid for rid, rec in changed.items() if rec.grid is not None}
         stamps = {rid: rec.last_map_stamp for rid, rec in changed.items()}
+        map_ids = {
+            rid: rec.receiver.map_id
+            for rid, rec in changed.items()
+            if rec.receiver.map_id is not None
+        }
         placed = {rid for rid, p in self.placements.items() if p.placed}
         # estimates get at most estimate_share of the worker's time: fuse-only merges keep
         # the global map current in between
@@ -297,7 +343,7 @@ class MergeServer:
         self._last_merge = now
         key = "merges_estimated" if estimate else "merges_fused"
         self.counters[key] = self.counters.get(key, 0) + 1
-        self.worker.submit(MergeJob(grids, stamps, estimate))
+        self.worker.submit(MergeJob(grids, stamps, estimate, map_ids))
 
     def _on_result(self, r: MergeResult, now: float, wall: float) -> None:
         if self._estimating_since is not None:
@@ -315,7 +361,12 @@ class MergeServer:
             for rid, p in r.placements.items():
                 if p.placed and not (before.get(rid) or (False, None))[0]:
                     log.info("robot %s placed (%s, score %.2f)", rid, p.method, p.score)
-        placed = [p for p in r.placements.values() if p.placed]
+        if set(r.retired) != set(self._retired):
+            self._retired = {
+                node: RobotMap(node.split(RETIRED_SEP)[1], 0, to_occupancy(g))
+                for node, g in r.retired.items()
+            }
+        placed = [rid for rid in r.placements if self._transform_for(rid) is not None]
         if placed and len(placed) == len(self.fleet.robots) and self._all_placed_at is None:
             self._all_placed_at = now - self._t0
         if r.grid is not None:
@@ -326,15 +377,27 @@ class MergeServer:
                     if stamp > 0:
                         self.latency_ms.append(1000.0 * max(0.0, wall - stamp))
 
+    def _transform_for(self, rid: str) -> Rigid2 | None:
+        """The robot's placement, if it is placed and for the map the server has of it now
+        (a placement never applies to a newer map, not even until the engine hears of it)."""
+        p = self.placements.get(rid)
+        rec = self.fleet.robots.get(rid)
+        if p is None or p.transform is None or not p.placed or rec is None:
+            return None
+        if p.map_id and p.map_id != rec.receiver.map_id:
+            return None
+        return p.transform
+
     def _publish_transforms(self, wall: float) -> None:
         ref = self.worker.engine.reference
         for rid in self.fleet.robots:
             p = self.placements.get(rid)
             if p is None or ref is None:
                 tf = Transform(robot_id=rid, reference_id=ref or rid, placed=False, stamp=wall)
-            elif p.transform is None:
+            elif p.transform is None or self._transform_for(rid) is None:
+                method = p.method if not p.placed else ""  # placed, but for an older map
                 tf = Transform(
-                    robot_id=rid, reference_id=ref, placed=False, stamp=wall, method=p.method
+                    robot_id=rid, reference_id=ref, placed=False, stamp=wall, method=method
                 )
             else:
                 tf = Transform(
@@ -368,7 +431,7 @@ class MergeServer:
                 RobotEntry(
                     robot_id=rid,
                     alive=rec.alive,
-                    placed=bool(p and p.placed),
+                    placed=self._transform_for(rid) is not None,
                     map_seq=max(rec.receiver.seq, 0),
                     score=p.score if p else 0.0,
                     last_seen_s=max(0.0, now - rec.last_seen),
@@ -418,6 +481,7 @@ class MergeServer:
             robots=robots,
             engine=self._engine_state or self.worker.engine.state(),
             placements=dict(self.placements),
+            retired=dict(self._retired),
             global_map_id=self.global_enc.map_id,
             global_seq=self.global_enc.seq,
             global_grid=self.global_enc.last,

@@ -1,5 +1,6 @@
-"""The merge server's fleet state on disk: each robot's last map, the accepted transforms and
-the global map, so that a restarted server serves the same global map at once.
+"""The merge server's fleet state on disk: each robot's last map, the maps robots left behind
+when they started new ones (retired), the accepted transforms (each with the map id it was
+made for) and the global map, so that a restarted server serves the same global map at once.
 
 One typed record, :class:`FleetSnapshot`, is what the server saves and what loading gives
 back. Placements are stored as named fields; files of the first format (placements as
@@ -44,6 +45,7 @@ class FleetSnapshot:
     robots: dict[str, RobotMap] = field(default_factory=dict)
     engine: dict[str, Any] = field(default_factory=dict)  # MergeEngine.state()
     placements: dict[str, Placement] = field(default_factory=dict)
+    retired: dict[str, RobotMap] = field(default_factory=dict)  # robot@map_id -> its map
     global_map_id: str = ""
     global_seq: int = 0
     global_grid: OccupancyGrid | None = None
@@ -58,6 +60,7 @@ def _placement_fields(p: Placement) -> dict[str, Any]:
         "theta": t.theta if t is not None else 0.0,
         "score": p.score,
         "method": p.method,
+        "map_id": p.map_id,
     }
 
 
@@ -69,15 +72,19 @@ def _placement(rid: str, raw: Any, method: str) -> Placement:
             raise ValueError(f"placements.{rid}.placed must be true or false")
         x, y, th, score = (float(raw[k]) for k in ("x", "y", "theta", "score"))
         method = str(raw.get("method", method))
+        map_id = str(raw.get("map_id", ""))  # files from before map ids: ""
     else:
         vals = [float(v) for v in raw]
         if len(vals) != 6:
             raise ValueError(f"placements.{rid}: expected 6 numbers")
         x, y, th, score, _, flag = vals
         placed = flag > 0.5
+        map_id = ""
     if not all(math.isfinite(v) for v in (x, y, th, score)):
         raise ValueError(f"placements.{rid}: non-finite values")
-    return Placement(rid, placed, Rigid2(x, y, th) if placed else None, score, method)
+    return Placement(
+        rid, placed, Rigid2(x, y, th) if placed else None, score, method, map_id=map_id
+    )
 
 
 def save_fleet_state(path: Path, snap: FleetSnapshot) -> int:
@@ -100,6 +107,12 @@ def save_fleet_state(path: Path, snap: FleetSnapshot) -> int:
         "robots": robots,
         "engine": snap.engine,
         "placements": {rid: _placement_fields(p) for rid, p in snap.placements.items()},
+        "retired": {
+            node: encode_snapshot(
+                m.grid, source="retired", map_id=m.map_id, seq=0, stamp=0.0
+            ).encode()
+            for node, m in snap.retired.items()
+        },
         "global": {"map_id": snap.global_map_id, "seq": snap.global_seq, "snapshot": glob},
     }
     return save_state(path, KIND, VERSION, data)
@@ -119,6 +132,9 @@ def load_fleet_state(path: Path) -> tuple[FleetSnapshot | None, str]:
         methods = {str(k): str(v) for k, v in dict(data.get("methods", {})).items()}
         for rid, p in dict(data["placements"]).items():
             out.placements[str(rid)] = _placement(str(rid), p, methods.get(str(rid), "kept"))
+        for node, raw in dict(data.get("retired", {})).items():  # absent before map ids
+            msg = MapSnapshot.decode(raw)
+            out.retired[str(node)] = RobotMap(msg.map_id, 0, decode_snapshot(msg))
         glob = dict(data["global"])
         if glob.get("snapshot") is not None:
             snap = MapSnapshot.decode(glob["snapshot"])
