@@ -18,12 +18,9 @@ import argparse
 import json
 import math
 import os
-<<<<<<< HEAD
-import secrets
-=======
 import re
+import secrets
 import shutil
->>>>>>> main
 import signal
 import subprocess
 import sys
@@ -77,7 +74,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="emulator: the real RPLIDAR driver on the byte-exact emulator",
     )
     p.add_argument(
-<<<<<<< HEAD
+        "--resume",
+        action="store_true",
+        help="continue from the state a previous demo left in --out (default: start empty)",
+    )
+    p.add_argument(
         "--no-view", action="store_true", help="do not start `fleetmap view` (the browser view)"
     )
     p.add_argument(
@@ -85,11 +86,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="127.0.0.1:8080",
         metavar="HOST:PORT",
         help="where the browser view listens (default 127.0.0.1:8080)",
-=======
-        "--resume",
-        action="store_true",
-        help="continue from the state a previous demo left in --out (default: start empty)",
->>>>>>> main
     )
     p.add_argument(
         "--keep-going",
