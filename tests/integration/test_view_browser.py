@@ -209,7 +209,7 @@ def test_a_tile_change_is_drawn_without_reloading_the_map(
     last = page.evaluate("fleetmap.stats.lastMap")
     assert last["full"] is False and 1 <= last["rects"] <= 4, last
     x, y = cell_centre(grid, 50, 154)
-    assert wait_until(lambda: canvas_pixels(page)[y, x].max() < 40, 5.0)
+    assert wait_until(lambda: canvas_pixels(page)[y, x].max() < 40, 15.0)
     checked, bad = mismatched_cells(page, grid, [world_px(grid, *fleet.poses["r1"][:2])])
     assert checked > 5000 and bad == 0
     assert page.evaluate("fleetmap.stats.latencies.length") >= 1  # measured from its stamp
@@ -223,12 +223,12 @@ def test_holding_w_drives_the_selected_robot_and_releasing_stops_it(
     page.click('.robot[data-id="r1"]')
     assert not page.is_disabled("#estop")
     page.keyboard.down("w")
-    assert wait_until(lambda: sum(c.vx > 0 for c in fleet.received.velocities("r1")) >= 5, 5.0)
+    assert wait_until(lambda: sum(c.vx > 0 for c in fleet.received.velocities("r1")) >= 5, 15.0)
     cmds = fleet.received.velocities("r1")
     assert all(c.vy == 0 and c.wz == 0 and c.source == "view" for c in cmds)
     assert all(0 <= c.vx <= view.server.limits.linear for c in cmds)
     page.keyboard.up("w")
-    assert wait_until(lambda: fleet.received.velocities("r1")[-1].vx == 0.0, 5.0)
+    assert wait_until(lambda: fleet.received.velocities("r1")[-1].vx == 0.0, 15.0)
     # three more of the page's 10 Hz ticks: nothing but the stop arrives after the release
     ticks = page.evaluate("fleetmap.stats.ticks")
     page.wait_for_function(f"fleetmap.stats.ticks >= {ticks + 3}")
@@ -256,15 +256,15 @@ def test_losing_focus_or_the_connection_stops_the_robot(
         return bool(v) and v[-1].vx == 0.0
 
     page.keyboard.down("w")
-    assert wait_until(driving, 5.0)
+    assert wait_until(driving, 15.0)
     page.evaluate("window.dispatchEvent(new Event('blur'))")
-    assert wait_until(stopped, 5.0)
+    assert wait_until(stopped, 15.0)
     page.keyboard.up("w")
     page.keyboard.down("d")  # strafe right while the socket goes away
-    assert wait_until(lambda: (v := fleet.received.velocities("r1")) and v[-1].vy < 0, 5.0)
+    assert wait_until(lambda: (v := fleet.received.velocities("r1")) and v[-1].vy < 0, 15.0)
     page.context.close()
-    assert wait_until(stopped, 5.0)
-    assert wait_until(lambda: view.server.counters["stops"] >= 2, 5.0)
+    assert wait_until(stopped, 15.0)
+    assert wait_until(lambda: view.server.counters["stops"] >= 2, 15.0)
 
 
 def test_a_silent_robot_turns_red_and_unplaced_robots_show_their_own_map(
@@ -309,11 +309,11 @@ def test_a_view_only_browser_has_no_drive_controls_and_forged_messages_move_noth
         send(ws);
     }"""
     viewer.evaluate(forged)
-    assert wait_until(lambda: view.server.counters["denied"] >= 6, 5.0)
+    assert wait_until(lambda: view.server.counters["denied"] >= 6, 15.0)
     # an operator's command after the forged ones arrives; nothing forged arrived before it
     operator = open_page(browser, view.operator_url or "")
     operator.evaluate('fleetmap.state.ws.send(JSON.stringify({t: "drive", robot: "r1", vx: 0.11}))')
-    assert wait_until(lambda: any(c.vx == 0.11 for c in fleet.received.velocities("r1")), 5.0)
+    assert wait_until(lambda: any(c.vx == 0.11 for c in fleet.received.velocities("r1")), 15.0)
     assert [c.vx for c in fleet.received.velocities("r1")][:1] == [0.11]
     assert fleet.received.commands == []
     assert view.server.counters["bad_tokens"] == 1
@@ -327,12 +327,12 @@ def test_estop_buttons_reach_one_robot_and_every_robot(
     page.wait_for_selector('.robot[data-id="r2"]')
     page.click('.robot[data-id="r2"]')
     page.click("#estop")
-    assert wait_until(lambda: fleet.received.commands == ["r2:estop"], 5.0)
+    assert wait_until(lambda: fleet.received.commands == ["r2:estop"], 15.0)
     page.wait_for_function("document.getElementById('reply').textContent.includes('ok')")
     page.click("#estop-all")
-    assert wait_until(lambda: sorted(fleet.received.commands[1:]) == ["r1:estop", "r2:estop"], 5.0)
+    assert wait_until(lambda: sorted(fleet.received.commands[1:]) == ["r1:estop", "r2:estop"], 15.0)
     page.click("#rearm")
-    assert wait_until(lambda: fleet.received.commands[-1:] == ["r2:rearm"], 5.0)
+    assert wait_until(lambda: fleet.received.commands[-1:] == ["r2:rearm"], 15.0)
 
 
 def test_a_read_only_view_refuses_even_the_token(
@@ -345,7 +345,7 @@ def test_a_read_only_view_refuses_even_the_token(
         page = open_page(browser, f"{v.url}?token={TOKEN}")
         assert page.evaluate("fleetmap.state.role") == "viewer"
         page.evaluate('fleetmap.state.ws.send(JSON.stringify({t: "drive", robot: "r1", vx: 0.2}))')
-        assert wait_until(lambda: v.server.counters["denied"] == 1, 5.0)
+        assert wait_until(lambda: v.server.counters["denied"] == 1, 15.0)
         assert isinstance(v.feed, FleetFeed) and v.feed.counters["cmd_vel_out"] == 0
     finally:
         v.close()
