@@ -7,6 +7,7 @@ a saver thread, so nothing slow (a blocked link, a disk) ever stalls scan matchi
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import re
@@ -24,6 +25,7 @@ from protocol.daemon import Mailbox, RateLimitedLog
 from protocol.grid import OccupancyGrid
 from protocol.mapfile import write_map
 from protocol.messages import Pose, RobotStatus, Transform
+from protocol.persist import atomic_write_bytes
 from protocol.statefile import save_state
 from protocol.systemd import Notifier
 from robot_agent.commands import CommandArbiter, CommandSource
@@ -39,7 +41,7 @@ from robot_agent.slam.state import SlamState
 from robot_agent.status import fleet_pose, pose_at, robot_status
 from robot_agent.transport import AgentTransport, CommandRequest
 
-__all__ = ["STATE_KIND", "STATE_VERSION", "Agent"]
+__all__ = ["POSE_JOURNAL_S", "STATE_KIND", "STATE_VERSION", "Agent", "PoseJournal"]
 
 log = logging.getLogger(__name__)
 STATE_KIND, STATE_VERSION = "robot-agent", 1
@@ -86,6 +88,49 @@ class AgentState:
         if not isinstance(map_seq, int) or isinstance(map_seq, bool) or map_seq < 0:
             raise ValueError(f"'map_seq' must be a count, got {map_seq!r}")
         return cls(robot_id, SlamState.from_dict(slam), float(saved_at), map_id, map_seq)
+
+
+POSE_JOURNAL_S = 1.0  # the pose is kept this often (a resume searches +-1 m around it)
+
+
+@dataclass(frozen=True)
+class PoseJournal:
+    """The robot's last pose in its map (``<state_dir>/<id>.pose``), kept every second:
+    after a crash or power loss the saved state may be tens of seconds old, and the robot
+    stands where it was, not where that state last saw it."""
+
+    robot_id: str
+    map_id: str
+    pose: tuple[float, float, float]
+    at: float  # wall clock
+
+    def to_json(self) -> bytes:
+        return json.dumps(
+            {"robot_id": self.robot_id, "map_id": self.map_id, "pose": list(self.pose),
+             "at": self.at}
+        ).encode()  # fmt: skip
+
+    @classmethod
+    def from_json(cls, raw: bytes) -> PoseJournal:
+        """Parse a kept pose; ValueError names what is wrong."""
+        try:
+            d = json.loads(raw)
+        except ValueError as e:
+            raise ValueError(f"not JSON: {e}") from e
+        if not isinstance(d, dict):
+            raise ValueError("not a JSON object")
+        rid, mid, pose, at = d.get("robot_id"), d.get("map_id"), d.get("pose"), d.get("at")
+        if not (isinstance(rid, str) and isinstance(mid, str)):
+            raise ValueError("'robot_id' and 'map_id' must be strings")
+        if not (
+            isinstance(pose, list)
+            and len(pose) == 3
+            and all(isinstance(v, int | float) and math.isfinite(v) for v in pose)
+        ):
+            raise ValueError(f"'pose' must be 3 finite numbers, got {pose!r}")
+        if not (isinstance(at, int | float) and math.isfinite(at)):
+            raise ValueError(f"'at' must be a number, got {at!r}")
+        return cls(rid, mid, (float(pose[0]), float(pose[1]), float(pose[2])), float(at))
 
 
 class ScanObserver(Protocol):
@@ -149,6 +194,8 @@ class Agent:
         self._pose_seq = 0
         self._prev_pose: tuple[float, tuple[float, float, float]] | None = None
         self._save: Mailbox[AgentState | None] = Mailbox()
+        self._journal: Mailbox[PoseJournal] = Mailbox()
+        self._last_journal = clock()
         self._ratelog = RateLimitedLog(log, interval=10.0)
         self.counters: dict[str, int] = {
             "scans": 0,
@@ -192,6 +239,13 @@ class Agent:
         if now - self._last_save >= self.cfg.robot.save_interval_s:
             self._last_save = now
             self._save.put(self.state())
+        if now - self._last_journal >= POSE_JOURNAL_S and self.publisher.encoder.map_id:
+            self._last_journal = now
+            self._journal.put(
+                PoseJournal(
+                    self.robot_id, self.publisher.encoder.map_id, self.slam.pose, self.wall()
+                )
+            )
 
     def shutdown(self) -> None:
         """Save the state (synchronously) and stop the helper threads."""
@@ -361,7 +415,17 @@ class Agent:
 
     def _save_loop(self) -> None:
         while not self.stop.is_set():
-            state = self._save.get(timeout=0.5)
+            state = self._save.get(timeout=0.2)
+            journal = self._journal.get(timeout=0.0)
+            if journal is not None:
+                try:  # page cache only: a killed daemon keeps it; power loss the last few s
+                    atomic_write_bytes(self.cfg.pose_journal_path, journal.to_json(), fsync=False)
+                except OSError as e:
+                    self.counters["save_errors"] += 1
+                    self._ratelog(
+                        logging.ERROR, "journal", "could not keep the pose in %s: %s",
+                        self.cfg.pose_journal_path, e,
+                    )  # fmt: skip
             if state is None:
                 continue
             try:

@@ -199,6 +199,11 @@ class AgentConfig:
     def state_path(self) -> Path:
         return Path(self.robot.state_dir) / f"{self.robot.id}.state"
 
+    @property
+    def pose_journal_path(self) -> Path:
+        """The last pose, written every second (the full state every save_interval_s)."""
+        return Path(self.robot.state_dir) / f"{self.robot.id}.pose"
+
 
 # A robot's file must say which hardware it drives: the defaults (the simulator) are for
 # `robot-agent` without a file, so that an unedited robot.toml never boots a robot into a

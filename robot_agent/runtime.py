@@ -23,7 +23,14 @@ from protocol.persist import move_aside
 from protocol.session import SessionError
 from protocol.statefile import load_or_move_aside
 from protocol.systemd import Notifier
-from robot_agent.agent import STATE_KIND, STATE_VERSION, Agent, AgentState, ScanObserver
+from robot_agent.agent import (
+    STATE_KIND,
+    STATE_VERSION,
+    Agent,
+    AgentState,
+    PoseJournal,
+    ScanObserver,
+)
 from robot_agent.config import AgentConfig
 from robot_agent.drive.controller import DriveController
 from robot_agent.drivetrain import DriveTrain
@@ -85,8 +92,29 @@ def resume_slam(cfg: AgentConfig) -> tuple[HectorSlam, tuple[str, int] | None, s
             (f"{cfg.state_path}: unusable ({e}); moved aside to {moved}; starting a new map"),
         )
     if not state.map_id:
+        slam.resume_at(slam.pose)
         return slam, None, message + "; with a new map id (saved before map ids were kept)"
+    slam.resume_at(slam.pose)
+    kept = _kept_pose(cfg, state)
+    if kept is not None:
+        slam.resume_at(kept.pose)
+        message += f"; at the pose kept {kept.at - state.saved_at:.1f} s after that save"
     return slam, (state.map_id, state.map_seq + RESUME_SEQ_GAP), message
+
+
+def _kept_pose(cfg: AgentConfig, state: AgentState) -> PoseJournal | None:
+    """The pose journal when it belongs to this map and is newer than the saved state."""
+    path = cfg.pose_journal_path
+    try:
+        kept = PoseJournal.from_json(path.read_bytes())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as e:
+        log.warning("%s: unusable (%s); resuming at the saved pose", path, e)
+        return None
+    if kept.robot_id != cfg.robot.id or kept.map_id != state.map_id or kept.at <= state.saved_at:
+        return None
+    return kept
 
 
 @dataclass

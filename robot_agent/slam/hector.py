@@ -392,6 +392,14 @@ class HectorSlam:
         slam.recoveries = state.recoveries
         return slam
 
+    def resume_at(self, pose: Pose) -> None:
+        """Continue the map from ``pose`` after a restart (where the robot stood when its
+        last pose was kept): the old process's velocity and odometry reading are dropped,
+        and the time since its last scan makes the next scan search around ``pose``."""
+        self._pose = pose
+        m = self._motion
+        m.pose, m.twist, m.odometry, m.last_dt = pose, (0.0, 0.0, 0.0), None, None
+
     @classmethod
     def from_state_dict(cls, state: Mapping[str, Any]) -> HectorSlam:
         """Rebuild from :meth:`state_dict`; ValueError names what is missing or wrong."""
