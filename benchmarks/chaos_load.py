@@ -197,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         result["quiet"] = _phase(w, _mark_wait(w, args.phase_s))
         m = w.mark()
         attacker = subprocess.Popen(
-            [sys.executable, "-m", "benchmarks.chaos_load", "--rogue", ep,
+            [sys.executable, __file__, "--rogue", ep,
              "--phase-s", str(args.phase_s)],
             stdout=subprocess.PIPE,
         )  # fmt: skip
@@ -219,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         result["flood"]["motor_state_after"] = after.motor_state if after else None
         m = w.mark()
         subprocess.run(
-            [sys.executable, "-m", "benchmarks.chaos_load", "--burn", str(share),
+            [sys.executable, __file__, "--burn", str(share),
              "--phase-s", str(args.phase_s)],
             check=True,
         )  # fmt: skip

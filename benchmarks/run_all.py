@@ -42,6 +42,8 @@ BENCHMARKS: list[tuple[str, list[str], list[str], bool]] = [
     ("security", [], ["--maps", "20"], False),
     ("demo_fleet", [], ["--robots", "2", "--duration", "40"], False),
     ("view", [], ["--updates", "10", "--duration", "30", "--rounds", "1"], False),
+    ("chaos", [], ["--short"], False),  # needs root (a tmpfs for the server's state)
+    ("chaos_load", ["--phase-s", "30"], ["--phase-s", "15"], False),
 ]
 
 
@@ -64,7 +66,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"== {name}: skipped ({SHARED} not found; set FLEETMAP_SHARED_DATA)")
             continue
         cmd = [sys.executable, str(HERE / f"{name}.py"), *(quick if args.quick else full)]
-        if name in ("slam_sim", "merge", "slam_logs", "sim_speed", "demo_fleet"):
+        if name in (
+            "slam_sim",
+            "merge",
+            "slam_logs",
+            "sim_speed",
+            "demo_fleet",
+            "chaos",
+            "chaos_load",
+        ):
             cmd += ["--out", str(args.out / name)]
         print(f"== {name}: {' '.join(cmd[1:])}", flush=True)
         t0 = time.monotonic()
