@@ -322,6 +322,8 @@ class Agent:
             "map_published": self.publisher.published,
             "map_dropped": self.publisher.dropped,
             "map_errors": self.publisher.errors,
+            "slam_recoveries": self.slam.recoveries,
+            **{f"slam_stamp_{k}": v for k, v in self.slam.stamp_faults().items()},
         }
         times = list(self._scan_times)
         rate = (

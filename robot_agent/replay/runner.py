@@ -54,6 +54,7 @@ class Replay:
             "recovered": sum(r.recovered for r in self.results),
             "degenerate": sum(r.degenerate for r in self.results),
             "map_updates": sum(r.map_updated for r in self.results),
+            "stamp_faults": self.slam.stamp_faults(),
             "odometry": self.odometry_used,
             "time_ms_median": _r(float(np.median(times_ms))) if len(times_ms) else None,
             "time_ms_p95": _r(float(np.percentile(times_ms, 95))) if len(times_ms) else None,

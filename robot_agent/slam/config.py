@@ -100,6 +100,11 @@ class SlamConfig:
     max_speed: float = 2.0  # velocity estimates are clamped to these (m/s, rad/s)
     max_turn_rate: float = 6.0
     max_extrapolation: float = 2.0  # never extrapolate a velocity over more than this (s)
+    stamp_tolerance: float = 1.3  # a gap between scan stamps outside [1/this, this] times
+    # the median gap (or <= 0, or shorter than the scan took) is not believed: the motion
+    # model uses the median instead (see robot_agent.slam.stamps)
+    stamp_spread: float = 0.1  # ... and every gap, when the recent ones deviate from
+    # their median by more than this share of it (median absolute deviation): no rate
     prior_sigma_xy: float = 0.2  # prior on the predicted pose without odometry
     prior_sigma_theta: float = 0.3
     odom_sigma_xy: float = 0.02  # odometry prior: sigma = base + per-unit * motion
@@ -111,7 +116,11 @@ class SlamConfig:
     recovery_threshold: float = 0.6  # run it when fewer of the points agree with the map,
     recovery_motion_xy: float = 0.5  # or the prediction moved more than this since the
     recovery_motion_theta: float = 0.35  # last scan (beyond the matcher's basin),
-    recovery_gap: float = 0.5  # or the last scan is older than this (s)
+    recovery_gap: float = 0.5  # or the last scan is older than this (s) ...
+    recovery_excellent: float = 0.85  # ... unless this share of the points agrees at the
+    # prediction: a gap (USB hiccup, a busy Pi) never moves a well-matched pose
+    recovery_margin: float = 0.05  # a candidate replaces the match only if this much more
+    # of the scan agrees with the map there (clearly better, not merely fitting as well)
     recovery_window_xy: float = 1.0  # search +- this around the prediction ...
     recovery_window_theta: float = 0.8
     recovery_candidates: int = 6  # best coarse poses refined by Gauss-Newton
@@ -159,6 +168,14 @@ class SlamConfig:
             raise ValueError("coarse_skip must be in [0, 1]")
         if not 0.0 <= self.recovery_threshold <= 1.0:
             raise ValueError("recovery_threshold must be in [0, 1]")
+        if not 0.0 <= self.recovery_excellent <= 1.0:
+            raise ValueError("recovery_excellent must be in [0, 1]")
+        if not 0.0 <= self.recovery_margin < 1.0:
+            raise ValueError("recovery_margin must be in [0, 1)")
+        if not (math.isfinite(self.stamp_spread) and self.stamp_spread > 0.0):
+            raise ValueError(f"stamp_spread must be > 0, got {self.stamp_spread!r}")
+        if not (math.isfinite(self.stamp_tolerance) and self.stamp_tolerance > 1.0):
+            raise ValueError(f"stamp_tolerance must be > 1, got {self.stamp_tolerance!r}")
         if self.recovery_candidates < 1:
             raise ValueError("recovery_candidates must be >= 1")
         if not 0.0 < self.degenerate_ratio < 1.0:

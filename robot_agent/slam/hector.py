@@ -1,17 +1,20 @@
 """Hector-style SLAM, one scan at a time (Kohlbrecher et al. 2011, plus what RPLIDAR
 robots need). Per scan:
 
-1. predict the pose and velocity (constant velocity from the last two matched poses, or
-   the odometry increment);
+1. check the gap since the last scan's stamp (:mod:`robot_agent.slam.stamps`: a gap that
+   is <= 0, shorter than the scan took, or far from the median gap is counted and
+   replaced by the median), then predict the pose and velocity over it (constant
+   velocity from the last two matched poses, or the odometry increment);
 2. turn the valid beams into base-frame points, de-skewed with that velocity;
 3. try a fan of headings around the prediction on the coarsest level (a changing turn
    rate is what the prediction gets wrong), then Gauss-Newton match against the
    multi-resolution map, coarse to fine;
 4. de-skew again with the motion from the last pose to the matched one (the mean
    velocity of the interval the scan was measured in) and refine on the finest level;
-5. if the scan then disagrees with the map (or the last scan is old), run the
-   correlative recovery search and keep its best refined candidate when that agrees
-   clearly better;
+5. if the scan then disagrees with the map (or, after a long gap or a big predicted
+   motion, does not agree excellently), run the correlative recovery search and keep
+   its best refined candidate only when that agrees clearly better and lies within the
+   motion possible since the last scan;
 6. covariance sigma^2 H^-1 and degeneracy from the Hessian;
 7. insert the scan into every level if the robot moved or turned enough since the last
    insertion.
@@ -44,13 +47,13 @@ from robot_agent.slam.recovery import correlative_search
 from robot_agent.slam.result import SlamResult
 from robot_agent.slam.scan import Points, Scan, scan_points
 from robot_agent.slam.se2 import Pose, compose, exp_twist, relative, transform_points
+from robot_agent.slam.stamps import Interval, StampGuard
 
 __all__ = ["HectorSlam", "SlamResult"]
 
 F64 = NDArray[np.float64]
 Twist = tuple[float, float, float]
 STATE_VERSION = 1
-_ACCEPT_MARGIN = 0.1  # a recovery may not agree with the map this much worse
 _SKEW_TOLERANCE = 0.25  # re-de-skew when beams would move by more than this many cells
 
 
@@ -71,6 +74,8 @@ class HectorSlam:
         self._clock = clock
         self._map = MultiResolutionMap(c, (c.initial_pose[0], c.initial_pose[1]))
         self._motion = MotionModel(c)
+        self._stamps = StampGuard(c.stamp_tolerance, c.stamp_spread)
+        self._time = 0.0  # the motion model's clock: the sum of the believed gaps
         self._pose: Pose = self._motion.pose
         self._cov: F64 = np.zeros((3, 3))
         self._last_insert: Pose | None = None
@@ -102,6 +107,10 @@ class HectorSlam:
     def map(self) -> MultiResolutionMap:
         return self._map
 
+    def stamp_faults(self) -> dict[str, int]:
+        """How many gaps between scan stamps were not believed, by fault."""
+        return dict(self._stamps.faults)
+
     def occupancy(
         self, trinary: bool = False
     ) -> tuple[NDArray[np.int8], float, tuple[float, float]]:
@@ -115,20 +124,29 @@ class HectorSlam:
         """Match one scan and, if the robot moved enough, add it to the map. Internally a
         scan is matched at the middle of its beams' times (where a wrong velocity guess
         bends the de-skewed scan instead of shifting it, so velocities estimated from
-        matched poses do not feed back into them); the pose reported is at the stamp."""
+        matched poses do not feed back into them); the pose reported is at the stamp.
+        The stamp is only believed as far as :class:`StampGuard` does: the motion model
+        runs on the believed gaps."""
         c = self.config
         t_start = self._clock()
         timings: dict[str, float] = {}
         raw = scan_points(scan, c.min_range, c.max_range, c.sensor_pose)
         lead = raw.centre
         pts = raw.recentred()
-        t_ref = scan.stamp - lead
-        pred = self._motion.predict(t_ref, odometry)
+        interval = self._stamps.check(scan.stamp, raw.span)
+        if interval is not None:
+            self._time += interval.dt
+        pred = self._motion.predict(self._time - lead, odometry)
+        if interval is not None and interval.fault == "off_median" and interval.gap > interval.dt:
+            # a pause may be real: predicted over one period, but whatever motion the
+            # match finds is spread over the time claimed (velocity, de-skew)
+            self._time += interval.gap - interval.dt
+        t_ref = self._time - lead
         twist = pred.twist if c.deskew and pts.dt is not None else None
         xy = pts.deskewed(twist)
         if self._last_insert is None or len(pts) < c.min_points:
             return self._finish(
-                scan.stamp, lead, pred, xy, None, None, False, timings, t_start, odometry
+                scan.stamp, interval, lead, pred, xy, None, None, False, timings, t_start, odometry
             )
         t0 = self._clock()
         self._surface = surface_degeneracy(xy)
@@ -137,18 +155,27 @@ class HectorSlam:
         quality = self._agreement(match.xy, match.level.pose)
         timings["match"] = self._clock() - t0
         recovered = False
-        if c.recovery and (
-            quality.poor(c.recovery_threshold, self._min_known(pts))
-            or self._big_motion(pred, t_ref)
-        ):
+        poor = quality.poor(c.recovery_threshold, self._min_known(pts))
+        excellent = quality.fraction >= c.recovery_excellent
+        if c.recovery and (poor or (not excellent and self._big_motion(pred, interval))):
             t0 = self._clock()
-            found = self._recover(pts, pred, match, quality, t_ref)
+            found = self._recover(pts, pred, match, quality, t_ref, interval)
             timings["recovery"] = self._clock() - t0
             if found is not None:
                 match, quality = found
                 recovered = True
         return self._finish(
-            scan.stamp, lead, pred, match.xy, match, quality, recovered, timings, t_start, odometry
+            scan.stamp,
+            interval,
+            lead,
+            pred,
+            match.xy,
+            match,
+            quality,
+            recovered,
+            timings,
+            t_start,
+            odometry,
         )
 
     # -- steps ----------------------------------------------------------------------------
@@ -226,25 +253,32 @@ class HectorSlam:
     def _min_known(self, pts: Points) -> int:
         return max(self.config.min_points, len(pts) // 4)
 
-    def _big_motion(self, pred: Prediction, stamp: float) -> bool:
-        """The prediction is far from the last pose, or the last scan is old: the robot may
-        be beyond the matcher's basin, where a wrong velocity guess leaves it in a wrong
-        local optimum (along a corridor)."""
+    def _big_motion(self, pred: Prediction, interval: Interval | None) -> bool:
+        """The prediction is far from the last pose, or the last scan is old (by the
+        believed gap or the claimed one): the robot may be beyond the matcher's basin,
+        where a wrong velocity guess leaves it in a wrong local optimum (along a
+        corridor)."""
         c = self.config
-        last = self._motion.stamp
-        if last is not None and stamp - last > c.recovery_gap:
+        if interval is not None and interval.possible > c.recovery_gap:
             return True
         d = relative(self._motion.pose, pred.pose)
         return math.hypot(d[0], d[1]) > c.recovery_motion_xy or abs(d[2]) > c.recovery_motion_theta
 
     def _recover(
-        self, pts: Points, pred: Prediction, current: _Match, agree: Agreement, stamp: float
+        self,
+        pts: Points,
+        pred: Prediction,
+        current: _Match,
+        agree: Agreement,
+        stamp: float,
+        interval: Interval | None,
     ) -> tuple[_Match, Agreement] | None:
         """Correlative search around the prediction (stretched to cover the last pose when
         the velocity extrapolated far); each candidate is refined by Gauss-Newton with the
-        prior, and the one with the lowest objective (fit plus prior distance) replaces the
-        current match if it is lower than the current one's and the scan agrees with the
-        map nearly as well there."""
+        prior. The one with the lowest objective (fit plus prior distance) among those
+        within the motion possible since the last scan replaces the current match only if
+        the scan agrees with the map clearly better there (by ``recovery_margin`` of its
+        points): a gap never moves a well-matched pose along a corridor."""
         c = self.config
         last = self._motion.pose
         d = relative(last, pred.pose)
@@ -260,9 +294,13 @@ class HectorSlam:
         sigma2 = current.level.sigma2
         best: _Match | None = None
         best_cost = self._objective(current, pred, sigma2)
+        reach = self._reach(interval)
         for cand in cands:
             m = self._match(xy0, twist, cand.pose, pred, search=False, coarsest=level)
             m = self._deskew_again(pts, m, pred, stamp)
+            step = relative(last, m.level.pose)
+            if math.hypot(step[0], step[1]) > reach[0] or abs(step[2]) > reach[1]:
+                continue  # farther than the robot could have moved
             cost = self._objective(m, pred, sigma2)
             if cost < best_cost:
                 best, best_cost = m, cost
@@ -272,9 +310,21 @@ class HectorSlam:
         if math.hypot(moved[0], moved[1]) < 2 * c.resolution and abs(moved[2]) < 0.01:
             return None  # the same optimum
         q = self._agreement(best.xy, best.level.pose)
-        if q.fraction < agree.fraction - _ACCEPT_MARGIN:
+        if q.fraction < agree.fraction + c.recovery_margin:
             return None
         return best, q
+
+    def _reach(self, interval: Interval | None) -> tuple[float, float]:
+        """How far (m, rad) the robot may have moved since the last scan: its speed limits
+        over the longest time the gap may have lasted, and at least one recovery window
+        (a stamp that stalls, runs back or is random says nothing about the time: the
+        search window bounds the motion then)."""
+        c = self.config
+        t = interval.possible if interval is not None else 0.0
+        return (
+            max(c.recovery_window_xy, c.max_speed * t),
+            max(c.recovery_window_theta, c.max_turn_rate * t),
+        )
 
     def _objective(self, m: _Match, pred: Prediction, sigma2: float) -> float:
         """What Gauss-Newton minimises, comparable between candidates: the scan's squared
@@ -289,6 +339,7 @@ class HectorSlam:
     def _finish(
         self,
         stamp: float,
+        interval: Interval | None,
         lead: float,
         pred: Prediction,
         xy: F64,
@@ -312,10 +363,11 @@ class HectorSlam:
             if pred.prior is not None:
                 self._cov = np.asarray(np.linalg.inv(pred.prior.information), dtype=np.float64)
             deg = None
-        t_ref = stamp - lead
-        interval = self._motion.interval_twist(t_ref, pose)
-        twist = interval or pred.twist
-        ahead = twist if interval is None else self._motion.ahead_twist(t_ref, interval, lead)
+        t_ref = self._time - lead
+        mean = self._motion.interval_twist(t_ref, pose)
+        twist = mean or pred.twist
+        steady = interval is None or interval.fault is None
+        ahead = twist if mean is None or not steady else self._motion.ahead_twist(t_ref, mean, lead)
         self._motion.correct(t_ref, pose, odometry)
         self._pose = compose(pose, exp_twist(ahead, lead))
         self.scans += 1
@@ -347,6 +399,7 @@ class HectorSlam:
             iterations=match.iterations if match else 0,
             prediction=pred.source,
             timings=timings,
+            stamp_fault=None if interval is None else interval.fault,
         )
 
     def _moved_enough(self, pose: Pose) -> bool:

@@ -33,3 +33,4 @@ class SlamResult:
     iterations: int
     prediction: str  # what the match started from: odometry, constant_velocity, ...
     timings: Mapping[str, float] = field(default_factory=dict)  # seconds
+    stamp_fault: str | None = None  # why the gap since the last stamp was not believed

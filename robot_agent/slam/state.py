@@ -63,6 +63,7 @@ def capture(slam: HectorSlam) -> dict[str, Any]:
         "covariance": slam.covariance,
         "last_insert": None if last is None else list(last),
         "motion": slam._motion.state_dict(),
+        "stamps": {**slam._stamps.state_dict(), "time": slam._time},
         "counters": {
             "scans": slam.scans,
             "map_updates": slam.map_updates,
@@ -110,6 +111,17 @@ def restore(cls: type[H], state: Mapping[str, Any]) -> H:
         slam._motion.load_state_dict(dict(motion))
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"SLAM state: bad motion state: {e}") from e
+    stamps = state.get("stamps")  # absent in states saved before the stamp guard
+    if stamps is not None:
+        if not isinstance(stamps, Mapping):
+            raise ValueError("SLAM state: 'stamps' must be a mapping")
+        try:
+            slam._stamps.load_state_dict(dict(stamps))
+            slam._time = float(stamps.get("time", 0.0))
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"SLAM state: bad stamps state: {e}") from e
+    elif slam._motion.stamp is not None:
+        slam._time = slam._motion.stamp
     slam._pose = (pose[0], pose[1], pose[2])
     slam._cov = cov
     slam._last_insert = None if last is None else _floats(last, 3, "last_insert")  # type: ignore[assignment]
