@@ -64,25 +64,25 @@ def rewrite(stamps: np.ndarray, how: str, seed: int = 15) -> np.ndarray:
     t = np.asarray(stamps, dtype=np.float64)
     rng = np.random.default_rng(seed)
     if how == "clean":
-        return t.copy()
+        return np.array(t, dtype=np.float64)
     if how == "stalled":
-        return np.full_like(t, t[0])
+        return np.asarray(np.full_like(t, t[0]), dtype=np.float64)
     if how == "zero":
-        return np.zeros_like(t)
+        return np.asarray(np.zeros_like(t), dtype=np.float64)
     if how == "backwards":
         steps = np.diff(t, prepend=t[0])
         back = rng.random(t.size) < 0.1
         steps[back] = -rng.uniform(0.0, 0.9, int(back.sum()))
-        return t[0] + np.cumsum(steps)
+        return np.asarray(t[0] + np.cumsum(steps), dtype=np.float64)
     if how == "wrap":
         shift = WRAP - (t[t.size // 2] - t[0]) - 1e-3  # the counter wraps in the middle
-        return np.mod(t - t[0] + shift, WRAP)
+        return np.asarray(np.mod(t - t[0] + shift, WRAP), dtype=np.float64)
     if how == "quantized":
-        return np.floor(t)
+        return np.asarray(np.floor(t), dtype=np.float64)
     if how == "gaps":
         steps = rng.uniform(0.5, 2.0, t.size)
         steps[0] = 0.0
-        return t[0] + np.cumsum(steps)
+        return np.asarray(t[0] + np.cumsum(steps), dtype=np.float64)
     raise ValueError(f"unknown stamp variant {how!r}")
 
 

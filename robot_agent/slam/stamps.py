@@ -108,7 +108,9 @@ class StampGuard:
             self.gaps.append(gap)
             if not self.steady():
                 fault = "unsteady"
-            elif period is not None and not period / self.tolerance <= gap <= period * self.tolerance:
+            elif (
+                period is not None and not period / self.tolerance <= gap <= period * self.tolerance
+            ):
                 fault = "off_median"
         if fault is not None:
             self.faults[fault] += 1

@@ -33,8 +33,7 @@ def tour(house: World) -> Log:
     """25 s of the autopilot exploring the house: (scan, true pose) per revolution."""
     sim = Simulation(house, None, 3, lidar=LidarSpec())
     out = [
-        (Scan(r.angles, r.ranges, r.times, r.t_last), sim.truth_at(r.t_last))
-        for r in sim.run(25.0)
+        (Scan(r.angles, r.ranges, r.times, r.t_last), sim.truth_at(r.t_last)) for r in sim.run(25.0)
     ]
     sim.autopilot.close()
     return out
@@ -52,20 +51,20 @@ def restamp(log: Log, stamps: np.ndarray) -> Log:
 def pathology(t: np.ndarray, how: str) -> np.ndarray:
     rng = np.random.default_rng(7)
     if how == "stalled":
-        return np.full_like(t, t[0] + 1234.5)
+        return np.asarray(np.full_like(t, t[0] + 1234.5), dtype=np.float64)
     if how == "zero":
-        return np.zeros_like(t)
+        return np.asarray(np.zeros_like(t), dtype=np.float64)
     if how == "backwards":
         steps = np.diff(t, prepend=t[0])
         back = np.arange(t.size) % 10 == 5
         steps[back] = -rng.uniform(0.05, 0.9, int(back.sum()))
-        return t[0] + np.cumsum(steps)
+        return np.asarray(t[0] + np.cumsum(steps), dtype=np.float64)
     if how == "wrap":
-        return np.mod(t - t[t.size // 2] + WRAP - 1e-3, WRAP)
+        return np.asarray(np.mod(t - t[t.size // 2] + WRAP - 1e-3, WRAP), dtype=np.float64)
     if how == "quantized":
-        return np.floor(t + 1000.0)
+        return np.asarray(np.floor(t + 1000.0), dtype=np.float64)
     if how == "gaps":
-        return t[0] + np.cumsum(rng.uniform(0.5, 2.0, t.size))
+        return np.asarray(t[0] + np.cumsum(rng.uniform(0.5, 2.0, t.size)), dtype=np.float64)
     raise AssertionError(how)
 
 
