@@ -47,11 +47,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import SHARED
 from fleetmap.devtools.progress import Progress
+from protocol.se2 import relative
 from robot_agent.replay import Replay, replay, slam_config_for, write_outputs
 from robot_agent.scanlog import ScanRecord, open_log
 from robot_agent.slam.evaluation import ate_rms, relative_errors
 from robot_agent.slam.hector import HectorSlam
-from robot_agent.slam.se2 import relative
 
 LOGS = SHARED / "logs"
 FR079 = LOGS / "freiburg_benchmark"

@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from protocol.se2 import Pose, relative
 from robot_agent.drive.kinematics import Twist
 from robot_agent.sim.lidar import LidarSpec
 from robot_agent.sim.simulation import Simulation
@@ -17,7 +18,6 @@ from robot_agent.sim.worlds import bundled_world
 from robot_agent.slam.evaluation import ate_rms
 from robot_agent.slam.hector import HectorSlam
 from robot_agent.slam.scan import Scan
-from robot_agent.slam.se2 import Pose, relative
 
 Log = list[tuple[Scan, Pose]]
 WRAP = 2**32 * 1e-6  # a 32-bit microsecond counter
