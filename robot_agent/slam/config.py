@@ -103,7 +103,7 @@ class SlamConfig:
     stamp_tolerance: float = 1.3  # a gap between scan stamps outside [1/this, this] times
     # the median gap (or <= 0, or shorter than the scan took) is not believed: the motion
     # model uses the median instead (see robot_agent.slam.stamps)
-    stamp_spread: float = 0.1  # ... and every gap, when the recent ones deviate from
+    stamp_spread: float = 0.2  # ... and every gap, when the recent ones deviate from
     # their median by more than this share of it (median absolute deviation): no rate
     prior_sigma_xy: float = 0.2  # prior on the predicted pose without odometry
     prior_sigma_theta: float = 0.3

@@ -62,7 +62,7 @@ class StampGuard:
     def __init__(
         self,
         tolerance: float = 1.3,
-        spread: float = 0.1,
+        spread: float = 0.2,
         window: int = 31,
         default_dt: float = 1.0,
     ) -> None:
