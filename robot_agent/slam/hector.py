@@ -14,7 +14,9 @@ robots need). Per scan:
 5. if the scan then disagrees with the map (or, after a long gap or a big predicted
    motion, does not agree excellently), run the correlative recovery search and keep
    its best refined candidate only when that agrees clearly better and lies within the
-   motion possible since the last scan;
+   motion possible since the last scan (with odometry, also when the match lies outside
+   the odometry's covariance: a candidate within it may then replace a match that agrees
+   about as well, so a turn the wheels measured is not thrown away);
 6. covariance sigma^2 H^-1 and degeneracy from the Hessian;
 7. insert the scan into every level if the robot moved or turned enough since the last
    insertion.
@@ -54,6 +56,8 @@ __all__ = ["HectorSlam", "SlamResult"]
 
 F64 = NDArray[np.float64]
 Twist = tuple[float, float, float]
+_ODOMETRY_CHI2 = 16.27  # chi^2 of 3 dof at 0.999: a match this far from the odometry
+# (in its Mahalanobis distance) has thrown away motion the wheels measured
 _SKEW_TOLERANCE = 0.25  # re-de-skew when beams would move by more than this many cells
 
 
@@ -155,9 +159,10 @@ class HectorSlam:
         recovered = False
         poor = quality.poor(c.recovery_threshold, self._min_known(pts))
         excellent = quality.fraction >= c.recovery_excellent
-        if c.recovery and (poor or (not excellent and self._big_motion(pred, interval))):
+        against = self._against_odometry(match.level.pose, pred)
+        if c.recovery and (poor or against or (not excellent and self._big_motion(pred, interval))):
             t0 = self._clock()
-            found = self._recover(pts, pred, match, quality, t_ref, interval)
+            found = self._recover(pts, pred, match, quality, t_ref, interval, against)
             timings["recovery"] = self._clock() - t0
             if found is not None:
                 match, quality = found
@@ -270,6 +275,7 @@ class HectorSlam:
         agree: Agreement,
         stamp: float,
         interval: Interval | None,
+        against: bool = False,
     ) -> tuple[_Match, Agreement] | None:
         """Correlative search around the prediction (stretched to cover the last pose when
         the velocity extrapolated far); each candidate is refined by Gauss-Newton with the
@@ -299,6 +305,8 @@ class HectorSlam:
             step = relative(last, m.level.pose)
             if math.hypot(step[0], step[1]) > reach[0] or abs(step[2]) > reach[1]:
                 continue  # farther than the robot could have moved
+            if against and self._against_odometry(m.level.pose, pred):
+                continue  # the current match's fault, repeated
             cost = self._objective(m, pred, sigma2)
             if cost < best_cost:
                 best, best_cost = m, cost
@@ -308,9 +316,18 @@ class HectorSlam:
         if math.hypot(moved[0], moved[1]) < 2 * c.resolution and abs(moved[2]) < 0.01:
             return None  # the same optimum
         q = self._agreement(best.xy, best.level.pose)
-        if q.fraction < agree.fraction + c.recovery_margin:
+        need = agree.fraction + (-c.recovery_margin if against else c.recovery_margin)
+        if q.fraction < need:
             return None
         return best, q
+
+    def _against_odometry(self, pose: Pose, pred: Prediction) -> bool:
+        """Whether ``pose`` lies outside the odometry prediction's covariance."""
+        if pred.source != "odometry" or pred.prior is None:
+            return False
+        mu = pred.prior.mean
+        e = np.array([pose[0] - mu[0], pose[1] - mu[1], wrap(pose[2] - mu[2])])
+        return float(e @ pred.prior.information @ e) > _ODOMETRY_CHI2
 
     def _reach(self, interval: Interval | None) -> tuple[float, float]:
         """How far (m, rad) the robot may have moved since the last scan: its speed limits
