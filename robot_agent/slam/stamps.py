@@ -11,13 +11,16 @@ believes a new gap only when it is positive, not shorter than half of what the s
 beams took to measure (a lidar cannot start a revolution before the last one ended), the
 stream is steady (the recent gaps' median absolute deviation is within ``spread`` of
 the period: a logger that kept only some scans, or random stamps, has no scan rate to
-extrapolate with), and the gap is within ``[1 / tolerance, tolerance]`` times the median.
+extrapolate with), and the gap is within ``[1 / tolerance, tolerance]`` times the median,
+or the same around a few whole periods (dropped scans: the lidar kept turning, and the
+velocity is extrapolated over the time it took).
 Any other gap is counted by its fault and replaced by the period: the motion model then
 predicts the motion of one period (for a stream without a rate: the last scan-to-scan
 step) and the matcher, or the correlative search if the match is not excellent, finds the
-rest. A real pause in a steady stream (USB hiccup, a busy Pi) is a gap far from the median
-too: it is not extrapolated over either, which is right while the robot stands or moves
-slowly, and the time it claims bounds the motion a recovery may accept
+rest. A long pause in a steady stream (more than ``_MAX_DROPPED`` scans missing, or a clock
+that jumped) is a gap far from the median too: it is not extrapolated over, which is
+right while the robot stands or moves slowly, and the time it claims bounds the motion a
+recovery may accept
 (:attr:`Interval.possible`); a gap that is <= 0 or random bounds nothing.
 """
 
@@ -32,6 +35,7 @@ from typing import Any
 __all__ = ["FAULTS", "Interval", "StampGuard"]
 
 FAULTS = ("non_positive", "too_short", "unsteady", "off_median")
+_MAX_DROPPED = 15  # a longer run of missing scans is a pause: not extrapolated over
 
 
 @dataclass(frozen=True)
@@ -108,14 +112,21 @@ class StampGuard:
             self.gaps.append(gap)
             if not self.steady():
                 fault = "unsteady"
-            elif (
-                period is not None and not period / self.tolerance <= gap <= period * self.tolerance
-            ):
+            elif period is not None and not self._on_rate(gap, period):
                 fault = "off_median"
         if fault is not None:
             self.faults[fault] += 1
             return Interval(nominal, gap, fault)
         return Interval(gap, gap, None)
+
+    def _on_rate(self, gap: float, period: float) -> bool:
+        """Whether ``gap`` is the period, or a few whole periods (scans the driver or
+        the logger dropped while the lidar kept turning), within the tolerance."""
+        ratio = gap / period
+        if ratio < 1.0:
+            return ratio * self.tolerance >= 1.0
+        k = round(ratio)
+        return k <= _MAX_DROPPED + 1 and abs(ratio - k) <= self.tolerance - 1.0
 
     @property
     def total_faults(self) -> int:

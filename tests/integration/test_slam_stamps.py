@@ -124,7 +124,8 @@ def test_a_paused_stream_never_moves_the_pose_more_than_the_robot_could(house: W
     stamps = np.array([s.stamp for s, _ in log])
     jumps = np.nonzero(np.diff(stamps) > 0.4)[0]
     assert len(jumps) == len(pauses)
-    assert slam.stamp_faults()["off_median"] >= len(pauses)
+    # up to 15 dropped turns are believed (the lidar kept turning); the 3 s pauses are not
+    assert slam.stamp_faults()["off_median"] == 2, slam.stamp_faults()
     for i in jumps:
         true = relative(log[i][1], log[i + 1][1])
         moved = relative(est[i], est[i + 1])

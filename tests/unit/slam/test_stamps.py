@@ -46,6 +46,17 @@ def test_a_bad_gap_is_counted_and_replaced_by_the_period(step: float, fault: str
     assert nxt is not None and nxt.fault is None
 
 
+@pytest.mark.parametrize("dropped", [1, 2, 5, 15])
+def test_dropped_scans_are_consistent_with_the_scan_rate(dropped: int) -> None:
+    g = StampGuard()
+    t = steady(g, 20)
+    iv = g.check(t + 0.2 * (dropped + 1) + 0.02, 0.18)
+    assert iv is not None and iv.fault is None
+    assert iv.dt == pytest.approx(0.2 * (dropped + 1) + 0.02)
+    half = g.check(iv.gap + t + 0.2 * 2.5, 0.18)  # two and a half periods: no rate
+    assert half is not None and half.fault == "off_median"
+
+
 def test_random_gaps_have_no_rate() -> None:
     g = StampGuard()
     t = 0.0
