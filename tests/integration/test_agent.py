@@ -245,6 +245,11 @@ def test_unplugged_lidar_makes_the_robot_safe_and_the_map_is_still_served(
         ),
         timeout=40,
     )
+    # the driver's decode counters ride in the status: a lossy device is visible
+    c = listener.last_status().counters  # type: ignore[union-attr]
+    assert c["lidar_samples"] > 1000 and c["lidar_revolutions"] >= 2, c
+    for check in ("check_bit_failures", "suspects_dropped", "angle_dropped", "resyncs"):
+        assert c[f"lidar_{check}"] == 0, (check, c)
     emu = r.rt.hw.emulator if r.rt.hw else None
     assert emu is not None
     emu.unplug()
@@ -267,7 +272,8 @@ def test_bad_config_exits_2_naming_file_and_key(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     p = tmp_path / "robot.toml"
-    p.write_text('[robot]\nid = "Bad Id"\n')
+    sim = '[lidar]\ndriver = "sim"\n[motors]\nbackend = "sim"\n'  # a file must choose
+    p.write_text('[robot]\nid = "Bad Id"\n' + sim)
     assert main(["--config", str(p)]) == 2
     err = capsys.readouterr().err
     assert "robot.toml" in err and "[robot]" in err and "robot id" in err

@@ -29,6 +29,7 @@ from typing import TypeVar
 from protocol.daemon import RateLimitedLog
 from robot_agent.hw.clock import Clock, SystemClock
 from robot_agent.hw.interfaces import Revolution
+from robot_agent.hw.rplidar.capture import CaptureWriter
 from robot_agent.hw.rplidar.decode import (
     CapsuleDecoder,
     DecodeStats,
@@ -77,7 +78,8 @@ class RPLidar:
     standard, express, dense, or a mode name/id. ``mounting_yaw`` (rad, counter-clockwise)
     and ``inverted`` place the lidar's 0° mark on the robot; ranges outside
     [``min_range``, ``max_range``] are dropped. ``motor``: auto, dtr, pwm, rpm or none.
-    ``listener`` sees every revolution in the reader thread (it must not block)."""
+    ``listener`` sees every revolution in the reader thread (it must not block);
+    ``capture`` records every byte both ways (:mod:`.capture`)."""
 
     def __init__(
         self,
@@ -98,6 +100,7 @@ class RPLidar:
         watchdog_s: float = 0.8,
         exclusive: bool = True,
         listener: Callable[[Revolution], None] | None = None,
+        capture: CaptureWriter | None = None,
     ) -> None:
         self.spec = model_spec(model)
         _check(bool(port), "port", port, "must not be empty")
@@ -135,6 +138,7 @@ class RPLidar:
         self.watchdog_s = watchdog_s
         self.exclusive = exclusive
         self.listener = listener
+        self.capture = capture
         self.mounting = Mounting(
             mounting_yaw, inverted, min_range, max_range if max_range is not None else math.inf
         )
@@ -220,7 +224,12 @@ class RPLidar:
             "checksum_failures": d.checksum_failures + cur.checksum_failures,
             "resyncs": d.resyncs + cur.resyncs,
             "skipped_bytes": d.skipped_bytes + cur.skipped_bytes + s.garbage_bytes,
+            "samples": d.samples + cur.samples,
             "invalid_nodes": d.invalid_nodes + cur.invalid_nodes,
+            "check_bit_failures": d.check_bit_failures + cur.check_bit_failures,
+            "suspects_dropped": d.suspects_dropped + cur.suspects_dropped,
+            "angle_dropped": d.angle_dropped + cur.angle_dropped,
+            "start_flags_ignored": d.start_flags_ignored + cur.start_flags_ignored,
             "capsule_anomalies": d.capsule_anomalies + cur.capsule_anomalies,
             "degenerate_revolutions": self._assembler.degenerate,
             "partial_revolutions": self._assembler.discarded_partial,
@@ -255,7 +264,7 @@ class RPLidar:
 
     def _open(self, stop: threading.Event) -> Session:
         return open_session(
-            self.port, self.bauds, self.clock, stop, self._link_stats, self.exclusive
+            self.port, self.bauds, self.clock, stop, self._link_stats, self.exclusive, self.capture
         )
 
     # ---- the reader thread --------------------------------------------------------------
@@ -320,7 +329,7 @@ class RPLidar:
         self._state = "starting"
         desc = session.start_scan(self.mode, self.force_scan, self._motor, self.pwm, self.rpm)
         if self._decoder is not None:
-            _add_stats(self._decode_totals, self._decoder.stats)
+            self._decode_totals.add(self._decoder.stats)
         step = 360.0 * 20.0 * self.mode.us_per_sample * 1e-6  # angle per sample at 20 Hz
         self._decoder = make_decoder(
             desc.answer_type,
@@ -387,11 +396,3 @@ class RPLidar:
 def _check(ok: bool, name: str, value: object, rule: str) -> None:
     if not ok:
         raise LidarConfigError(f"RPLidar {name}={value!r}: {rule}")
-
-
-def _add_stats(total: DecodeStats, s: DecodeStats) -> None:
-    total.checksum_failures += s.checksum_failures
-    total.resyncs += s.resyncs
-    total.skipped_bytes += s.skipped_bytes
-    total.invalid_nodes += s.invalid_nodes
-    total.capsule_anomalies += s.capsule_anomalies
