@@ -13,10 +13,7 @@ stream is steady (the recent gaps' median absolute deviation is within ``spread`
 the period: a logger that kept only some scans, or random stamps, has no scan rate to
 extrapolate with), and the gap is within ``[1 / tolerance, tolerance]`` times the median,
 or the same around a few whole periods (dropped scans: the lidar kept turning, and the
-velocity is extrapolated over the time it took). A believed gap is used as that whole
-number of periods: the lidar's rate is steadier than the host's stamps (on the corrected
-freiburg-079 log, predicting one scan-to-scan step per scan beat predicting with the
-logged gaps).
+velocity is extrapolated over the time it took).
 Any other gap is counted by its fault and replaced by the period: the motion model then
 predicts the motion of one period (for a stream without a rate: the last scan-to-scan
 step) and the matcher, or the correlative search if the match is not excellent, finds the
@@ -120,10 +117,6 @@ class StampGuard:
         if fault is not None:
             self.faults[fault] += 1
             return Interval(nominal, gap, fault)
-        if period is not None and len(self.gaps) >= 5:
-            # the lidar turns at its rate; a stamp is when the host saw the scan, jittered
-            # by USB and scheduling: the gap it means is a whole number of periods
-            return Interval(max(1, round(gap / period)) * period, gap, None)
         return Interval(gap, gap, None)
 
     def _on_rate(self, gap: float, period: float) -> bool:
