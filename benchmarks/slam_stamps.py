@@ -52,6 +52,7 @@ from robot_agent.replay import Replay, replay, slam_config_for, write_outputs
 from robot_agent.scanlog import ScanRecord, open_log
 from robot_agent.slam.evaluation import ate_rms, relative_errors
 from robot_agent.slam.hector import HectorSlam
+from robot_agent.slam.scan import Scan
 
 LOGS = SHARED / "logs"
 FR079 = LOGS / "freiburg_benchmark"
@@ -89,8 +90,9 @@ def rewrite(stamps: np.ndarray, how: str, seed: int = 15) -> np.ndarray:
 def restamped(records: list[ScanRecord], stamps: np.ndarray) -> list[ScanRecord]:
     out = []
     for rec, t in zip(records, stamps, strict=True):
-        times = None if rec.times is None else rec.times - rec.t + float(t)
-        out.append(dataclasses.replace(rec, t=float(t), times=times))
+        s = rec.scan
+        times = None if s.times is None else s.times - s.stamp + float(t)
+        out.append(dataclasses.replace(rec, scan=Scan(s.angles, s.ranges, times, float(t))))
     return out
 
 
@@ -186,7 +188,7 @@ def run_case(
     info = open_log(case.path)
     records = list(info.records)[:limit]
     cfg = slam_config_for(info.meta)
-    original = [r.t for r in records]
+    original = [r.stamp for r in records]
     relations = read_relations(FR079 / "fr079.relations") if case.metric == "fr079" else []
     results: dict[str, Any] = {}
     clean: Replay | None = None
