@@ -6,7 +6,7 @@ import dataclasses
 import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,14 +16,22 @@ from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.evaluation import ate_rms, relative_errors
 from robot_agent.slam.hector import HectorSlam, SlamResult
 
-__all__ = ["Replay", "replay", "slam_config_for"]
+__all__ = ["Mapper", "Replay", "replay", "slam_config_for"]
 
 DEFAULT_MAX_RANGE = 30.0  # for logs whose lidar reaches further (hector's laser_max_dist)
 
 
+class Mapper(Protocol):
+    """What the outputs need of a SLAM: its map (HectorSlam, GraphSlam)."""
+
+    def occupancy(
+        self, trinary: bool = False
+    ) -> tuple[NDArray[np.int8], float, tuple[float, float]]: ...
+
+
 @dataclass
 class Replay:
-    slam: HectorSlam
+    slam: Mapper
     stamps: list[float] = field(default_factory=list)
     poses: list[tuple[float, float, float]] = field(default_factory=list)
     truth: list[tuple[float, float, float] | None] = field(default_factory=list)

@@ -83,6 +83,8 @@ def violations(path: Path) -> list[str]:
         )
         own = [n for n in names if n.startswith(pkg)]
         allowed = (STDLIB - IMPURE_STDLIB) | {"numpy", "cv2"}
+        if pkg != "robot_agent.drive":
+            allowed |= {"scipy"}  # the pose-graph optimizer (issue 16)
         bad = sorted(t for t in tops - allowed if not (t == top(pkg) and own))
         bad += sorted(n for n in names if top(n) in PACKAGES and not n.startswith(pkg))
         out += [f"{r} (pure algorithm) imports {b}" for b in bad]

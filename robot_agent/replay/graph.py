@@ -1,0 +1,159 @@
+"""Replay a log through :class:`GraphSlam` synchronously (deterministic: loop-closure
+search right after each scan, optimization every ``optimize_every`` nodes and at the end),
+and write the session's submaps and graph.
+
+The session files (``fleetmap slam`` writes them next to map.png and trajectory.csv; the
+README documents them):
+
+- ``graph.json``: ``{"format": "fleetmap-graph", "version": 1, "resolution", "log_odds_scale",
+  "submaps": [{"id", "pose": [x, y, theta] (origin in the map frame, optimized),
+  "origin": [x, y, theta] (the same origin in the local SLAM frame), "grid_origin": [x, y]
+  (local-frame corner of cell (0, 0)), "shape": [rows, cols], "scans", "finished"}],
+  "nodes": [{"graph": index, "stamp", "pose": [x, y, theta], "submaps": [ids]}],
+  "edges": [{"kind": local|origin|loop|odometry, "i", "j", "z": [x, y, theta],
+  "information": 3x3}], "loop_closures": n}``. Graph indices number submaps and nodes
+  together; each submap's is ``submap_graph`` in its entry.
+- ``submaps.npz``: ``submap_<id>``: int8 log-odds times ``log_odds_scale`` (row 0 at the
+  bottom, as nav_msgs/OccupancyGrid), the grid of each submap in its local frame; it sits in
+  the map frame at ``pose ⊕ origin⁻¹``.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from protocol.persist import atomic_write_bytes
+from robot_agent.replay.runner import Replay
+from robot_agent.scanlog.record import ScanRecord
+from robot_agent.slam.graph_config import GraphConfig
+from robot_agent.slam.graph_slam import GraphSlam
+from robot_agent.slam.submap import LOG_ODDS_SCALE
+
+__all__ = ["GraphReplay", "graph_replay", "write_session"]
+
+
+class GraphReplay(Replay):
+    """A :class:`Replay` whose poses are the final optimized ones."""
+
+    graph: GraphSlam
+    search_times: list[float]
+    optimize_times: list[float]
+
+
+def graph_replay(
+    records: Iterable[ScanRecord],
+    config: GraphConfig,
+    *,
+    on_scan: Callable[[], None] | None = None,
+) -> GraphReplay:
+    slam = GraphSlam(config)
+    out = GraphReplay(slam, odometry_used=config.odometry)
+    out.graph = slam
+    out.search_times, out.optimize_times = [], []
+    for rec in records:
+        scan = rec.to_scan()
+        c0 = time.thread_time()
+        t0 = time.perf_counter()
+        res = slam.update(scan, rec.odometry)
+        out.times.append(time.perf_counter() - t0)
+        out.cpu_times.append(time.thread_time() - c0)
+        out.stamps.append(rec.t)
+        out.truth.append(rec.truth)
+        out.results.append(res)
+        if slam.pending:
+            t0 = time.perf_counter()
+            slam.search_loop_closures()
+            out.search_times.append(time.perf_counter() - t0)
+        if slam.optimize_due:
+            t0 = time.perf_counter()
+            slam.optimize()
+            out.optimize_times.append(time.perf_counter() - t0)
+        if on_scan is not None:
+            on_scan()
+    slam.search_loop_closures()
+    slam.optimize()
+    out.poses = slam.scan_poses()
+    return out
+
+
+def graph_summary(g: GraphReplay) -> dict[str, Any]:
+    s = g.graph
+    sol = s.graph.last
+    return {
+        "loop_closures": s.loop_closures,
+        "loop_searches": s.searches,
+        "submaps": len(s.finished) + len(s.active_submaps),
+        "nodes": len(s.nodes),
+        "edges": len(s.graph.edges),
+        "outlier_closures": sol.outliers if sol else 0,
+        "local_ms_median": round(float(np.median(g.times)) * 1e3, 3) if g.times else None,
+        "search_ms_total": round(sum(g.search_times) * 1e3, 1),
+        "optimize_ms_total": round(sum(g.optimize_times) * 1e3, 1),
+        "submap_bytes": sum(f.nbytes for f in s.finished.values()),
+    }
+
+
+def write_session(out: Path, slam: GraphSlam) -> None:
+    """graph.json and submaps.npz (see the module docstring)."""
+    out.mkdir(parents=True, exist_ok=True)
+    submaps = []
+    arrays: dict[str, np.ndarray[Any, Any]] = {}
+    for sid, lo, res, org, _ in slam.submap_grids():
+        fin = slam.finished.get(sid)
+        active = next((a for a in slam.active_submaps if a.id == sid), None)
+        origin = fin.origin if fin is not None else active.origin  # type: ignore[union-attr]
+        scans = fin.scans if fin is not None else active.scans  # type: ignore[union-attr]
+        arrays[f"submap_{sid}"] = np.clip(np.rint(lo * LOG_ODDS_SCALE), -127, 127).astype(np.int8)
+        submaps.append(
+            {
+                "id": sid,
+                "submap_graph": slam.submap_index[sid],
+                "pose": [round(v, 6) for v in slam.submap_pose(sid)],
+                "origin": [round(v, 6) for v in origin],
+                "grid_origin": [round(v, 6) for v in org],
+                "resolution": res,
+                "shape": list(lo.shape),
+                "scans": scans,
+                "finished": fin is not None,
+            }
+        )
+    nodes = [
+        {
+            "graph": n.index,
+            "stamp": n.stamp,
+            "pose": [round(v, 6) for v in slam.graph.pose(n.index)],
+            "submaps": list(n.submaps),
+        }
+        for n in slam.nodes
+    ]
+    edges = [
+        {
+            "kind": e.kind,
+            "i": e.i,
+            "j": e.j,
+            "z": [round(v, 6) for v in e.z],
+            "information": [[float(f"{v:.6g}") for v in row] for row in e.information],
+        }
+        for e in slam.graph.edges
+    ]
+    doc = {
+        "format": "fleetmap-graph",
+        "version": 1,
+        "resolution": slam.config.slam.resolution,
+        "log_odds_scale": LOG_ODDS_SCALE,
+        "loop_closures": slam.loop_closures,
+        "submaps": submaps,
+        "nodes": nodes,
+        "edges": edges,
+    }
+    atomic_write_bytes(out / "graph.json", (json.dumps(doc) + "\n").encode())
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
+    atomic_write_bytes(out / "submaps.npz", buf.getvalue())

@@ -1,0 +1,231 @@
+"""Real-time correlative scan matching by branch and bound (Olson 2009; Hess et al. 2016).
+
+The score of a pose is the mean occupancy probability under the scan's points (unknown
+cells count 0, so a scan cannot score in unexplored space). For a window of (x, y, theta)
+around an estimate, theta is stepped so that a far point moves by at most one cell,
+and translations are whole cells (the 90th percentile of the points' ranges sets the angular
+step: a few far points do not multiply the work). Max-maps precomputed once per grid bound every
+translation in a 2^h x 2^h block at once: ``maps[h][r, c]`` is the maximum of the grid over
+rows r..r+2^h-1 and columns c..c+2^h-1, so the score of the block's corner on ``maps[h]``
+is an upper bound of every pose in the block. Depth-first search, best child first,
+prunes every block whose bound is not above the best score found so far (at least
+``min_score``). The result is exactly the best pose of the discretised window; it equals
+:func:`brute_force` (which the tests check).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from robot_agent.slam.se2 import Pose, wrap_angle
+
+__all__ = ["Candidate", "MatchGrid", "Window", "brute_force", "search"]
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class Candidate:
+    pose: Pose  # in the grid's frame
+    score: float  # mean probability under the points, 0..1
+
+
+@dataclass(frozen=True)
+class Window:
+    xy: float  # +- metres around the centre
+    theta: float  # +- radians
+
+
+class MatchGrid:
+    """A probability grid (rows, cols; row 0 at the bottom, cell (0, 0)'s corner at
+    ``origin``) and its max-maps up to height ``depth``."""
+
+    def __init__(
+        self, prob: NDArray[np.float32], resolution: float, origin: tuple[float, float], depth: int
+    ) -> None:
+        if prob.ndim != 2 or prob.size == 0:
+            raise ValueError(f"MatchGrid: need a non-empty 2-D grid, got shape {prob.shape}")
+        if depth < 0:
+            raise ValueError(f"MatchGrid: depth must be >= 0, got {depth}")
+        self.resolution = float(resolution)
+        self.origin = (float(origin[0]), float(origin[1]))
+        self.maps: list[NDArray[np.float32]] = [np.ascontiguousarray(prob, dtype=np.float32)]
+        for h in range(1, depth + 1):
+            s = 1 << (h - 1)
+            m = self.maps[-1]
+            p = np.pad(m, ((0, s), (0, s)))
+            self.maps.append(
+                np.maximum(np.maximum(p[:-s, :-s], p[s:, :-s]), np.maximum(p[:-s, s:], p[s:, s:]))
+            )
+
+    @classmethod
+    def from_log_odds(
+        cls,
+        log_odds: NDArray[np.float32],
+        resolution: float,
+        origin: tuple[float, float],
+        depth: int,
+        pool: int = 1,
+    ) -> MatchGrid:
+        """Occupancy probabilities of a log-odds grid (unknown = 0), max-pooled over
+        ``pool`` x ``pool`` cells (a coarser grid that still scores every wall)."""
+        p = np.where(log_odds != 0.0, 1.0 / (1.0 + np.exp(-log_odds)), 0.0).astype(np.float32)
+        if pool > 1:
+            rows, cols = -(-p.shape[0] // pool) * pool, -(-p.shape[1] // pool) * pool
+            padded = np.zeros((rows, cols), dtype=np.float32)
+            padded[: p.shape[0], : p.shape[1]] = p
+            p = padded.reshape(rows // pool, pool, cols // pool, pool).max(axis=(1, 3))
+        return cls(p, resolution * pool, origin, depth)
+
+    @property
+    def depth(self) -> int:
+        return len(self.maps) - 1
+
+    def score(self, h: int, u: I64, v: I64) -> F64:
+        """Sum over the last axis of maps[h] at integer cells (u, v); outside = 0."""
+        m = self.maps[h]
+        rows, cols = m.shape
+        ok = (u >= 0) & (u < cols) & (v >= 0) & (v < rows)
+        vals = m[np.clip(v, 0, rows - 1), np.clip(u, 0, cols - 1)]
+        out: F64 = np.where(ok, vals, 0.0).sum(axis=-1)
+        return out
+
+
+class _Problem:
+    """The discretised window: per angle, the points' cells at zero translation."""
+
+    def __init__(self, grid: MatchGrid, pts: F64, centre: Pose, window: Window) -> None:
+        self.grid = grid
+        res = grid.resolution
+        reach = float(np.percentile(np.hypot(pts[0], pts[1]), 90)) if pts.shape[1] else res
+        step = math.acos(max(-1.0, 1.0 - res * res / (2.0 * max(reach, res) ** 2)))
+        n = math.ceil(window.theta / step)
+        self.angles = centre[2] + step * np.arange(-n, n + 1)
+        c, s = np.cos(self.angles)[:, None], np.sin(self.angles)[:, None]
+        x = c * pts[0] - s * pts[1] + centre[0] - grid.origin[0]
+        y = s * pts[0] + c * pts[1] + centre[1] - grid.origin[1]
+        self.u = np.floor(x / res).astype(np.int64)  # (angles, points)
+        self.v = np.floor(y / res).astype(np.int64)
+        self.w = math.ceil(window.xy / res - 1e-9)
+        self.n = max(pts.shape[1], 1)
+        self.centre = centre
+
+    def scores(self, h: int, a: I64, dx: I64, dy: I64) -> F64:
+        return self.grid.score(h, self.u[a] + dx[:, None], self.v[a] + dy[:, None]) / self.n
+
+    def candidate(self, a: int, dx: int, dy: int, score: float) -> Candidate:
+        r = self.grid.resolution
+        c = self.centre
+        return Candidate(
+            (c[0] + dx * r, c[1] + dy * r, wrap_angle(float(self.angles[a]))), float(score)
+        )
+
+
+def search(
+    grid: MatchGrid, pts: F64, centre: Pose, window: Window, min_score: float
+) -> Candidate | None:
+    """The best pose of ``pts`` (2 x N, in the scan's frame) in ``window`` around
+    ``centre`` (the grid's frame) if its score exceeds ``min_score``.
+
+    A greedy dive (best child first) from the best few top-level blocks finds a good
+    pose quickly; then the tree is searched level by level, all surviving blocks of a
+    level at once, pruning every block whose bound is not above the best pose so far.
+    Pruning only ever uses scores of real poses (or ``min_score``), so the result is the
+    window's optimum."""
+    if pts.shape[1] == 0:
+        return None
+    p = _Problem(grid, pts, centre, window)
+    top = grid.depth
+    offs = np.arange(-p.w, p.w + 1, 1 << top, dtype=np.int64)
+    a, dx, dy = (
+        g.ravel() for g in np.meshgrid(np.arange(p.angles.size), offs, offs, indexing="ij")
+    )
+    sc = p.scores(top, a, dx, dy)
+    best = (min_score, -1, 0, 0)
+    for i in np.argsort(-sc, kind="stable")[:_DIVES]:
+        if sc[i] <= best[0]:
+            break
+        leaf = _dive(p, top, int(a[i]), int(dx[i]), int(dy[i]))
+        if leaf[0] > best[0]:
+            best = leaf
+    for h in range(top, 0, -1):
+        keep = sc > best[0]
+        a, dx, dy = a[keep], dx[keep], dy[keep]
+        if a.size == 0:
+            break
+        a, dx, dy = _children(p, h, a, dx, dy)
+        sc = _chunked_scores(p, h - 1, a, dx, dy)
+    else:
+        if sc.size:
+            i = int(np.argmax(sc))
+            if sc[i] > best[0]:
+                best = (float(sc[i]), int(a[i]), int(dx[i]), int(dy[i]))
+    if best[1] < 0:
+        return None
+    return p.candidate(best[1], best[2], best[3], best[0])
+
+
+_DIVES = 4  # greedy dives that seed the bound
+_CHUNK = 1 << 21  # cells scored per numpy call (memory bound)
+
+
+def _children(p: _Problem, h: int, a: I64, dx: I64, dy: I64) -> tuple[I64, I64, I64]:
+    """The four half-size blocks of each block at height ``h`` (inside the window)."""
+    half = 1 << (h - 1)
+    ox = np.array([0, half, 0, half], dtype=np.int64)
+    oy = np.array([0, 0, half, half], dtype=np.int64)
+    ca = np.repeat(a, 4)
+    cx = (dx[:, None] + ox).ravel()
+    cy = (dy[:, None] + oy).ravel()
+    keep = (cx <= p.w) & (cy <= p.w)
+    return ca[keep], cx[keep], cy[keep]
+
+
+def _chunked_scores(p: _Problem, h: int, a: I64, dx: I64, dy: I64) -> F64:
+    step = max(1, _CHUNK // max(p.u.shape[1], 1))
+    if a.size <= step:
+        return p.scores(h, a, dx, dy)
+    return np.concatenate(
+        [
+            p.scores(h, a[k : k + step], dx[k : k + step], dy[k : k + step])
+            for k in range(0, a.size, step)
+        ]
+    )
+
+
+def _dive(p: _Problem, h: int, a: int, dx: int, dy: int) -> tuple[float, int, int, int]:
+    """Follow the best child down to a pose: (its score, angle, dx, dy)."""
+    aa = np.array([a], dtype=np.int64)
+    x, y = np.array([dx], dtype=np.int64), np.array([dy], dtype=np.int64)
+    sc = p.scores(h, aa, x, y)
+    i = 0
+    while h > 0:
+        aa, x, y = _children(p, h, aa, x, y)
+        sc = p.scores(h - 1, aa, x, y)
+        i = int(np.argmax(sc))
+        aa, x, y = aa[i : i + 1], x[i : i + 1], y[i : i + 1]
+        h -= 1
+    return float(sc[i]), int(aa[0]), int(x[0]), int(y[0])
+
+
+def brute_force(
+    grid: MatchGrid, pts: F64, centre: Pose, window: Window, min_score: float
+) -> Candidate | None:
+    """Every pose of the discretised window scored on the grid itself (the reference)."""
+    if pts.shape[1] == 0:
+        return None
+    p = _Problem(grid, pts, centre, window)
+    offs = np.arange(-p.w, p.w + 1, dtype=np.int64)
+    best: Candidate | None = None
+    for a in range(p.angles.size):
+        dx, dy = (g.ravel() for g in np.meshgrid(offs, offs, indexing="ij"))
+        sc = p.scores(0, np.full(dx.size, a, dtype=np.int64), dx, dy)
+        i = int(np.argmax(sc))
+        if sc[i] > min_score and (best is None or sc[i] > best.score):
+            best = p.candidate(a, int(dx[i]), int(dy[i]), float(sc[i]))
+    return best

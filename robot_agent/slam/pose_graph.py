@@ -1,0 +1,249 @@
+"""A 2-D pose graph and its robust least-squares solution (scipy sparse).
+
+Nodes are SE(2) poses in the map frame. An edge (i, j, z, information) says node j is at
+``z`` in node i's frame; its residual is e = log(z⁻¹ (x_i⁻¹ x_j)) (translation rotated
+into z's frame, angle wrapped), whitened by the Cholesky factor of the information.
+Edges marked ``robust`` (loop closures) are weighted by a robust kernel through
+iteratively reweighted least squares: Cauchy w = 1 / (1 + s/k²) or Huber w = min(1,
+k/sqrt(s)), s the squared whitened residual, k the scale in standard deviations; one
+false closure then pulls with a bounded force instead of folding the map. Levenberg-
+Marquardt steps on the sparse normal equations (SuperLU), warm-started from the current
+estimate; the first node is held by a strong prior (the gauge). :meth:`optimize` does
+nothing unless edges or nodes were added since the last solution.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from numpy.typing import NDArray
+
+from robot_agent.slam.se2 import Pose
+
+__all__ = ["Edge", "PoseGraph", "Solution"]
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+_GAUGE_INFO = 1e8
+
+
+@dataclass(frozen=True)
+class Edge:
+    i: int
+    j: int
+    z: Pose  # j in i's frame
+    information: F64  # 3x3
+    robust: bool = False
+    kind: str = "local"  # local, loop, odometry
+
+
+@dataclass(frozen=True)
+class Solution:
+    iterations: int
+    cost_before: float  # robust cost at the warm start
+    cost_after: float
+    converged: bool
+    outliers: int  # robust edges with weight < 0.5 at the solution
+
+
+class PoseGraph:
+    def __init__(self, kernel: str = "cauchy", kernel_scale: float = 2.0) -> None:
+        if kernel not in ("cauchy", "huber", "none"):
+            raise ValueError(f"kernel must be cauchy, huber or none, got {kernel!r}")
+        self.kernel = kernel
+        self.scale = float(kernel_scale)
+        self._poses: list[Pose] = []
+        self.edges: list[Edge] = []
+        self._dirty = False
+        self._sqrt: list[F64] = []  # upper Cholesky factor per edge (L^T, L L^T = info)
+        self.last: Solution | None = None
+
+    # -- building ------------------------------------------------------------------------
+    def add_node(self, pose: Pose) -> int:
+        self._poses.append((float(pose[0]), float(pose[1]), float(pose[2])))
+        self._dirty = True
+        return len(self._poses) - 1
+
+    def add_edge(self, edge: Edge) -> None:
+        n = len(self._poses)
+        if not (0 <= edge.i < n and 0 <= edge.j < n) or edge.i == edge.j:
+            raise ValueError(f"edge {edge.i}->{edge.j}: nodes must be distinct and in 0..{n - 1}")
+        info = np.asarray(edge.information, dtype=np.float64)
+        if info.shape != (3, 3) or not np.all(np.isfinite(info)):
+            raise ValueError(f"edge {edge.i}->{edge.j}: information must be a finite 3x3")
+        info = 0.5 * (info + info.T)
+        try:
+            lower = np.linalg.cholesky(info)
+        except np.linalg.LinAlgError:
+            raise ValueError(
+                f"edge {edge.i}->{edge.j}: information is not positive definite"
+            ) from None
+        self.edges.append(edge)
+        self._sqrt.append(np.asarray(lower.T, dtype=np.float64))
+        self._dirty = True
+
+    def set_pose(self, i: int, pose: Pose) -> None:
+        self._poses[i] = (float(pose[0]), float(pose[1]), float(pose[2]))
+
+    def pose(self, i: int) -> Pose:
+        return self._poses[i]
+
+    @property
+    def nodes(self) -> int:
+        return len(self._poses)
+
+    @property
+    def dirty(self) -> bool:
+        return self._dirty
+
+    # -- solving -------------------------------------------------------------------------
+    def _linearise(self, x: F64) -> tuple[F64, F64, F64, I64, I64]:
+        """Per edge: whitened residual r (E x 3), whitened Jacobians Ji, Jj (E x 3 x 3),
+        and the indices i, j."""
+        e = self.edges
+        i = np.array([k.i for k in e], dtype=np.int64)
+        j = np.array([k.j for k in e], dtype=np.int64)
+        z = np.array([k.z for k in e], dtype=np.float64)
+        xi, xj = x[i], x[j]
+        ci, si = np.cos(xi[:, 2]), np.sin(xi[:, 2])
+        cz, sz = np.cos(z[:, 2]), np.sin(z[:, 2])
+        tx, ty = xj[:, 0] - xi[:, 0], xj[:, 1] - xi[:, 1]
+        dx, dy = ci * tx + si * ty, -si * tx + ci * ty  # R_i^T (t_j - t_i)
+        ex, ey = dx - z[:, 0], dy - z[:, 1]
+        r = np.empty((len(e), 3))
+        r[:, 0] = cz * ex + sz * ey
+        r[:, 1] = -sz * ex + cz * ey
+        r[:, 2] = np.remainder(xj[:, 2] - xi[:, 2] - z[:, 2] + math.pi, math.tau) - math.pi
+        # d/dt_i of R_z^T R_i^T (t_j - t_i) = -R_z^T R_i^T; R_z^T R_i^T = R(-(th_i + th_z))
+        ca, sa = np.cos(xi[:, 2] + z[:, 2]), np.sin(xi[:, 2] + z[:, 2])
+        rot = np.zeros((len(e), 3, 3))
+        rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1] = ca, sa, -sa, ca
+        rot[:, 2, 2] = 1.0
+        jj = rot.copy()
+        ji = -rot
+        # d/dth_i: R_z^T dR_i^T/dth (t_j - t_i) = rotation by -(th_i + th_z) of (ty, -tx)
+        ji[:, 0, 2] = ca * ty - sa * tx
+        ji[:, 1, 2] = -sa * ty - ca * tx
+        sq = np.array(self._sqrt)
+        rw = np.einsum("eab,eb->ea", sq, r)
+        return rw, np.einsum("eab,ebc->eac", sq, ji), np.einsum("eab,ebc->eac", sq, jj), i, j
+
+    def _weights(self, rw: F64) -> F64:
+        s = (rw * rw).sum(axis=1)
+        w = np.ones(len(s))
+        robust = np.array([e.robust for e in self.edges], dtype=bool)
+        k = self.scale
+        if self.kernel == "cauchy":
+            w[robust] = 1.0 / (1.0 + s[robust] / (k * k))
+        elif self.kernel == "huber":
+            norm = np.sqrt(s[robust])
+            w[robust] = np.where(norm <= k, 1.0, k / np.maximum(norm, 1e-12))
+        return w
+
+    def _cost(self, rw: F64) -> float:
+        s = (rw * rw).sum(axis=1)
+        robust = np.array([e.robust for e in self.edges], dtype=bool)
+        k = self.scale
+        c = s.copy()
+        if self.kernel == "cauchy":
+            c[robust] = k * k * np.log1p(s[robust] / (k * k))
+        elif self.kernel == "huber":
+            norm = np.sqrt(s[robust])
+            c[robust] = np.where(norm <= k, s[robust], 2 * k * norm - k * k)
+        return 0.5 * float(c.sum())
+
+    def optimize(self, max_iterations: int = 20, tolerance: float = 1e-6) -> Solution | None:
+        """Levenberg-Marquardt with IRLS weights from the warm start; None if nothing
+        changed since the last call (or there is nothing to solve)."""
+        if not self._dirty or not self.edges:
+            self._dirty = False
+            return None
+        x = np.array(self._poses, dtype=np.float64)
+        n = len(x)
+        rw, ji, jj, i, j = self._linearise(x)
+        cost0 = cost = self._cost(rw)
+        lam = 1e-4
+        it = 0
+        converged = False
+        for it in range(1, max_iterations + 1):  # noqa: B007 (reported below)
+            w = self._weights(rw)
+            h, g = self._normal_equations(w, rw, ji, jj, i, j, n)
+            diag = h.diagonal()
+            accepted = False
+            for _ in range(10):
+                a = h + sp.diags(lam * np.maximum(diag, 1e-9), format="csc")
+                step = spla.spsolve(a, -g).reshape(n, 3)
+                xn = x + step
+                xn[:, 2] = np.remainder(xn[:, 2] + math.pi, math.tau) - math.pi
+                rn, jin, jjn, _, _ = self._linearise(xn)
+                cn = self._cost(rn)
+                if cn <= cost:
+                    accepted = True
+                    break
+                lam *= 10.0
+            if not accepted:
+                converged = True
+                break
+            small = float(np.abs(step).max()) < tolerance or cost - cn < tolerance * max(cost, 1.0)
+            x, rw, ji, jj, cost = xn, rn, jin, jjn, cn
+            lam = max(lam / 10.0, 1e-9)
+            if small:
+                converged = True
+                break
+        self._poses = [(float(p[0]), float(p[1]), float(p[2])) for p in x]
+        self._dirty = False
+        w = self._weights(rw)
+        robust = np.array([e.robust for e in self.edges], dtype=bool)
+        self.last = Solution(it, cost0, cost, converged, int(np.count_nonzero(robust & (w < 0.5))))
+        return self.last
+
+    def _normal_equations(
+        self, w: F64, rw: F64, ji: F64, jj: F64, i: I64, j: I64, n: int
+    ) -> tuple[sp.csc_matrix, F64]:
+        ww = w[:, None, None]
+        hii = np.einsum("eba,ebc->eac", ji, ji) * ww
+        hjj = np.einsum("eba,ebc->eac", jj, jj) * ww
+        hij = np.einsum("eba,ebc->eac", ji, jj) * ww
+        gi = np.einsum("eba,eb->ea", ji, rw) * w[:, None]
+        gj = np.einsum("eba,eb->ea", jj, rw) * w[:, None]
+        k = np.arange(3)
+        ri = (3 * i)[:, None, None] + k[None, :, None]
+        ci = (3 * i)[:, None, None] + k[None, None, :]
+        rj = (3 * j)[:, None, None] + k[None, :, None]
+        cj = (3 * j)[:, None, None] + k[None, None, :]
+        rows = np.concatenate(
+            [
+                np.broadcast_to(ri, hii.shape).ravel(),
+                np.broadcast_to(rj, hjj.shape).ravel(),
+                np.broadcast_to(ri, hij.shape).ravel(),
+                np.broadcast_to(rj, hij.shape).ravel(),
+                np.arange(3),
+            ]
+        )
+        cols = np.concatenate(
+            [
+                np.broadcast_to(ci, hii.shape).ravel(),
+                np.broadcast_to(cj, hjj.shape).ravel(),
+                np.broadcast_to(cj, hij.shape).ravel(),
+                np.broadcast_to(ci, hij.shape).ravel(),
+                np.arange(3),
+            ]
+        )
+        vals = np.concatenate(
+            [
+                hii.ravel(),
+                hjj.ravel(),
+                hij.ravel(),
+                hij.transpose(0, 2, 1).ravel(),
+                np.full(3, _GAUGE_INFO),
+            ]
+        )
+        h = sp.csc_matrix((vals, (rows, cols)), shape=(3 * n, 3 * n))
+        g = np.zeros(3 * n)
+        np.add.at(g, (3 * i)[:, None] + k, gi)
+        np.add.at(g, (3 * j)[:, None] + k, gj)
+        return h, g
