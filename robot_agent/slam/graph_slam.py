@@ -292,22 +292,25 @@ class GraphSlam:
             pose = cand.pose  # the refinement wandered off: keep the search's optimum
         return LoopClosure(k, sid, relative(fs.origin, pose), cand.score)
 
-    def add_closure(self, lc: LoopClosure, robust: bool = True) -> None:
-        """Add a loop-closure edge (the search's, or one given: tests inject them)."""
+    def add_closure(
+        self, lc: LoopClosure, robust: bool = True, information: F64 | None = None
+    ) -> None:
+        """Add a loop-closure edge: the search's, or one given (tests inject wrong ones).
+        Its information is the Gauss-Newton match's at ``lc.pose`` (plus the floor)
+        unless ``information`` is given."""
         c = self.config
         node = self.nodes[lc.node]
-        fs = self.finished.get(lc.submap)
-        cov = np.zeros((3, 3))
-        if fs is not None:
-            grid = fs.grid()
-            pose = compose(fs.origin, lc.pose)
-            m = match_level(grid, node.points, pose, self._refine)
-            if m.sigma2 > 0 and np.all(np.isfinite(m.hessian)):
-                cov = covariance(m.hessian[:3, :3], m.sigma2, None)
-                cov = np.where(np.abs(cov) > 1.0, np.sign(cov), cov)  # unobservable: 1 m
-        info = self._information(cov, c.loop_sigma_xy, c.loop_sigma_theta)
+        if information is None:
+            cov = np.zeros((3, 3))
+            fs = self.finished.get(lc.submap)
+            if fs is not None:
+                m = match_level(fs.grid(), node.points, compose(fs.origin, lc.pose), self._refine)
+                if m.sigma2 > 0 and np.all(np.isfinite(m.hessian)):
+                    cov = covariance(m.hessian[:3, :3], m.sigma2, None)
+                    cov = np.clip(cov, -1.0, 1.0)  # unobservable directions: about 1 m
+            information = self._information(cov, c.loop_sigma_xy, c.loop_sigma_theta)
         self.graph.add_edge(
-            Edge(self.submap_index[lc.submap], node.index, lc.pose, info, robust, "loop")
+            Edge(self.submap_index[lc.submap], node.index, lc.pose, information, robust, "loop")
         )
         self.closures.append(lc)
 
