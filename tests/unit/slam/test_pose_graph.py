@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -29,7 +30,7 @@ def _chain(truth: list[Pose], kernel: str, rng: np.random.Generator) -> PoseGrap
     g = PoseGraph(kernel)
     est = truth[0]
     g.add_node(est)
-    for a, b in zip(truth, truth[1:], strict=False):
+    for a, b in itertools.pairwise(truth):
         z = relative(a, b)
         z = (z[0] + rng.normal(0, 0.005), z[1] + rng.normal(0, 0.005), z[2] + rng.normal(0, 0.001))
         est = compose(est, z)
