@@ -43,25 +43,44 @@ class Window:
 
 class MatchGrid:
     """A probability grid (rows, cols; row 0 at the bottom, cell (0, 0)'s corner at
-    ``origin``) and its max-maps up to height ``depth``."""
+    ``origin``) and its max-maps up to height ``depth``, quantized to uint8 and padded on
+    every side by ``pad`` zero cells: enough that any window of up to ``margin`` cells
+    (+-) indexes the maps without bounds checks (points far off the grid are clamped
+    into the zero padding)."""
 
     def __init__(
-        self, prob: NDArray[np.float32], resolution: float, origin: tuple[float, float], depth: int
+        self,
+        prob: NDArray[np.float32],
+        resolution: float,
+        origin: tuple[float, float],
+        depth: int,
+        margin: int = 32,
     ) -> None:
         if prob.ndim != 2 or prob.size == 0:
             raise ValueError(f"MatchGrid: need a non-empty 2-D grid, got shape {prob.shape}")
-        if depth < 0:
-            raise ValueError(f"MatchGrid: depth must be >= 0, got {depth}")
+        if depth < 0 or margin < 0:
+            raise ValueError(f"MatchGrid: depth and margin must be >= 0, got {depth}, {margin}")
         self.resolution = float(resolution)
         self.origin = (float(origin[0]), float(origin[1]))
-        self.maps: list[NDArray[np.float32]] = [np.ascontiguousarray(prob, dtype=np.float32)]
+        self.margin = margin
+        self.shape = (int(prob.shape[0]), int(prob.shape[1]))
+        # a block reaches 2^depth - 1 cells up and right of its corner; a clamped point
+        # sits ``margin`` cells into the padding and moves by at most ``margin``
+        self.pad = pad = 2 * margin + (1 << depth) + 1
+        q = np.rint(np.clip(prob, 0.0, 1.0) * 255.0).astype(np.uint8)
+        base = np.pad(q, pad)
+        self.maps: list[NDArray[np.uint8]] = [base]
         for h in range(1, depth + 1):
-            s = 1 << (h - 1)
+            st = 1 << (h - 1)
             m = self.maps[-1]
-            p = np.pad(m, ((0, s), (0, s)))
+            p = np.pad(m, ((0, st), (0, st)))
             self.maps.append(
-                np.maximum(np.maximum(p[:-s, :-s], p[s:, :-s]), np.maximum(p[:-s, s:], p[s:, s:]))
+                np.maximum(
+                    np.maximum(p[:-st, :-st], p[st:, :-st]), np.maximum(p[:-st, st:], p[st:, st:])
+                )
             )
+        self.flat = [m.ravel() for m in self.maps]
+        self.stride = int(base.shape[1])
 
     @classmethod
     def from_log_odds(
@@ -71,6 +90,7 @@ class MatchGrid:
         origin: tuple[float, float],
         depth: int,
         pool: int = 1,
+        margin: int = 32,
     ) -> MatchGrid:
         """Occupancy probabilities of a log-odds grid (unknown = 0), max-pooled over
         ``pool`` x ``pool`` cells (a coarser grid that still scores every wall)."""
@@ -80,19 +100,25 @@ class MatchGrid:
             padded = np.zeros((rows, cols), dtype=np.float32)
             padded[: p.shape[0], : p.shape[1]] = p
             p = padded.reshape(rows // pool, pool, cols // pool, pool).max(axis=(1, 3))
-        return cls(p, resolution * pool, origin, depth)
+        return cls(p, resolution * pool, origin, depth, margin)
 
     @property
     def depth(self) -> int:
         return len(self.maps) - 1
 
-    def score(self, h: int, u: I64, v: I64) -> F64:
-        """Sum over the last axis of maps[h] at integer cells (u, v); outside = 0."""
-        m = self.maps[h]
-        rows, cols = m.shape
-        ok = (u >= 0) & (u < cols) & (v >= 0) & (v < rows)
-        vals = m[np.clip(v, 0, rows - 1), np.clip(u, 0, cols - 1)]
-        out: F64 = np.where(ok, vals, 0.0).sum(axis=-1)
+    def cells(self, u: I64, v: I64) -> I64:
+        """Flat indices of grid cells (u, v) in the padded maps; cells farther than
+        ``margin`` off the grid are clamped to ``margin`` off it (all zero there, for
+        any shift of up to ``margin``)."""
+        m = self.margin
+        uc = np.clip(u, -m, self.shape[1] + m - 1) + self.pad
+        vc = np.clip(v, -m, self.shape[0] + m - 1) + self.pad
+        out: I64 = vc * self.stride + uc
+        return out
+
+    def score(self, h: int, idx: I64) -> F64:
+        """Sum over the last axis of maps[h] at flat indices ``idx`` (0..255 per cell)."""
+        out: F64 = self.flat[h][idx].sum(axis=-1, dtype=np.int64).astype(np.float64)
         return out
 
 
@@ -109,14 +135,18 @@ class _Problem:
         c, s = np.cos(self.angles)[:, None], np.sin(self.angles)[:, None]
         x = c * pts[0] - s * pts[1] + centre[0] - grid.origin[0]
         y = s * pts[0] + c * pts[1] + centre[1] - grid.origin[1]
-        self.u = np.floor(x / res).astype(np.int64)  # (angles, points)
-        self.v = np.floor(y / res).astype(np.int64)
         self.w = math.ceil(window.xy / res - 1e-9)
-        self.n = max(pts.shape[1], 1)
+        if self.w > grid.margin:
+            raise ValueError(f"window {window.xy} m is wider than the grid's margin")
+        u = np.floor(x / res).astype(np.int64)  # (angles, points)
+        v = np.floor(y / res).astype(np.int64)
+        self.idx = grid.cells(u, v)
+        self.stride = grid.stride
+        self.n = max(pts.shape[1], 1) * 255.0
         self.centre = centre
 
     def scores(self, h: int, a: I64, dx: I64, dy: I64) -> F64:
-        return self.grid.score(h, self.u[a] + dx[:, None], self.v[a] + dy[:, None]) / self.n
+        return self.grid.score(h, self.idx[a] + (dy * self.stride + dx)[:, None]) / self.n
 
     def candidate(self, a: int, dx: int, dy: int, score: float) -> Candidate:
         r = self.grid.resolution
@@ -171,7 +201,7 @@ def search(
 
 
 _DIVES = 4  # greedy dives that seed the bound
-_CHUNK = 1 << 21  # cells scored per numpy call (memory bound)
+_CHUNK = 1 << 20  # cells scored per numpy call (memory bound)
 
 
 def _children(p: _Problem, h: int, a: I64, dx: I64, dy: I64) -> tuple[I64, I64, I64]:
@@ -187,7 +217,7 @@ def _children(p: _Problem, h: int, a: I64, dx: I64, dy: I64) -> tuple[I64, I64, 
 
 
 def _chunked_scores(p: _Problem, h: int, a: I64, dx: I64, dy: I64) -> F64:
-    step = max(1, _CHUNK // max(p.u.shape[1], 1))
+    step = max(1, _CHUNK // max(p.idx.shape[1], 1))
     if a.size <= step:
         return p.scores(h, a, dx, dy)
     return np.concatenate(

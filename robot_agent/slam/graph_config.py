@@ -42,7 +42,8 @@ class GraphConfig:
     # -- loop closure ----------------------------------------------------------------------
     loop_closure: bool = True
     loop_every: int = 2  # search with every n-th node (scan inserted into the map)
-    loop_radius: float = 8.0  # finished submaps whose origin is this near the node
+    loop_radius: float = 8.0  # finished submaps whose origin is this near the node,
+    loop_submaps: int = 3  # ... the nearest this many of them
     loop_window_xy: float = 1.5  # branch-and-bound window around the estimate (+-, m)
     loop_window_theta: float = 0.35  # (+-, rad)
     loop_min_score: float = 0.55  # mean occupancy under the scan's points at the optimum

@@ -16,8 +16,9 @@ a floor); with odometry, consecutive nodes also get an odometry edge. A submap f
 when the newer active one has ``submap_scans`` scans (or the robot is
 ``submap_distance`` from its origin); finished submaps are immutable and compressed.
 
-Loop closure: every ``loop_every``-th node is searched against finished submaps whose
-origin is within ``loop_radius`` of its estimate (not the ones it is in), by branch and
+Loop closure: every ``loop_every``-th node is searched against the ``loop_submaps``
+finished submaps whose origins are nearest its estimate, within ``loop_radius`` (not the
+ones it is in), by branch and
 bound over a window, then refined by Gauss-Newton on the submap's finest level; a match
 scoring above ``loop_min_score`` becomes a robust edge with the refined match's
 covariance. Everything is deterministic: the same scans give the same graph.
@@ -253,12 +254,28 @@ class GraphSlam:
         while self._pending and (max_nodes is None or done < max_nodes):
             k = self._pending.popleft()
             done += 1
-            for sid in sorted(self.finished):
+            for sid in self._near(k):
                 found = self.match_node(k, sid)
                 if found is not None:
                     self.add_closure(found)
                     added += 1
         return added
+
+    def _near(self, k: int) -> list[int]:
+        """The finished submaps to search node ``k`` in: the ``loop_submaps`` nearest
+        within ``loop_radius`` (origins, at the current estimate), not its own."""
+        c = self.config
+        node = self.nodes[k]
+        g = self.graph.pose(node.index)
+        near = []
+        for sid in self.finished:
+            if sid in node.submaps:
+                continue
+            sg = self.submap_pose(sid)
+            d = math.hypot(g[0] - sg[0], g[1] - sg[1])
+            if d <= c.loop_radius:
+                near.append((d, sid))
+        return [sid for _, sid in sorted(near)[: c.loop_submaps]]
 
     def match_node(self, k: int, sid: int, window: Window | None = None) -> LoopClosure | None:
         """Branch-and-bound match of node ``k`` in finished submap ``sid`` around the
@@ -275,8 +292,9 @@ class GraphSlam:
         centre = compose(fs.origin, relative(sg, g))  # the node in the grid's frame
         mg = self._grids.get(sid)
         if mg is None:
+            margin = math.ceil(c.loop_window_xy / (2 * fs.resolution)) + 1
             mg = MatchGrid.from_log_odds(
-                fs.log_odds(), fs.resolution, fs.grid_origin, c.loop_levels, pool=2
+                fs.log_odds(), fs.resolution, fs.grid_origin, c.loop_levels, 2, margin
             )
             self._grids[sid] = mg
         self.searches += 1

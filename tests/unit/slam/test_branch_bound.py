@@ -51,6 +51,22 @@ def test_branch_and_bound_equals_brute_force(seed: int, depth: int, pool: int) -
     assert abs(fast.pose[2] - true[2]) < 0.02
 
 
+@pytest.mark.parametrize("seed", [6, 7])
+def test_a_window_over_the_grid_edge_is_searched_exactly(seed: int) -> None:
+    """Blocks whose corner lies below or left of the grid still bound the poses inside
+    (most of the scan's points fall off the grid's low edge here): a regression."""
+    lo, world = _scene(seed)
+    true = (4.0, 4.0, 0.05)
+    pts = _scan(world, true, 3)
+    grid = MatchGrid.from_log_odds(lo[80:, 80:], RES, (80 * RES, 80 * RES), 5)
+    centre = (true[0] - 0.3, true[1] - 0.3, 0.0)
+    for threshold in (0.05, 0.2):
+        fast = search(grid, pts, centre, Window(0.6, 0.1), threshold)
+        slow = brute_force(grid, pts, centre, Window(0.6, 0.1), threshold)
+        assert fast is not None and slow is not None
+        assert fast.score == pytest.approx(slow.score, abs=1e-12)
+
+
 def test_nothing_above_the_threshold_is_none() -> None:
     lo, world = _scene(4)
     pts = _scan(world, (4.0, 4.0, 0.0), 5)
@@ -65,10 +81,12 @@ def test_max_maps_bound_every_cell_of_their_block() -> None:
     rng = np.random.default_rng(5)
     grid = MatchGrid(rng.random((37, 29)).astype(np.float32), 0.1, (0.0, 0.0), 3)
     base = grid.maps[0]
+    inner = base[grid.pad : grid.pad + 37, grid.pad : grid.pad + 29]
+    assert inner.shape == (37, 29) and inner.sum() > 0 and base.sum() == inner.sum()
     for h in range(1, 4):
         s = 1 << h
-        for r in range(0, 37, 5):
-            for c in range(0, 29, 3):
+        for r in range(0, base.shape[0] - s, 5):
+            for c in range(0, base.shape[1] - s, 3):
                 assert grid.maps[h][r, c] == base[r : r + s, c : c + s].max()
 
 
@@ -77,3 +95,6 @@ def test_bad_grids_are_rejected() -> None:
         MatchGrid(np.zeros((0, 3), dtype=np.float32), 0.05, (0.0, 0.0), 2)
     with pytest.raises(ValueError, match="depth"):
         MatchGrid(np.zeros((3, 3), dtype=np.float32), 0.05, (0.0, 0.0), -1)
+    grid = MatchGrid(np.ones((3, 3), dtype=np.float32), 0.05, (0.0, 0.0), 2, margin=4)
+    with pytest.raises(ValueError, match="margin"):
+        search(grid, np.ones((2, 5)), (0.0, 0.0, 0.0), Window(0.5, 0.1), 0.1)

@@ -1,0 +1,89 @@
+"""Driving the simulator (virtual time) along waypoints with the graph SLAM synchronous:
+the shared part of the graph SLAM's simulator tests."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from robot_agent.drive.kinematics import Twist
+from robot_agent.sim.lidar import LidarSpec
+from robot_agent.sim.simulation import Simulation
+from robot_agent.sim.world import World
+from robot_agent.slam.graph_config import GraphConfig
+from robot_agent.slam.graph_slam import GraphSlam
+from robot_agent.slam.scan import Scan
+from robot_agent.slam.se2 import Pose, relative
+
+WORLDS = Path(__file__).resolve().parents[1] / "data" / "worlds"
+PERIOD = 0.05
+
+
+def world(name: str) -> World:
+    return World.from_map(WORLDS / f"{name}.yaml")
+
+
+@dataclass
+class Drive:
+    slam: GraphSlam
+    sim: Simulation
+    truth: list[Pose] = field(default_factory=list)  # per scan, in the start frame
+    online: list[Pose] = field(default_factory=list)  # the map-frame pose after each scan
+    closures_at: list[tuple[int, int]] = field(default_factory=list)  # (scan, submap)
+
+    def truth_at(self, stamp: float) -> Pose:
+        return relative(self._start, self.sim.truth_at(stamp))
+
+    _start: Pose = (0.0, 0.0, 0.0)
+
+
+def command(pose: Pose, goal: tuple[float, float], speed: float) -> Twist:
+    """Turn towards the goal, drive when facing it (a differential-drive style path)."""
+    err = math.remainder(math.atan2(goal[1] - pose[1], goal[0] - pose[0]) - pose[2], math.tau)
+    wz = max(-1.0, min(1.0, 2.0 * err))
+    vx = speed if abs(err) < 0.25 else 0.05
+    return Twist(vx, 0.0, wz)
+
+
+def drive(
+    w: World,
+    waypoints: list[tuple[float, float]],
+    config: GraphConfig,
+    *,
+    seed: int = 0,
+    speed: float = 0.4,
+    heading: float = 0.0,
+    lidar: LidarSpec | None = None,
+) -> Drive:
+    """Drive from the first waypoint through the others; every scan goes through the SLAM,
+    then the loop-closure search and (when due) the optimization, as ``fleetmap slam``."""
+    start = (waypoints[0][0], waypoints[0][1], heading)
+    sim = Simulation(w, start, seed, lidar=lidar or LidarSpec(), control="external")
+    run = Drive(GraphSlam(config), sim)
+    i = 1
+    while i < len(waypoints):
+        pose = sim.pose
+        goal = waypoints[i]
+        if math.hypot(goal[0] - pose[0], goal[1] - pose[1]) < 0.15:
+            i += 1
+            continue
+        sim.base.set_twist(command(pose, goal, speed))
+        sim.step(PERIOD)
+        for rev in sim.revolutions():
+            s = run.slam
+            if not run.truth:
+                run._start = sim.truth_at(rev.t_last)  # the SLAM's frame starts here
+            s.update(Scan(rev.angles, rev.ranges, rev.times, rev.t_last))
+            run.truth.append(run.truth_at(rev.t_last))
+            if s.pending:
+                before = s.loop_closures
+                s.search_loop_closures()
+                run.closures_at += [(len(run.truth) - 1, lc.submap) for lc in s.closures[before:]]
+            if s.optimize_due:
+                s.optimize()
+            run.online.append(s.pose)
+    run.slam.search_loop_closures()
+    run.slam.optimize()
+    sim.autopilot.close()
+    return run
