@@ -1,5 +1,8 @@
 """``fleetmap slam LOG --out DIR``: replay a scan log through the SLAM and write the map,
-the trajectory and a summary (printed as one JSON line)."""
+the trajectory and a summary (printed as one JSON line). By default the graph SLAM
+(submaps, loop closure, pose graph; synchronous, so the output is deterministic) also
+writes the session's submaps and graph (graph.json, submaps.npz);
+``--no-loop-closure`` runs the local SLAM alone, as before."""
 
 from __future__ import annotations
 
@@ -37,6 +40,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="use the log's odometry as a prior (default: scans only)",
     )
+    p.add_argument(
+        "--no-loop-closure",
+        action="store_true",
+        help="the local SLAM alone, one growing map (no submaps, no pose graph)",
+    )
     p.add_argument("--config", type=Path, help="TOML file with a [slam] table of SlamConfig fields")
     p.add_argument("--max-range", type=float, help="drop beams at or beyond this (m)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -50,9 +58,11 @@ def _fail(message: str, code: int) -> int:
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     from robot_agent.replay import replay, slam_config_for, write_outputs
+    from robot_agent.replay.graph import graph_replay, graph_summary, write_session
     from robot_agent.scanlog import ScanLogError, open_log
     from robot_agent.scanlog.formats import count_records
     from robot_agent.scanlog.record import ScanRecord
+    from robot_agent.slam.graph_config import GraphConfig
     from robot_agent.slam.hector import HectorSlam
 
     try:
@@ -67,17 +77,32 @@ def run(args: argparse.Namespace) -> int:
         if args.max_range is not None:
             overrides["max_range"] = args.max_range
         config = slam_config_for(info.meta, base, **overrides)
-        slam = HectorSlam(config)
 
         def all_records() -> Iterator[ScanRecord]:
             yield first
             yield from records
 
+        extra: dict[str, Any] = {"log": str(args.log), "format": info.format}
         with Progress(total, "slam", enabled=not args.quiet) as bar:
-            result = replay(
-                all_records(), slam, odometry=args.odometry, on_scan=lambda r: bar.update(1)
-            )
-        summary = write_outputs(args.out, result, {"log": str(args.log), "format": info.format})
+            if args.no_loop_closure:
+                result = replay(
+                    all_records(),
+                    HectorSlam(config),
+                    odometry=args.odometry,
+                    on_scan=lambda r: bar.update(1),
+                )
+                extra.update(loop_closure=False, loop_closures=0)
+            else:
+                graph = graph_replay(
+                    all_records(),
+                    GraphConfig(slam=config, odometry=args.odometry),
+                    on_scan=lambda: bar.update(1),
+                )
+                result = graph
+                extra.update(loop_closure=True, **graph_summary(graph))
+        summary = write_outputs(args.out, result, extra)
+        if not args.no_loop_closure:
+            write_session(args.out, graph.graph)
     except (ScanLogError, ConfigError, ValueError) as e:
         return _fail(str(e), 2)
     except OSError as e:

@@ -17,6 +17,7 @@ from robot_agent.scanlog import ScanLogWriter, ScanRecord
 from tests.unit.slam.world import OFFICE_TOUR, drive, office
 
 OUTPUTS = ["map.pgm", "map.yaml", "map.png", "trajectory.csv", "trajectory.png", "summary.json"]
+SESSION = ["graph.json", "submaps.npz"]  # the graph SLAM's (the default)
 
 
 @pytest.fixture(scope="module")
@@ -38,8 +39,9 @@ def test_slam_writes_every_output(
     stdout = capsys.readouterr().out.strip().splitlines()
     assert len(stdout) == 1
     summary = json.loads(stdout[0])
-    assert sorted(p.name for p in out.iterdir()) == sorted(OUTPUTS)
+    assert sorted(p.name for p in out.iterdir()) == sorted(OUTPUTS + SESSION)
     assert summary == json.loads((out / "summary.json").read_text())
+    assert summary["loop_closure"] is True and summary["loop_closures"] >= 0
     assert summary["scans"] == n and summary["format"] == "fleetmap"
     assert summary["time_ms_median"] > 0 and summary["time_ms_p95"] >= summary["time_ms_median"]
     assert summary["ate_rms_m"] < 0.05
@@ -63,6 +65,60 @@ def test_slam_writes_every_output(
     blue = (img[:, :, 0] > 150) & (img[:, :, 2] < 80)
     assert blue.sum() > 50  # the path is drawn
     assert cv2.imread(str(out / "map.png"), cv2.IMREAD_UNCHANGED) is not None
+
+
+def test_the_session_files_describe_the_map(
+    recorded: tuple[Path, int], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """graph.json + submaps.npz are enough to rebuild the map: every submap's grid at its
+    pose puts the walls where map.yaml has them."""
+    log, n = recorded
+    out = tmp_path / "out"
+    assert main(["slam", str(log), "--out", str(out), "--quiet"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    doc = json.loads((out / "graph.json").read_text())
+    assert doc["format"] == "fleetmap-graph" and doc["version"] == 1
+    assert doc["loop_closures"] == summary["loop_closures"]
+    arrays = np.load(out / "submaps.npz")
+    assert sorted(arrays.files) == sorted(f"submap_{s['id']}" for s in doc["submaps"])
+    assert len(doc["nodes"]) == summary["nodes"] > 10
+    kinds = {e["kind"] for e in doc["edges"]}
+    assert "local" in kinds
+    grid = read_map(out / "map.yaml")
+    hits = 0
+    total = 0
+    for s in doc["submaps"]:
+        q = arrays[f"submap_{s['id']}"]
+        assert list(q.shape) == s["shape"] and q.dtype == np.int8
+        rows, cols = np.nonzero(q > 0.5 * doc["log_odds_scale"])  # occupied
+        x = s["grid_origin"][0] + (cols + 0.5) * s["resolution"]
+        y = s["grid_origin"][1] + (rows + 0.5) * s["resolution"]
+        px, py, pth = s["pose"]
+        ox, oy, oth = s["origin"]
+        th = pth - oth  # map <- grid: pose * origin^-1
+        c, si = math.cos(oth), math.sin(oth)
+        lx, ly = c * (x - ox) + si * (y - oy), -si * (x - ox) + c * (y - oy)  # origin frame
+        c, si = math.cos(pth), math.sin(pth)
+        mx, my = c * lx - si * ly + px, si * lx + c * ly + py
+        col = np.floor((mx - grid.origin_x) / grid.resolution).astype(int)
+        row = np.floor((my - grid.origin_y) / grid.resolution).astype(int)
+        ok = (col >= 0) & (col < grid.width) & (row >= 0) & (row < grid.height)
+        total += int(ok.sum())
+        hits += int((grid.data[row[ok], col[ok]] == 100).sum())
+        assert math.isfinite(th)
+    assert total > 100 and hits / total > 0.7, (hits, total)
+
+
+def test_no_loop_closure_is_the_local_slam_alone(
+    recorded: tuple[Path, int], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log, n = recorded
+    out = tmp_path / "out"
+    assert main(["slam", str(log), "--out", str(out), "--quiet", "--no-loop-closure"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert sorted(p.name for p in out.iterdir()) == sorted(OUTPUTS)
+    assert summary["loop_closure"] is False and summary["loop_closures"] == 0
+    assert summary["scans"] == n and summary["ate_rms_m"] < 0.05
 
 
 def test_carmen_log_with_bad_line_gives_the_line_number(
