@@ -72,7 +72,7 @@ def test_the_session_files_describe_the_map(
 ) -> None:
     """graph.json + submaps.npz are enough to rebuild the map: every submap's grid at its
     pose puts the walls where map.yaml has them."""
-    log, n = recorded
+    log, _ = recorded
     out = tmp_path / "out"
     assert main(["slam", str(log), "--out", str(out), "--quiet"]) == 0
     summary = json.loads(capsys.readouterr().out)
