@@ -1,6 +1,7 @@
 """SLAM accuracy and speed on real logs and on a simulated RPLIDAR, against plain Hector.
 
     .venv/bin/python benchmarks/slam_logs.py [--out bench-out/slam] [--json F] [--only NAME]
+                                             [--graph]
 
 Cases (each also run with the baseline in the same process, on the same scans):
 1. CARMEN logs of ../shared/data/logs/radish_corrected (aces, freiburg-079), WITHOUT
@@ -15,6 +16,10 @@ Cases (each also run with the baseline in the same process, on the same scans):
    its own time) driving 0.5 m/s through a synthetic office with turns up to 1.5 and
    2.5 rad/s: ATE RMS against the truth and the per-scan time of 360-sample scans.
 4. Peak memory of a SLAM whose map covers 100 m x 100 m.
+
+With ``--graph`` each case also runs the graph SLAM (submaps, loop closure, pose graph;
+synchronous) on the same scans: its RPE is of the final optimized trajectory, its time the
+local step alone (the loop-closure search and the optimization are reported apart).
 
 Baseline: "plain Hector" as hector_mapping runs it: the last pose as the start (no
 prediction), no de-skew, no recovery search, no odometry, fixed 4/4/6 iterations coarse to
@@ -44,9 +49,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import SHARED
 from protocol.progress import Progress
-from robot_agent.replay import replay, slam_config_for, write_outputs
+from robot_agent.replay import Replay, replay, slam_config_for, write_outputs
+from robot_agent.replay.graph import graph_replay, graph_summary
 from robot_agent.scanlog import ScanRecord, open_log
 from robot_agent.slam.config import SlamConfig
+from robot_agent.slam.graph_config import GraphConfig
 from robot_agent.slam.hector import HectorSlam
 from tests.unit.slam.world import OFFICE_TOUR, drive, lidar_scan, office
 
@@ -77,16 +84,28 @@ def hector_baseline(cfg: SlamConfig) -> SlamConfig:
 
 
 def run(
-    name: str, records: list[ScanRecord], cfg: SlamConfig, odometry: bool, out: Path | None
+    name: str,
+    records: list[ScanRecord],
+    cfg: SlamConfig,
+    odometry: bool,
+    out: Path | None,
+    graph: bool = False,
 ) -> dict[str, Any]:
-    slam = HectorSlam(cfg)
+    extra: dict[str, Any] = {"case": name}
     with Progress(len(records), name) as bar:
-        result = replay(records, slam, odometry=odometry, on_scan=lambda r: bar.update(1))
+        if graph:
+            g = graph_replay(
+                records, GraphConfig(slam=cfg, odometry=odometry), on_scan=lambda: bar.update(1)
+            )
+            result: Replay = g
+            extra.update(graph_summary(g))
+        else:
+            slam = HectorSlam(cfg)
+            result = replay(records, slam, odometry=odometry, on_scan=lambda r: bar.update(1))
     slug = "".join(ch if ch.isalnum() or ch in ".-" else "-" for ch in name.lower()).strip("-")
-    summary = (
-        write_outputs(out / slug, result, {"case": name}) if out is not None else result.summary()
-    )
-    return summary
+    if out is None:
+        return {**result.summary(), **extra}
+    return write_outputs(out / slug, result, extra)
 
 
 def row(name: str, s: dict[str, Any]) -> str:
@@ -151,6 +170,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("bench-out/slam"), help="maps, paths")
     p.add_argument("--json", type=Path, help="write every number here too")
     p.add_argument("--only", help="run only cases whose name contains this")
+    p.add_argument(
+        "--graph", action="store_true", help="also run the graph SLAM (submaps, loop closure)"
+    )
     args = p.parse_args(argv)
     if not LOGS.is_dir():
         raise SystemExit(f"logs not found at {LOGS}; set FLEETMAP_SHARED_DATA")
@@ -164,6 +186,11 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(row(name, ours))
         lines.append(row("  plain hector", base))
         print(lines[-2], file=sys.stderr)
+        if args.graph:
+            g = run(f"{name} [graph]", records, cfg, odometry, args.out, graph=True)
+            results[name]["graph"] = g
+            lines.append(row(f"  graph ({g['loop_closures']} closures)", g))
+            print(lines[-1], file=sys.stderr)
 
     for name, path, odometry, overrides in log_cases():
         if args.only and args.only not in name:

@@ -33,6 +33,7 @@ I64 = NDArray[np.int64]
 class Candidate:
     pose: Pose  # in the grid's frame
     score: float  # mean probability under the points, 0..1
+    on_edge: bool = False  # at the window's border: the true peak may lie outside it
 
 
 @dataclass(frozen=True)
@@ -151,8 +152,9 @@ class _Problem:
     def candidate(self, a: int, dx: int, dy: int, score: float) -> Candidate:
         r = self.grid.resolution
         c = self.centre
+        edge = max(abs(dx), abs(dy)) >= self.w or a in (0, self.angles.size - 1)
         return Candidate(
-            (c[0] + dx * r, c[1] + dy * r, wrap_angle(float(self.angles[a]))), float(score)
+            (c[0] + dx * r, c[1] + dy * r, wrap_angle(float(self.angles[a]))), float(score), edge
         )
 
 

@@ -27,6 +27,8 @@ _POSITIVE = (
     "local_sigma_xy",
     "local_sigma_theta",
     "kernel_scale",
+    "loop_drift",
+    "loop_drift_min",
 )
 
 
@@ -46,6 +48,8 @@ class GraphConfig:
     loop_submaps: int = 3  # ... the nearest this many of them
     loop_window_xy: float = 1.5  # branch-and-bound window around the estimate (+-, m)
     loop_window_theta: float = 0.35  # (+-, rad)
+    loop_drift: float = 0.02  # a closure may move a node from its estimate by at most
+    loop_drift_min: float = 0.3  # this plus loop_drift x the path since the submap (m)
     loop_min_score: float = 0.55  # mean occupancy under the scan's points at the optimum
     loop_points: int = 200  # the scan is thinned to at most this many points
     loop_levels: int = 5  # depth of the precomputed max-maps (window 2**levels cells)

@@ -20,8 +20,10 @@ Loop closure: every ``loop_every``-th node is searched against the ``loop_submap
 finished submaps whose origins are nearest its estimate, within ``loop_radius`` (not the
 ones it is in), by branch and
 bound over a window, then refined by Gauss-Newton on the submap's finest level; a match
-scoring above ``loop_min_score`` becomes a robust edge with the refined match's
-covariance. Everything is deterministic: the same scans give the same graph.
+scoring above ``loop_min_score`` that is not degenerate (a corridor's scan slides along
+it), and that moves the node from its estimate by no more than the local SLAM can have
+drifted since the submap (``loop_drift_min`` + ``loop_drift`` x path), becomes a robust
+edge with the refined match's covariance. Everything is deterministic: the same scans give the same graph.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ from robot_agent.slam.grid import LogOddsGrid
 from robot_agent.slam.hector import HectorSlam
 from robot_agent.slam.matcher import Steps, match_level
 from robot_agent.slam.pose_graph import Edge, PoseGraph, Solution
-from robot_agent.slam.quality import covariance
+from robot_agent.slam.quality import covariance, degeneracy, surface_degeneracy
 from robot_agent.slam.result import SlamResult
 from robot_agent.slam.scan import Scan
 from robot_agent.slam.se2 import Pose, compose, inverse, relative, transform_points
@@ -115,7 +117,10 @@ class GraphSlam:
         self._scans: list[tuple[int, Pose, Pose]] = []
         self._stamps: list[float] = []
         self._since_optimize = 0
+        self._path = [0.0]  # path length (local frame) up to each node; [0]: the start
+        self._submap_path: dict[int, float] = {0: 0.0}
         self.searches = 0
+        self.rejected = {"edge": 0, "degenerate": 0, "drift": 0}
         lvl0 = self._front.config
         self._refine = Steps(
             lvl0.max_iterations_fine,
@@ -208,6 +213,9 @@ class GraphSlam:
                         kind="odometry",
                     )
                 )
+        if self.nodes:
+            d = relative(self.nodes[-1].local, node.local)
+            self._path.append(self._path[-1] + math.hypot(d[0], d[1]))
         self.nodes.append(node)
         self._since_optimize += 1
         if c.loop_closure and len(self.nodes) % c.loop_every == 0:
@@ -220,7 +228,8 @@ class GraphSlam:
     def _start_submap(self, node: Node) -> None:
         c = self.config
         sid = max(self.submap_index) + 1
-        s = ActiveSubmap.start(sid, node.local, c.slam, c.submap_size)
+        s = ActiveSubmap.start(sid, node.local, c.slam, c.submap_size, node.stamp)
+        self._submap_path[sid] = self._path[-1]
         self.submap_index[sid] = gi = self.graph.add_node(self.graph.pose(node.index))
         info = self._information(np.zeros((3, 3)), c.local_sigma_xy, c.local_sigma_theta)
         self.graph.add_edge(Edge(node.index, gi, (0.0, 0.0, 0.0), info, kind="origin"))
@@ -302,12 +311,26 @@ class GraphSlam:
         cand = search(mg, node.points, centre, w, c.loop_min_score)
         if cand is None:
             return None
+        if cand.on_edge:
+            self.rejected["edge"] += 1
+            return None  # a slope towards outside the window: not a peak
         grid = fs.grid()
         m = match_level(grid, node.points, cand.pose, self._refine)
+        deg = degeneracy(
+            m.hessian[:3, :3], c.slam.degenerate_ratio, surface_degeneracy(node.points), m.pose[2]
+        )
+        if deg.degenerate:
+            self.rejected["degenerate"] += 1
+            return None  # a corridor: the match slides along it, wherever the window ends
         pose = m.pose
         d = relative(cand.pose, pose)
         if math.hypot(d[0], d[1]) > 2 * mg.resolution or abs(d[2]) > 0.05 or m.sigma2 <= 0:
             pose = cand.pose  # the refinement wandered off: keep the search's optimum
+        moved = relative(centre, pose)
+        path = max(0.0, self._path[min(k, len(self._path) - 1)] - self._submap_path[sid])
+        if math.hypot(moved[0], moved[1]) > c.loop_drift_min + c.loop_drift * path:
+            self.rejected["drift"] += 1
+            return None  # more than the local SLAM can have drifted: an alias
         return LoopClosure(k, sid, relative(fs.origin, pose), cand.score)
 
     def add_closure(

@@ -40,17 +40,20 @@ class ActiveSubmap:
     id: int
     origin: Pose  # local-frame pose of the node it started at
     map: MultiResolutionMap
+    origin_stamp: float | None = None  # the stamp of that node (None: the first scan's)
     scans: int = 0  # scans inserted
     nodes: list[int] = field(default_factory=list)
 
     @classmethod
-    def start(cls, id: int, origin: Pose, config: SlamConfig, size: float) -> ActiveSubmap:
+    def start(
+        cls, id: int, origin: Pose, config: SlamConfig, size: float, stamp: float | None = None
+    ) -> ActiveSubmap:
         cfg = dataclasses.replace(
             config,
             initial_size=max(size, 4 * config.resolution * 2 ** (config.levels - 1)),
             max_size=max(config.max_size, size),
         )
-        return cls(id, origin, MultiResolutionMap(cfg, (origin[0], origin[1])))
+        return cls(id, origin, MultiResolutionMap(cfg, (origin[0], origin[1])), stamp)
 
     def finish(self) -> FinishedSubmap:
         g = self.map.finest
@@ -73,6 +76,7 @@ class ActiveSubmap:
             zlib.compress(q.tobytes(), 6),
             self.scans,
             tuple(self.nodes),
+            self.origin_stamp,
         )
 
 
@@ -86,6 +90,7 @@ class FinishedSubmap:
     blob: bytes  # zlib(int8 log-odds * LOG_ODDS_SCALE), row 0 at the bottom
     scans: int
     nodes: tuple[int, ...]
+    origin_stamp: float | None
     _grid: LogOddsGrid | None = field(default=None, repr=False, compare=False)
 
     def log_odds(self) -> NDArray[np.float32]:

@@ -35,6 +35,24 @@ class Drive:
     def truth_at(self, stamp: float) -> Pose:
         return relative(self._start, self.sim.truth_at(stamp))
 
+    def closure_errors(self) -> list[tuple[float, float]]:
+        """(translation m, rotation rad) error of every loop closure against the truth:
+        the node's true pose in the true frame of its submap's origin."""
+        s = self.slam
+        first = self.stamps[0]
+        out = []
+        for lc in s.closures:
+            fs = s.finished[lc.submap]
+            t0 = fs.origin_stamp if fs.origin_stamp is not None else first
+            true = relative(self.truth_at(t0), self.truth_at(s.nodes[lc.node].stamp))
+            e = relative(true, lc.pose)
+            out.append((math.hypot(e[0], e[1]), abs(e[2])))
+        return out
+
+    @property
+    def stamps(self) -> list[float]:
+        return self.slam.stamps
+
     _start: Pose = (0.0, 0.0, 0.0)
 
 
