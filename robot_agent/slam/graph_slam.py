@@ -23,7 +23,8 @@ bound over a window, then refined by Gauss-Newton on the submap's finest level; 
 scoring above ``loop_min_score`` that is not degenerate (a corridor's scan slides along
 it), and that moves the node from its estimate by no more than the local SLAM can have
 drifted since the submap (``loop_drift_min`` + ``loop_drift`` x path), becomes a robust
-edge with the refined match's covariance. Everything is deterministic: the same scans give the same graph.
+edge with the refined match's covariance. Everything is deterministic: the same scans
+give the same graph.
 """
 
 from __future__ import annotations
