@@ -1,0 +1,64 @@
+"""The graph SLAM on the project's simulator (virtual time, the A1 model with noise and
+per-sample times), driven along fixed routes through small test worlds
+(tests/data/worlds, see make_worlds.py): a lap around a ring closes its loop, and two
+identical rooms do not fool the loop closure."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from robot_agent.sim.lidar import LidarSpec
+from robot_agent.slam.graph_config import GraphConfig
+from tests.integration.graph_sim import Drive, drive, world
+
+pytestmark = pytest.mark.slow
+
+RING = [(1.0, 1.0), (15.0, 1.0), (15.0, 9.0), (1.0, 9.0), (1.0, 1.0), (8.0, 1.0)]
+ROOMS = [
+    (2.5, 1.2), (2.5, 3.0), (1.8, 4.5), (4.0, 4.4), (3.5, 3.0), (2.5, 2.5), (2.5, 1.2),
+    (10.5, 1.2), (10.5, 3.0), (9.8, 4.5), (12.0, 4.4), (11.5, 3.0), (10.5, 2.5), (10.5, 1.2),
+    (2.5, 1.2), (2.5, 3.0),
+]  # fmt: skip
+
+
+def _errors(run: Drive) -> tuple[np.ndarray, np.ndarray]:
+    """Start-frame position errors per scan: (final optimized, online at the time)."""
+    truth = np.array(run.truth)
+    final = np.array(run.slam.scan_poses())
+    online = np.array(run.online)
+    return (
+        np.hypot(*(final[:, :2] - truth[:, :2]).T),
+        np.hypot(*(online[:, :2] - truth[:, :2]).T),
+    )
+
+
+def test_a_lap_closes_its_loop_and_the_error_drops() -> None:
+    """A noisier lidar than the A1's datasheet (so the local SLAM drifts measurably over
+    the 44 m lap): when the robot is back at the start the search matches it against the
+    first submap, and after the optimization the error at that scan is well below what
+    the SLAM believed just before the closure."""
+    spec = LidarSpec(range_sigma_rel=0.015, angle_sigma=0.004)
+    run = drive(world("ring"), RING, GraphConfig(), speed=0.7, lidar=spec)
+    final, online = _errors(run)
+    home = [k for k, sid in run.closures_at if sid == 0 and k > len(run.truth) // 2]
+    assert home, run.closures_at
+    k = home[0]
+    assert online[k - 1] > 0.04, online[k - 1]  # it had drifted
+    assert final[k - 1] < 0.5 * online[k - 1], (final[k - 1], online[k - 1])
+    errs = run.closure_errors()
+    good = [e for e in errs if e[0] < 0.3 and e[1] < 0.05]
+    assert len(good) >= 0.9 * len(errs), errs
+
+
+def test_two_identical_rooms_are_not_confused() -> None:
+    """Room B looks exactly like room A: every loop closure found must be true (against
+    the simulator's ground truth), and the map stays within the issue's 5 cm."""
+    run = drive(world("two_rooms"), ROOMS, GraphConfig(), heading=math.pi / 2)
+    final, _ = _errors(run)
+    errs = run.closure_errors()
+    assert run.slam.loop_closures > 0  # it does close loops here (back in room A)
+    assert all(t < 0.3 and r < 0.05 for t, r in errs), max(errs)
+    assert float(np.sqrt(np.mean(final**2))) < 0.05, float(np.sqrt(np.mean(final**2)))
