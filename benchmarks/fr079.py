@@ -38,11 +38,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import SHARED
-from protocol.progress import Progress
+from fleetmap.devtools.progress import Progress
+from protocol.se2 import Pose, relative
 from robot_agent.replay import replay, slam_config_for, write_outputs
 from robot_agent.scanlog import ScanRecord, open_log
 from robot_agent.slam.hector import HectorSlam
-from robot_agent.slam.se2 import Pose, relative
 
 DATA = SHARED / "logs" / "freiburg_benchmark"
 

@@ -48,14 +48,14 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import SHARED
-from protocol.progress import Progress
+from fleetmap.devtools.progress import Progress
 from robot_agent.replay import Replay, replay, slam_config_for, write_outputs
 from robot_agent.replay.graph import graph_replay, graph_summary
 from robot_agent.scanlog import ScanRecord, open_log
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.graph_config import GraphConfig
 from robot_agent.slam.hector import HectorSlam
-from tests.unit.slam.world import OFFICE_TOUR, drive, lidar_scan, office
+from synthetic.slam_world import OFFICE_TOUR, drive, lidar_scan, office
 
 LOGS = SHARED / "logs"
 

@@ -14,7 +14,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -26,6 +25,9 @@ from typing import IO, Any
 import numpy as np
 import zenoh
 
+from fleetmap.devtools.loopback import free_port
+from fleetmap.devtools.procstat import ProcUsage, proc_usage
+from fleetmap.devtools.progress import Progress
 from fleetmap.report import (
     RobotTruth,
     ate_aligned_rms,
@@ -40,12 +42,11 @@ from protocol.gridcodec import MapReceiver
 from protocol.keys import Keys
 from protocol.mapfile import read_map, write_map, write_png
 from protocol.messages import MapSnapshot, ServerStatus, Transform, decode_map_message
-from protocol.procstat import ProcUsage, proc_usage
-from protocol.progress import Progress
+from protocol.se2 import transform_points
 from protocol.session import ZenohSettings, close_quietly, open_session
-from robot_agent.hardware import bundled_world
 from robot_agent.sim.simulation import random_start_poses
 from robot_agent.sim.world import World
+from robot_agent.sim.worlds import bundled_world
 
 __all__ = ["add_arguments", "run"]
 
@@ -151,13 +152,6 @@ class Observer:
         with self.lock:
             d = self.bytes_by_robot.setdefault(rid, {})
             d[stream] = d.get(stream, 0) + len(s.payload)
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago (the fleet's router binds it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _toml_list(values: list[str]) -> str:
@@ -421,8 +415,6 @@ def _fleet_paths(
         tf = transforms.get(rid)
         if tf is None or not tf.placed or len(tr.t) == 0:
             continue
-        c, s = math.cos(tf.theta), math.sin(tf.theta)
-        x = tf.x + c * tr.est[:, 0] - s * tr.est[:, 1]
-        y = tf.y + s * tr.est[:, 0] + c * tr.est[:, 1]
+        x, y = transform_points((tf.x, tf.y, tf.theta), tr.est[:, 0], tr.est[:, 1])
         out[rid] = np.stack([x, y], axis=1)
     return out

@@ -24,9 +24,7 @@ DEFAULT_MAX_RANGE = 30.0  # for logs whose lidar reaches further (hector's laser
 class Mapper(Protocol):
     """What the outputs need of a SLAM: its map (HectorSlam, GraphSlam)."""
 
-    def occupancy(
-        self, trinary: bool = False
-    ) -> tuple[NDArray[np.int8], float, tuple[float, float]]: ...
+    def occupancy(self) -> tuple[NDArray[np.int8], float, tuple[float, float]]: ...
 
 
 @dataclass

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from robot_agent.slam.se2 import Pose, wrap_angle
+from protocol.se2 import Pose, wrap
 
 __all__ = ["Candidate", "MatchGrid", "Window", "brute_force", "search"]
 
@@ -154,7 +154,7 @@ class _Problem:
         c = self.centre
         edge = max(abs(dx), abs(dy)) >= self.w or a in (0, self.angles.size - 1)
         return Candidate(
-            (c[0] + dx * r, c[1] + dy * r, wrap_angle(float(self.angles[a]))), float(score), edge
+            (c[0] + dx * r, c[1] + dy * r, wrap(float(self.angles[a]))), float(score), edge
         )
 
 

@@ -39,6 +39,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.se2 import Pose, compose, inverse, relative, transform_points
 from robot_agent.slam.active_submaps import ActiveSubmaps
 from robot_agent.slam.branch_bound import MatchGrid, Window, search
 from robot_agent.slam.graph_config import GraphConfig
@@ -49,7 +50,6 @@ from robot_agent.slam.pose_graph import Edge, PoseGraph, Solution
 from robot_agent.slam.quality import covariance, degeneracy, surface_degeneracy
 from robot_agent.slam.result import SlamResult
 from robot_agent.slam.scan import Scan
-from robot_agent.slam.se2 import Pose, compose, inverse, relative, transform_points
 from robot_agent.slam.submap import ActiveSubmap, FinishedSubmap, grid_transform
 
 __all__ = ["GraphSlam", "LoopClosure", "Node"]
@@ -398,9 +398,7 @@ class GraphSlam:
             )
         return out
 
-    def occupancy(
-        self, trinary: bool = False
-    ) -> tuple[NDArray[np.int8], float, tuple[float, float]]:
+    def occupancy(self) -> tuple[NDArray[np.int8], float, tuple[float, float]]:
         """Every submap rendered at its optimized pose (log-odds summed, then clamped), as
         :meth:`HectorSlam.occupancy` returns it."""
         sc = self.config.slam
@@ -435,4 +433,4 @@ class GraphSlam:
             )
         grid = LogOddsGrid(res, width, height, (ox, oy))
         grid.data = np.clip(canvas, sc.log_odds_min, sc.log_odds_max).astype(np.float32)
-        return grid.occupancy(trinary), res, (ox, oy)
+        return grid.occupancy(), res, (ox, oy)

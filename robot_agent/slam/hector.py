@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.se2 import Pose, compose, exp, relative, transform_points, wrap
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.heading import heading_search
 from robot_agent.slam.maps import MultiResolutionMap
@@ -43,13 +44,12 @@ from robot_agent.slam.quality import (
 from robot_agent.slam.recovery import correlative_search
 from robot_agent.slam.result import SlamResult
 from robot_agent.slam.scan import Points, Scan, scan_points
-from robot_agent.slam.se2 import Pose, compose, exp_twist, relative, transform_points
+from robot_agent.slam.state import SlamState
 
 __all__ = ["HectorSlam", "SlamResult"]
 
 F64 = NDArray[np.float64]
 Twist = tuple[float, float, float]
-STATE_VERSION = 1
 _ACCEPT_MARGIN = 0.1  # a recovery may not agree with the map this much worse
 _SKEW_TOLERANCE = 0.25  # re-de-skew when beams would move by more than this many cells
 
@@ -102,13 +102,11 @@ class HectorSlam:
     def map(self) -> MultiResolutionMap:
         return self._map
 
-    def occupancy(
-        self, trinary: bool = False
-    ) -> tuple[NDArray[np.int8], float, tuple[float, float]]:
-        """The finest level as int8 (-1 unknown, else occupancy probability 0..100; with
-        ``trinary`` 0 free / 100 occupied, as hector publishes), its resolution and the
-        world position of cell (0, 0)'s lower-left corner (row 0 is the bottom row)."""
-        return self._map.occupancy(trinary)
+    def occupancy(self) -> tuple[NDArray[np.int8], float, tuple[float, float]]:
+        """The finest level as int8 (-1 unknown, else occupancy probability 0..100), its
+        resolution and the world position of cell (0, 0)'s lower-left corner (row 0 is the
+        bottom row)."""
+        return self._map.occupancy()
 
     # -- the per-scan step --------------------------------------------------------------
     def update(self, scan: Scan, odometry: Pose | None = None) -> SlamResult:
@@ -282,7 +280,7 @@ class HectorSlam:
         cost = fit_cost(self._map.levels[0], m.xy, m.level.pose, sigma2) / sigma2
         if pred.prior is not None:
             p, mu = m.level.pose, pred.prior.mean
-            e = np.array([p[0] - mu[0], p[1] - mu[1], math.remainder(p[2] - mu[2], math.tau)])
+            e = np.array([p[0] - mu[0], p[1] - mu[1], wrap(p[2] - mu[2])])
             cost += float(e @ pred.prior.information @ e)
         return cost
 
@@ -317,7 +315,7 @@ class HectorSlam:
         twist = interval or pred.twist
         ahead = twist if interval is None else self._motion.ahead_twist(t_ref, interval, lead)
         self._motion.correct(t_ref, pose, odometry)
-        self._pose = compose(pose, exp_twist(ahead, lead))
+        self._pose = compose(pose, exp(ahead, lead))
         self.scans += 1
         self.recoveries += int(recovered)
         updated = False
@@ -358,16 +356,43 @@ class HectorSlam:
         return math.hypot(d[0], d[1]) >= c.update_distance or abs(d[2]) >= c.update_angle
 
     # -- persistence ------------------------------------------------------------------------
-    def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue later: plain Python values and numpy arrays (the
-        agent stores it with msgpack or np.savez)."""
-        from robot_agent.slam.state import capture
+    def state(self) -> SlamState:
+        """Everything needed to continue later, as a record."""
+        return SlamState(
+            config=self.config,
+            origin=self.map.finest.origin,
+            levels=[level.data.copy() for level in self.map.levels],
+            pose=self.pose,
+            covariance=self.covariance,
+            last_insert=self._last_insert,
+            motion=self._motion.state_dict(),
+            scans=self.scans,
+            map_updates=self.map_updates,
+            recoveries=self.recoveries,
+        )
 
-        return capture(self)
+    def state_dict(self) -> dict[str, Any]:
+        """:meth:`state` as plain Python values and numpy arrays (stored with msgpack)."""
+        return self.state().to_dict()
+
+    @classmethod
+    def from_state(cls, state: SlamState) -> HectorSlam:
+        slam = cls(state.config)
+        try:
+            slam._motion.load_state_dict(dict(state.motion))
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"SLAM state: bad motion state: {e}") from e
+        for level, a in zip(slam.map.levels, state.levels, strict=True):
+            level.data = a
+            level.origin = state.origin
+        slam._pose = state.pose
+        slam._cov = state.covariance
+        slam._last_insert = state.last_insert
+        slam.scans, slam.map_updates = state.scans, state.map_updates
+        slam.recoveries = state.recoveries
+        return slam
 
     @classmethod
     def from_state_dict(cls, state: Mapping[str, Any]) -> HectorSlam:
         """Rebuild from :meth:`state_dict`; ValueError names what is missing or wrong."""
-        from robot_agent.slam.state import restore
-
-        return restore(cls, state)
+        return cls.from_state(SlamState.from_dict(state))

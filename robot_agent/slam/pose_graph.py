@@ -22,7 +22,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 
-from robot_agent.slam.se2 import Pose
+from protocol.se2 import Pose
 
 __all__ = ["Edge", "PoseGraph", "Solution"]
 

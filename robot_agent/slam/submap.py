@@ -20,10 +20,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.se2 import Pose, compose, inverse
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.grid import LogOddsGrid
 from robot_agent.slam.maps import MultiResolutionMap
-from robot_agent.slam.se2 import Pose, compose, inverse
 
 __all__ = ["LOG_ODDS_SCALE", "ActiveSubmap", "FinishedSubmap", "grid_transform"]
 

@@ -7,6 +7,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from protocol.se2 import Pose, relative
 from robot_agent.drive.kinematics import Twist
 from robot_agent.sim.lidar import LidarSpec
 from robot_agent.sim.simulation import Simulation
@@ -14,7 +15,6 @@ from robot_agent.sim.world import World
 from robot_agent.slam.graph_config import GraphConfig
 from robot_agent.slam.graph_slam import GraphSlam
 from robot_agent.slam.scan import Scan
-from robot_agent.slam.se2 import Pose, relative
 
 WORLDS = Path(__file__).resolve().parents[1] / "data" / "worlds"
 PERIOD = 0.05

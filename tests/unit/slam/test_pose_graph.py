@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
+from protocol.se2 import Pose, compose, relative
 from robot_agent.slam.pose_graph import Edge, PoseGraph
-from robot_agent.slam.se2 import Pose, compose, relative
 
 INFO = np.diag([1 / 0.02**2, 1 / 0.02**2, 1 / 0.005**2])
 
