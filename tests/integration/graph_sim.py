@@ -73,19 +73,25 @@ def drive(
     speed: float = 0.4,
     heading: float = 0.0,
     lidar: LidarSpec | None = None,
+    per_waypoint: float = 120.0,
 ) -> Drive:
     """Drive from the first waypoint through the others; every scan goes through the SLAM,
-    then the loop-closure search and (when due) the optimization, as ``fleetmap slam``."""
+    then the loop-closure search and (when due) the optimization, as ``fleetmap slam``.
+    A waypoint not reached within ``per_waypoint`` virtual seconds fails the test."""
     start = (waypoints[0][0], waypoints[0][1], heading)
     sim = Simulation(w, start, seed, lidar=lidar or LidarSpec(), control="external")
     run = Drive(GraphSlam(config), sim)
     i = 1
+    deadline = sim.time + per_waypoint
     while i < len(waypoints):
         pose = sim.pose
         goal = waypoints[i]
         if math.hypot(goal[0] - pose[0], goal[1] - pose[1]) < 0.15:
             i += 1
+            deadline = sim.time + per_waypoint
             continue
+        if sim.time > deadline:
+            raise AssertionError(f"waypoint {i} {goal} not reached from {pose}")
         sim.base.set_twist(command(pose, goal, speed))
         sim.step(PERIOD)
         for rev in sim.revolutions():
