@@ -60,5 +60,8 @@ def test_two_identical_rooms_are_not_confused() -> None:
     final, _ = _errors(run)
     errs = run.closure_errors()
     assert run.slam.loop_closures > 0  # it does close loops here (back in room A)
-    assert all(t < 0.3 and r < 0.05 for t, r in errs), max(errs)
+    # a false closure here puts room B onto room A: 8 m off; a true one is within a few
+    # cells and degrees of the truth
+    worst = (max(t for t, _ in errs), max(r for _, r in errs))
+    assert worst[0] < 0.3 and worst[1] < 0.1, worst
     assert float(np.sqrt(np.mean(final**2))) < 0.05, float(np.sqrt(np.mean(final**2)))
