@@ -27,6 +27,7 @@ from protocol.messages import (
 )
 from protocol.session import declare_publisher
 from tests.conftest import SessionFactory
+from tests.support import CallbackErrors
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "maps"
 KEYS = Keys()
@@ -144,39 +145,51 @@ def test_drive_repeats_then_stops(
     open_session: SessionFactory,
     router: zenoh.Session,
     router_endpoint: str,
+    capsys: pytest.CaptureFixture[str],
+    callback_errors: CallbackErrors,
 ) -> None:
     robot = open_session(mode="client", connect=[router_endpoint])
     got: list[VelocityCommand] = []
-    robot.declare_subscriber(
-        KEYS.key("robot.cmd_vel", "r1"),
-        lambda s: got.append(VelocityCommand.decode(s.payload.to_bytes())),
-    )
+    listening = threading.Event()
+    listening.set()
+
+    def on_command(s: zenoh.Sample) -> None:
+        if listening.is_set():
+            got.append(VelocityCommand.decode(s.payload.to_bytes()))
+
+    robot.declare_subscriber(KEYS.key("robot.cmd_vel", "r1"), callback_errors.guard(on_command))
+    # the robot's status counts the commands it received, as the agent's does
+    status = declare_publisher(robot, KEYS, "robot.status", "r1")
+    halt = threading.Event()
+
+    def report() -> None:
+        while not halt.wait(0.1):
+            counters = {"cmd_vel_received": len(got)}
+            status.put(RobotStatus("r1", 0.0, "mapping", 1.0, "t", counters=counters).to_json())
+
+    reporter = threading.Thread(target=report, daemon=True)
+    reporter.start()
     probe = open_session(mode="client", connect=[router_endpoint])
     pub = probe.declare_publisher(KEYS.key("robot.cmd_vel", "r1"))
     assert wait_until(lambda: pub.matching_status.matching)
-    assert (
-        main(
-            [
-                "drive",
-                "r1",
-                "--vx",
-                "0.2",
-                "--wz",
-                "-0.5",
-                "--duration",
-                "0.6",
-                "--rate",
-                "20",
-                "--connect",
-                router_endpoint,
-            ]
-        )
-        == 0
-    )
-    assert wait_until(lambda: len(got) >= 8 and got[-1].vx == 0.0)
-    moving = [c for c in got if c.vx != 0.0]
-    assert len(moving) >= 5 and all((c.vx, c.wz) == (0.2, -0.5) for c in moving)
-    assert (got[-1].vx, got[-1].vy, got[-1].wz) == (0.0, 0.0, 0.0)
+    argv = ["drive", "r1", "--vx", "0.2", "--wz", "-0.5", "--duration", "0.6", "--rate", "20"]
+    try:
+        assert main([*argv, "--connect", router_endpoint]) == 0
+        assert wait_until(lambda: len(got) >= 8 and got[-1].vx == 0.0)
+        moving = [c for c in got if c.vx != 0.0]
+        assert len(moving) >= 5 and all((c.vx, c.wz) == (0.2, -0.5) for c in moving)
+        assert (got[-1].vx, got[-1].vy, got[-1].wz) == (0.0, 0.0, 0.0)
+        assert json.loads(capsys.readouterr().out)["received"] >= 5
+        # a robot that reports but does not take the commands: drive fails and says so
+        listening.clear()
+        assert main([*argv, "--connect", router_endpoint]) == 1
+        assert "no command reached r1: not allowed, or not listening" in capsys.readouterr().err
+    finally:
+        halt.set()
+        reporter.join(5)
+    # and one that does not even report
+    assert main(["drive", "r2", "--duration", "0.2", "--connect", router_endpoint]) == 1
+    assert "no status from r2" in capsys.readouterr().err
 
 
 def test_watch_prints_decoded_samples(
@@ -229,4 +242,12 @@ def test_zenoh_cli_decoder_plugin_is_registered_and_decodes() -> None:
     decode = ep.load()
     out = json.loads(decode("lab/robot/r2/pose", Pose("r2", 1.0, 3.0, 4.0, 0.0).encode()))
     assert out["x"] == 3.0 and out["robot"] == "r2"
+    # zenoh-cli passes the sample's KeyExpr, not a str
+    pose = Pose("r2", 1.0, 3.0, 4.0, 0.0).encode()
+    assert json.loads(decode(zenoh.KeyExpr("lab/robot/r2/pose"), pose))["x"] == 3.0
+    # a map stream's first message is a snapshot, not a delta
+    enc = MapStreamEncoder("r2", "00000000000000bb")
+    enc.update(read_map(DATA / "aws_bookstore" / "map.yaml"), 0.0)
+    snap = json.loads(decode(zenoh.KeyExpr("lab/robot/r2/map/delta"), enc.snapshot(1.0).encode()))
+    assert snap["type"] == "map_snapshot" and "error" not in snap, snap
     assert "not a fleet key" in decode("other/thing", b"x")
