@@ -15,9 +15,8 @@ from numpy.typing import NDArray
 from protocol.grid import OccupancyGrid, classify
 from protocol.mapfile import grid_to_image, write_map, write_png
 from protocol.persist import atomic_write_bytes
-from robot_agent.replay.runner import Replay
+from robot_agent.replay.runner import Mapper, Replay
 from robot_agent.slam.evaluation import align
-from robot_agent.slam.hector import HectorSlam
 
 __all__ = ["cropped_grid", "replayed_grid", "trajectory_image", "write_outputs"]
 
@@ -85,7 +84,7 @@ def write_trajectory_csv(path: Path, replay: Replay) -> None:
     atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
 
 
-def replayed_grid(slam: HectorSlam) -> OccupancyGrid:
+def replayed_grid(slam: Mapper) -> OccupancyGrid:
     """The SLAM's map classified as the robot publishes it (:func:`protocol.grid.classify`),
     cropped to its known part."""
     data, res, origin = slam.occupancy()

@@ -6,7 +6,7 @@ import dataclasses
 import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -15,15 +15,22 @@ from robot_agent.scanlog.record import ScanRecord
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.evaluation import ate_rms, relative_errors
 from robot_agent.slam.hector import HectorSlam, SlamResult
+from robot_agent.slam.stamps import FAULTS as STAMP_FAULTS
 
-__all__ = ["Replay", "replay", "slam_config_for"]
+__all__ = ["Mapper", "Replay", "replay", "slam_config_for"]
 
 DEFAULT_MAX_RANGE = 30.0  # for logs whose lidar reaches further (hector's laser_max_dist)
 
 
+class Mapper(Protocol):
+    """What the outputs need of a SLAM: its map (HectorSlam, GraphSlam)."""
+
+    def occupancy(self) -> tuple[NDArray[np.int8], float, tuple[float, float]]: ...
+
+
 @dataclass
 class Replay:
-    slam: HectorSlam
+    slam: Mapper
     stamps: list[float] = field(default_factory=list)
     poses: list[tuple[float, float, float]] = field(default_factory=list)
     truth: list[tuple[float, float, float] | None] = field(default_factory=list)
@@ -54,7 +61,9 @@ class Replay:
             "recovered": sum(r.recovered for r in self.results),
             "degenerate": sum(r.degenerate for r in self.results),
             "map_updates": sum(r.map_updated for r in self.results),
-            "stamp_faults": self.slam.stamp_faults(),
+            "stamp_faults": {
+                k: sum(r.stamp_fault == k for r in self.results) for k in STAMP_FAULTS
+            },
             "odometry": self.odometry_used,
             "time_ms_median": _r(float(np.median(times_ms))) if len(times_ms) else None,
             "time_ms_p95": _r(float(np.percentile(times_ms, 95))) if len(times_ms) else None,
