@@ -280,7 +280,8 @@ class HectorSlam:
         """Correlative search around the prediction (stretched to cover the last pose when
         the velocity extrapolated far); each candidate is refined by Gauss-Newton with the
         prior. The one with the lowest objective (fit plus prior distance) among those
-        within the motion possible since the last scan replaces the current match only if
+        within the motion possible since the last scan (and, with odometry, within the
+        odometry's covariance) replaces the current match only if
         the scan agrees with the map clearly better there (by ``recovery_margin`` of its
         points): a gap never moves a well-matched pose along a corridor."""
         c = self.config
@@ -305,8 +306,8 @@ class HectorSlam:
             step = relative(last, m.level.pose)
             if math.hypot(step[0], step[1]) > reach[0] or abs(step[2]) > reach[1]:
                 continue  # farther than the robot could have moved
-            if against and self._against_odometry(m.level.pose, pred):
-                continue  # the current match's fault, repeated
+            if self._against_odometry(m.level.pose, pred):
+                continue  # the wheels say the robot did not move there
             cost = self._objective(m, pred, sigma2)
             if cost < best_cost:
                 best, best_cost = m, cost
