@@ -125,8 +125,8 @@ def decoders_at(ref: str) -> Any:
 
 def habits_stream(samples: int) -> tuple[bytes, int]:
     """Standard nodes as an A3 sends them (its emulated habits), with no-return stretches."""
+    from fleetmap.devtools.synthetic.lidar_streams import device_stream
     from robot_agent.sim.devices.rplidar import Faults, RoomScene
-    from synthetic.lidar_streams import device_stream
 
     seconds = samples / 2000.0
     s = device_stream("A3", 0, seconds=seconds, faults=Faults(seed=5), scene=RoomScene())

@@ -51,13 +51,13 @@ from benchmarks.merge_images import Examples
 from benchmarks.merge_real import eight_robots_section, real_sets_section
 from benchmarks.merge_tally import CELL_TOL, ROT_TOL_DEG, Outcome, Tally, classify, errors
 from fleetmap.devtools.progress import Progress
+from fleetmap.devtools.synthetic.merge_truth import WALL_BINS, overlap_truth, wall_bin
+from fleetmap.devtools.synthetic.merge_views import CutPair, attempt_cut
 from merge_server.convert import from_occupancy
 from merge_server.merging.config import MergeConfig
 from merge_server.merging.pairwise import estimate_pair
 from merge_server.merging.prepared import prepare
 from protocol.mapfile import read_map
-from synthetic.merge_truth import WALL_BINS, overlap_truth, wall_bin
-from synthetic.merge_views import CutPair, attempt_cut
 
 CFG = MergeConfig()
 OVERLAPS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7)

@@ -24,6 +24,7 @@ from benchmarks.common import SHARED
 from benchmarks.merge_baseline import pixel_to_metric, seed_method
 from benchmarks.merge_tally import ROT_TOL_DEG, errors
 from fleetmap.devtools.progress import Progress
+from fleetmap.devtools.synthetic.merge_views import cut_views
 from merge_server.convert import from_occupancy
 from merge_server.merging.config import MergeConfig
 from merge_server.merging.engine import MergeEngine
@@ -33,7 +34,6 @@ from merge_server.merging.refine import refine
 from merge_server.merging.se2 import Rigid2, rigid_from_matrix
 from protocol.grid import OccupancyGrid
 from protocol.mapfile import read_map
-from synthetic.merge_views import cut_views
 
 __all__ = ["eight_robots_section", "real_sets_section", "rotated"]
 

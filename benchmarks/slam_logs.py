@@ -54,13 +54,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import SHARED
 from fleetmap.devtools.progress import Progress
+from fleetmap.devtools.synthetic.slam_world import OFFICE_TOUR, drive, lidar_scan, office
 from robot_agent.replay import Replay, replay, slam_config_for, write_outputs
 from robot_agent.replay.graph import graph_replay, graph_summary
 from robot_agent.scanlog import ScanRecord, open_log
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.graph_config import GraphConfig
 from robot_agent.slam.hector import HectorSlam
-from synthetic.slam_world import OFFICE_TOUR, drive, lidar_scan, office
 
 LOGS = SHARED / "logs"
 

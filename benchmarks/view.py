@@ -46,12 +46,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fleetmap.devtools.loopback import free_port
 from fleetmap.devtools.procstat import proc_usage
 from fleetmap.devtools.progress import Progress
+from fleetmap.devtools.synthetic.view_fleet import KEYS, StandInFleet
 from fleetmap.view.command import start_view
 from protocol.grid import OccupancyGrid
 from protocol.mapfile import read_map
 from protocol.session import ZenohSettings, close_quietly, open_session
 from robot_agent.sim.worlds import bundled_world
-from synthetic.view_fleet import KEYS, StandInFleet
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = [

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from fleetmap.cli import main
+from fleetmap.devtools.synthetic.slam_world import OFFICE_TOUR, drive, office
 from protocol.mapfile import read_map
 from robot_agent.scanlog import ScanLogWriter, ScanRecord
-from synthetic.slam_world import OFFICE_TOUR, drive, office
 
 OUTPUTS = ["map.pgm", "map.yaml", "map.png", "trajectory.csv", "trajectory.png", "summary.json"]
 SESSION = ["graph.json", "submaps.npz"]  # the graph SLAM's (the default)

@@ -22,11 +22,11 @@ import numpy as np
 import pytest
 
 from fleetmap.devtools.loopback import wait_until
+from fleetmap.devtools.synthetic.view_fleet import KEYS, StandInFleet, sample_grid
 from fleetmap.view.command import RunningView, start_view
 from fleetmap.view.feed import FleetFeed
 from protocol.grid import OccupancyGrid
 from protocol.session import close_quietly
-from synthetic.view_fleet import KEYS, StandInFleet, sample_grid
 from tests.conftest import SessionFactory
 
 CHROMIUM = os.environ.get("FLEETMAP_CHROMIUM", "/usr/bin/chromium")

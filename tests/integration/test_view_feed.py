@@ -18,11 +18,11 @@ from websockets.sync.client import ClientConnection, connect
 from websockets.typing import Origin
 
 from fleetmap.devtools.loopback import wait_until
+from fleetmap.devtools.synthetic.view_fleet import KEYS, StandInFleet, sample_grid
 from fleetmap.view.command import RunningView, start_view
 from fleetmap.view.frames import decode_map_frame
 from protocol.grid import OccupancyGrid
 from protocol.session import close_quietly
-from synthetic.view_fleet import KEYS, StandInFleet, sample_grid
 from tests.conftest import SessionFactory
 
 

@@ -7,13 +7,13 @@ from pathlib import Path
 
 import pytest
 
+from fleetmap.devtools.synthetic.slam_world import OFFICE_TOUR, drive, office
 from protocol.statefile import load_state, save_state
 from robot_agent.agent import STATE_KIND, STATE_VERSION, AgentState
 from robot_agent.config import load_config
 from robot_agent.runtime import resume_slam
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.hector import HectorSlam
-from synthetic.slam_world import OFFICE_TOUR, drive, office
 
 
 def _slam() -> HectorSlam:

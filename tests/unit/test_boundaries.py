@@ -137,11 +137,11 @@ def test_module_respects_import_boundaries(path: Path) -> None:
 
 
 def test_tests_and_benchmarks_never_import_each_other() -> None:
-    """Shared synthetic data lives in synthetic/, which both import."""
+    """Shared synthetic data lives in fleetmap/devtools/synthetic/, which both import."""
     forbidden = {
         "tests": {"benchmarks"},
         "benchmarks": {"tests"},
-        "synthetic": {"tests", "benchmarks"},
+        "fleetmap/devtools/synthetic": {"tests", "benchmarks"},
     }
     bad = [
         f"{rel(p)} imports {n}"

@@ -11,6 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from fleetmap.devtools.synthetic.lidar_streams import Stream, device_stream
 from robot_agent.hw.rplidar.decode import CapsuleDecoder, StandardNodeDecoder, make_decoder
 from robot_agent.hw.rplidar.protocol import AnswerType
 from robot_agent.hw.rplidar.revolutions import RevolutionAssembler
@@ -18,7 +19,6 @@ from robot_agent.hw.rplidar.samples import Samples
 from robot_agent.sim.devices.rplidar import Faults, profile
 from robot_agent.sim.devices.rplidar.encoders import encode_nodes
 from robot_agent.sim.devices.rplidar.profiles import Habits
-from synthetic.lidar_streams import Stream, device_stream
 
 # every format each model's emulator speaks and the driver decodes (ultra capsules, the A
 # series' Boost/Sensitivity/Stability modes, are not decoded: see README)

@@ -8,13 +8,13 @@ from pathlib import Path
 
 import numpy as np
 
+from fleetmap.devtools.synthetic.merge_views import CutPair, cut_pair
 from merge_server.convert import from_occupancy
 from merge_server.merging.gridmap import GridMap
 from merge_server.merging.se2 import Rigid2
 from protocol.grid import OccupancyGrid
 from protocol.mapfile import read_map
 from protocol.se2 import wrap
-from synthetic.merge_views import CutPair, cut_pair
 
 DATA = Path(__file__).resolve().parents[2] / "data" / "maps"
 WILLOW = DATA / "willow_garage" / "willow-full-0.05.yaml"

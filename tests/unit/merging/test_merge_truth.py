@@ -1,14 +1,19 @@
-"""The merge benchmark's ground-truth strata (synthetic/merge_truth.py): a corridor and a
-symmetric hall are self-similar, an asymmetric room is not; wall length counts what both
-views saw."""
+"""The merge benchmark's ground-truth strata (fleetmap/devtools/synthetic/merge_truth.py): a
+corridor and a symmetric hall are self-similar, an asymmetric room is not; wall length counts
+what both views saw."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from fleetmap.devtools.synthetic.merge_truth import (
+    SELF_SIMILAR,
+    overlap_truth,
+    self_similarity,
+    wall_bin,
+)
 from protocol.grid import OccupancyGrid
-from synthetic.merge_truth import SELF_SIMILAR, overlap_truth, self_similarity, wall_bin
 
 
 def _grid(walls: np.ndarray, res: float = 0.1) -> OccupancyGrid:

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from fleetmap.devtools.synthetic.slam_world import OFFICE_TOUR, drive, office
 from protocol.grid import FREE_MAX, OCCUPIED_MIN, OccupancyGrid
 from robot_agent.mapview import TrinaryView
 from robot_agent.replay.outputs import cropped_grid, replayed_grid
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.hector import HectorSlam
-from synthetic.slam_world import OFFICE_TOUR, drive, office
 
 
 def test_replayed_and_published_maps_classify_cells_the_same_way() -> None:

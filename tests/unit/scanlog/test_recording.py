@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fleetmap.devtools.synthetic.slam_world import lidar_scan, office
 from robot_agent.drive.config import DriveConfig
 from robot_agent.drive.controller import DriveController
 from robot_agent.drive.kinematics import Twist
@@ -17,7 +18,6 @@ from robot_agent.scanlog.fleetmap_log import ScanLogWriter, read_fleetmap_log
 from robot_agent.scanlog.record import ScanRecord
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.hector import HectorSlam
-from synthetic.slam_world import lidar_scan, office
 from tests.unit.drive.clock import FakeClock
 
 

@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
+from fleetmap.devtools.synthetic.slam_world import OFFICE_TOUR, drive, lidar_scan, office
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.evaluation import ate_rms
 from robot_agent.slam.hector import HectorSlam
 from robot_agent.slam.scan import Scan
-from synthetic.slam_world import OFFICE_TOUR, drive, lidar_scan, office
 
 
 def _distance_to_walls(walls: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:

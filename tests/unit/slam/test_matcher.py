@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
+from fleetmap.devtools.synthetic.slam_world import lidar_scan, office
 from protocol.se2 import transform_points
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.maps import MultiResolutionMap
 from robot_agent.slam.matcher import Steps, match_level, match_levels
 from robot_agent.slam.scan import scan_points
-from synthetic.slam_world import lidar_scan, office
 
 TRUE = (1.2, 0.8, 0.4)
 STEPS = [

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
+from fleetmap.devtools.synthetic.slam_world import corridor, lidar_scan, office
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.hector import HectorSlam
 from robot_agent.slam.quality import covariance, degeneracy
-from synthetic.slam_world import corridor, lidar_scan, office
 
 
 def _two_scans(walls: np.ndarray) -> tuple[HectorSlam, object]:

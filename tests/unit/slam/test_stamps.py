@@ -6,9 +6,9 @@ import math
 
 import pytest
 
+from fleetmap.devtools.synthetic.slam_world import lidar_scan, office
 from robot_agent.slam.hector import HectorSlam
 from robot_agent.slam.stamps import StampGuard
-from synthetic.slam_world import lidar_scan, office
 
 
 def steady(guard: StampGuard, n: int, period: float = 0.2, t0: float = 100.0) -> float:

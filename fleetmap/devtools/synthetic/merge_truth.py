@@ -50,7 +50,9 @@ def _pooled(walls: NDArray[np.bool_], factor: int) -> NDArray[np.bool_]:
     h, w = walls.shape
     hp, wp = -h % factor, -w % factor
     padded = np.pad(walls, ((0, hp), (0, wp)))
-    return padded.reshape((h + hp) // factor, factor, (w + wp) // factor, factor).any(axis=(1, 3))
+    blocks = padded.reshape((h + hp) // factor, factor, (w + wp) // factor, factor)
+    pooled: NDArray[np.bool_] = np.asarray(blocks.any(axis=(1, 3)), dtype=np.bool_)
+    return pooled
 
 
 def self_similarity(walls: NDArray[np.bool_], min_shift_cells: float) -> float:

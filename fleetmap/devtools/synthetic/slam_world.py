@@ -53,7 +53,7 @@ def cast(walls: F64, x: F64, y: F64, angles: F64, max_range: float = 12.0) -> F6
         u = (wx * dy[:, None] - wy * dx[:, None]) / denom  # along the segment
     hit = (np.abs(denom) > 1e-12) & (t > 1e-9) & (u >= 0) & (u <= 1)
     t = np.where(hit, t, np.inf)
-    r = t.min(axis=1)
+    r: F64 = np.asarray(t.min(axis=1), dtype=np.float64)
     r[r > max_range] = np.inf
     return r
 
