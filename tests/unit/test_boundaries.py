@@ -86,6 +86,8 @@ def violations(path: Path) -> list[str]:
         own = [n for n in names if n.startswith(pkg)]
         shared = [n for n in names if n in PURE_PROTOCOL]
         allowed = (STDLIB - IMPURE_STDLIB) | {"numpy", "cv2"}
+        if pkg != "robot_agent.drive":
+            allowed |= {"scipy"}  # the pose-graph optimizer (issue 16)
         bad = sorted(
             t
             for t in tops - allowed
@@ -135,11 +137,11 @@ def test_module_respects_import_boundaries(path: Path) -> None:
 
 
 def test_tests_and_benchmarks_never_import_each_other() -> None:
-    """Shared synthetic data lives in synthetic/, which both import."""
+    """Shared synthetic data lives in fleetmap/devtools/synthetic/, which both import."""
     forbidden = {
         "tests": {"benchmarks"},
         "benchmarks": {"tests"},
-        "synthetic": {"tests", "benchmarks"},
+        "fleetmap/devtools/synthetic": {"tests", "benchmarks"},
     }
     bad = [
         f"{rel(p)} imports {n}"
