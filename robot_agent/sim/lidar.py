@@ -150,6 +150,10 @@ class SimulatedLidar:
         self._next_period, self._next_phase = self._draw_turn()
         self.turns = 0
 
+    def set_caster(self, caster: RayCaster) -> None:
+        """Cast in a changed world from now on (see ``Simulation.change_world``)."""
+        self._beams.caster = caster
+
     def _draw_turn(self) -> tuple[float, float]:
         sp = self.spec
         period = 1.0 / sp.rate_hz
@@ -221,6 +225,9 @@ class LidarScene:
         self.time_offset = time_offset
 
     per_sample_times = True  # the emulator may pass one time per angle
+
+    def set_caster(self, caster: RayCaster) -> None:
+        self._beams.caster = caster
 
     def __call__(self, angles: FloatArray, t: FloatArray | float) -> FloatArray:
         a = np.asarray(angles, dtype=np.float64)

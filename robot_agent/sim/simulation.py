@@ -149,6 +149,23 @@ class Simulation:
         self._t0 = t0
         self._ticks = 0  # control ticks done; tick k is due at t0 + k * control_period
         self._pending: list[Revolution] = []
+        self._scenes: list[LidarScene] = []
+
+    def change_world(self, world: World) -> None:
+        """The world changes under the robot (a door closes, a person walks by): beams and
+        collisions use ``world`` from now on; the autopilot keeps planning on the old one.
+        ``world`` must have the same grid as the old one."""
+        if world.shape != self.world.shape or world.resolution != self.world.resolution:
+            raise WorldError(
+                f"{world.name}: a changed world must keep the grid of {self.world.name}"
+            )
+        self.world = world
+        self.caster = RayCaster(world)
+        self.base.world = world
+        if self.lidar is not None:
+            self.lidar.set_caster(self.caster)
+        for scene in self._scenes:
+            scene.set_caster(self.caster)
 
     # -- state ------------------------------------------------------------------------------
 
@@ -234,7 +251,9 @@ class Simulation:
         """This robot's lidar as a scene for the RPLIDAR emulator (see :class:`LidarScene`);
         someone else steps the simulation (e.g. :class:`RealtimeSimulation`)."""
         rng = np.random.default_rng(self._scene_seed) if noise else None
-        return LidarScene(self.lidar_spec, self.caster, self.base.truth, rng, time_offset)
+        scene = LidarScene(self.lidar_spec, self.caster, self.base.truth, rng, time_offset)
+        self._scenes.append(scene)
+        return scene
 
     def stepping_scene(self, *, noise: bool = True, time_offset: float = 0.0) -> SteppingScene:
         """A scene that first runs this simulation up to the time it is asked about: an

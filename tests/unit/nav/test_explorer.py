@@ -1,0 +1,131 @@
+"""The explorer on simulated hardware (virtual clock): the simulated lidar feeds the real
+SLAM, the explorer drives from the SLAM's pose and map alone, the truth only judges."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from robot_agent.drive.kinematics import Twist
+from robot_agent.nav.coverage import CoverageMap
+from robot_agent.nav.explorer import Explorer
+from robot_agent.nav.safety import SafetySpec, gap_ahead, limit_twist
+from robot_agent.sim.obstacles import ChangingWorld, Obstacle
+from robot_agent.sim.simulation import Simulation
+from robot_agent.sim.virtual_robot import VirtualRobot
+from robot_agent.sim.world import World
+
+
+def two_rooms() -> World:
+    """8 x 5 m, two rooms joined by a 1 m door, three boxes (so the SLAM has corners)."""
+    w = np.zeros((100, 160), dtype=bool)
+    w[:2, :] = w[-2:, :] = True
+    w[:, :2] = w[:, -2:] = True
+    w[:, 79:81] = True
+    w[40:60, 79:81] = False
+    w[15:25, 30:40] = True
+    w[70:80, 110:125] = True
+    w[20:30, 130:134] = True
+    return World.from_walls(w, 0.05, name="two rooms")
+
+
+def explore(world: World, start: tuple[float, float, float], limit: float) -> VirtualRobot:
+    sim = Simulation(world, start, 0, control="external")
+    bot = VirtualRobot(sim)
+    bot.explorer.start(0.0)
+    while sim.time < limit and bot.explorer.state == "exploring":
+        bot.step(2.0)
+    return bot
+
+
+@pytest.mark.slow
+def test_a_robot_explores_two_rooms_from_its_slam_pose_and_stops_when_done() -> None:
+    world = two_rooms()
+    bot = explore(world, (1.5, 2.5, 0.3), limit=400.0)
+    sim = bot.sim
+    assert bot.explorer.state == "done", bot.explorer.status()
+    assert sim.base.contacts == 0
+    # what its lidar saw of the true world from its true poses, over the free space
+    cov = CoverageMap(world, sim.caster, sensor_range=6.0)
+    xyz = np.array([sim.truth.at(t) for t in np.arange(0.0, sim.time, 0.5)])
+    cov.observe(xyz[:, 0], xyz[:, 1])
+    assert cov.fraction > 0.9, cov.fraction
+    assert sim.truth.at(sim.time)[0] > 4.0 or xyz[:, 0].max() > 5.0  # it went next door
+    # done means stopped: the wheels stay still
+    bot.step(2.0)
+    assert bot.last_twist == Twist()
+
+
+@pytest.mark.slow
+def test_an_obstacle_that_appears_in_front_stops_the_robot_before_contact() -> None:
+    world = two_rooms()
+    sim = Simulation(world, (1.5, 2.5, 0.0), 0, control="external")
+    bot = VirtualRobot(sim)
+    bot.explorer.start(0.0)
+    while sim.time < 60 and math.hypot(*sim.base.twist.as_array()[:2]) < 0.2:
+        bot.step(0.5)
+    assert math.hypot(*sim.base.twist.as_array()[:2]) >= 0.2, "the robot never got going"
+    # a box appears 0.5 m ahead of the rim, across the direction of travel
+    x, y, th = sim.pose
+    tw = sim.base.twist
+    heading = th + math.atan2(tw.vy, tw.vx)
+    d = sim.base_spec.radius + 0.5 + 0.2
+    box = Obstacle((x + d * math.cos(heading), y + d * math.sin(heading)), (0.2, 0.2))
+    changing = ChangingWorld(world, [box])
+    assert changing.update(sim)
+    start = sim.time
+    while sim.time < start + 15.0:
+        bot.step(0.5)
+        assert sim.base.contacts == 0, "the robot ran into the box"
+    # it stopped short of the box (or went around it), it did not touch it
+    assert world.clearance_at(*sim.pose[:2]) > 0
+
+
+def test_the_gap_ahead_counts_only_the_swept_corridor() -> None:
+    spec = SafetySpec(robot_radius=0.15, side_margin=0.05)
+    pts = np.array([[1.0, 0.0], [0.3, 0.5], [-1.0, 0.0]])
+    assert gap_ahead(pts, (1.0, 0.0), spec) == pytest.approx(0.85)
+    assert gap_ahead(pts, (0.0, 1.0), spec) == spec.sensor_range  # nothing straight up
+    assert gap_ahead(pts, (-1.0, 0.0), spec) == pytest.approx(0.85)
+
+
+def test_speed_drops_to_zero_at_the_stop_distance_and_turning_stays_allowed() -> None:
+    spec = SafetySpec()
+    wall = np.array([[spec.robot_radius + spec.stop_distance - 0.01, 0.0]])
+    assert limit_twist(Twist(0.3, 0.0, 0.5), wall, spec) == Twist(0.0, 0.0, 0.5)
+    far = np.array([[3.0, 0.0]])
+    assert limit_twist(Twist(0.3, 0.0, 0.0), far, spec) == Twist(0.3, 0.0, 0.0)
+    near = np.array([[0.5, 0.0]])
+    slowed = limit_twist(Twist(0.0, 0.0, 0.0), near, spec)
+    assert slowed == Twist()
+    strafing = limit_twist(Twist(0.0, 0.3, 0.0), near, spec)  # the wall is beside it
+    assert strafing == Twist(0.0, 0.3, 0.0)
+    toward = limit_twist(Twist(0.3, 0.0, 0.0), near, spec)
+    assert 0 < toward.vx < 0.3
+
+
+def test_a_stopped_explorer_commands_zero() -> None:
+    world = two_rooms()
+    sim = Simulation(world, (1.5, 2.5, 0.0), 0, control="external")
+    bot = VirtualRobot(sim)
+    bot.explorer.start(0.0)
+    while sim.time < 30 and bot.last_twist == Twist():
+        bot.step(0.2)
+    assert bot.last_twist != Twist()
+    bot.explorer.stop("explore stop")
+    bot.step(0.1)
+    assert bot.last_twist == Twist()
+    assert bot.explorer.status().state == "stopped"
+
+
+def test_a_stale_pose_stops_the_robot() -> None:
+    ex = Explorer()
+    ex.state, ex.goal, ex.source = "exploring", (3.0, 0.0), "own"
+    ex.follower.set_path(np.array([[0.0, 0.0], [3.0, 0.0]]))
+    pts = np.zeros((0, 2))
+    moving = ex.command((0.0, 0.0, 0.0), 0.05, pts, 0.05, 0.0, 0.05)
+    assert moving.vx > 0
+    assert ex.command((0.0, 0.0, 0.0), 2.0, pts, 0.05, 0.1, 0.05) == Twist()
+    assert ex.command((0.0, 0.0, 0.0), 0.05, pts, 0.05, 0.2, 0.05, slam_ok=False) == Twist()
