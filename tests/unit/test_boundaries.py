@@ -32,7 +32,12 @@ IMPURE_STDLIB = {
     "shutil",
     "tempfile",
 }
-ALGORITHMS = ("robot_agent/slam", "robot_agent/drive", "merge_server/merging")
+ALGORITHMS = (
+    "robot_agent/slam",
+    "robot_agent/drive",
+    "merge_server/merging",
+    "merge_server/exploration",
+)
 # the only parts of protocol/ an algorithm may use: the shared SE(2) math and grid constants
 PURE_PROTOCOL = {"protocol.se2", "protocol.grid"}
 
@@ -78,11 +83,7 @@ def violations(path: Path) -> list[str]:
             allowed |= {"cv2"}
         out += [f"{r} imports {t}" for t in sorted(tops - allowed)]
     if any(r == a or r.startswith(a + "/") for a in ALGORITHMS):
-        pkg = (
-            "robot_agent.slam"
-            if "slam" in r
-            else ("merge_server.merging" if "merging" in r else "robot_agent.drive")
-        )
+        pkg = next(a for a in ALGORITHMS if r == a or r.startswith(a + "/")).replace("/", ".")
         own = [n for n in names if n.startswith(pkg)]
         shared = [n for n in names if n in PURE_PROTOCOL]
         allowed = (STDLIB - IMPURE_STDLIB) | {"numpy", "cv2"}

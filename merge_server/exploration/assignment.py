@@ -1,0 +1,128 @@
+"""Which robot explores which frontier (Burgard et al. 2005, coordinated multi-robot
+exploration): greedily, the (robot, frontier) pair of highest ``utility - cost_weight *
+cost`` is assigned, then every frontier within ``discount_radius`` of the goal just given
+loses utility ``U *= d / discount_radius`` (what the first robot will see there is no longer
+new), the chosen frontier loses all of it, and so on until every robot has a goal or no
+frontier is left. Two robots therefore never hold the same goal.
+
+The cost is the path length over the global map's known free space (a breadth-first
+distance on a grid coarsened to ``cell`` metres whose cells are free when all their cells
+are, 8-connected; a goal takes the best of its coarse cell's neighbours, as a frontier
+cell's own coarse cell touches unknown space); a frontier a robot cannot
+reach costs infinity and is never given to it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from merge_server.exploration.frontiers import Frontier
+
+__all__ = ["Assignment", "assign", "path_costs"]
+
+
+@dataclass(frozen=True)
+class Assignment:
+    robot_id: str
+    goal: tuple[float, float]  # fleet frame
+    utility: float
+    cost: float  # m
+
+
+def _coarse_free(free: NDArray[np.bool_], f: int) -> NDArray[np.bool_]:
+    h, w = free.shape
+    ch, cw = -(-h // f), -(-w // f)
+    pad = np.zeros((ch * f, cw * f), dtype=bool)
+    pad[:h, :w] = free
+    return np.asarray(pad.reshape(ch, f, cw, f).all(axis=(1, 3)), dtype=bool)
+
+
+def path_costs(
+    free: NDArray[np.bool_],
+    resolution: float,
+    origin: tuple[float, float],
+    start: tuple[float, float],
+    goals: Sequence[tuple[float, float]],
+    *,
+    cell: float = 0.2,
+) -> list[float]:
+    """Path length (m) from ``start`` to each goal through free cells (inf: unreachable)."""
+    f = max(1, round(cell / resolution))
+    grid = _coarse_free(free, f)
+    h, w = grid.shape
+    size = f * resolution
+
+    def cell_of(p: tuple[float, float]) -> tuple[int, int]:
+        return int((p[1] - origin[1]) // size), int((p[0] - origin[0]) // size)
+
+    dist = np.full((h, w), np.inf)
+    r0, c0 = cell_of(start)
+    if not (0 <= r0 < h and 0 <= c0 < w):
+        return [math.inf] * len(goals)
+    grid[r0, c0] = True
+    dist[r0, c0] = 0.0
+    queue = deque([(r0, c0)])
+    steps = [(1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0)]
+    steps += [(dr, dc, math.sqrt(2.0)) for dr in (1, -1) for dc in (1, -1)]
+    # breadth-first with diagonal steps: a slight overestimate of the octile distance,
+    # enough to rank frontiers (Dijkstra's exactness is not worth its heap here)
+    while queue:
+        r, c = queue.popleft()
+        base = dist[r, c]
+        for dr, dc, wgt in steps:
+            rr, cc = r + dr, c + dc
+            if 0 <= rr < h and 0 <= cc < w and grid[rr, cc] and dist[rr, cc] > base + wgt:
+                dist[rr, cc] = base + wgt
+                queue.append((rr, cc))
+    out = []
+    for g in goals:
+        r, c = cell_of(g)
+        near = dist[max(0, r - 1) : r + 2, max(0, c - 1) : c + 2]
+        out.append(float(near.min()) * size if near.size else math.inf)
+    return out
+
+
+def assign(
+    frontiers: Sequence[Frontier],
+    costs: Mapping[str, Sequence[float]],
+    *,
+    cost_weight: float = 1.0,
+    discount_radius: float = 3.0,
+) -> list[Assignment]:
+    """Goals for the robots of ``costs`` (robot id -> path cost to each frontier)."""
+    utility = np.array([f.gain for f in frontiers], dtype=np.float64)
+    xy = np.array([(f.x, f.y) for f in frontiers], dtype=np.float64).reshape(-1, 2)
+    cost = {rid: np.asarray(c, dtype=np.float64) for rid, c in costs.items()}
+    for rid, c in cost.items():
+        if c.shape != utility.shape:
+            raise ValueError(f"robot {rid}: {c.size} costs for {utility.size} frontiers")
+    free_robots = sorted(cost)
+    out: list[Assignment] = []
+    taken = np.zeros(utility.shape, dtype=bool)
+    while free_robots and not taken.all():
+        best: tuple[float, str, int] | None = None
+        for rid in free_robots:
+            score = utility - cost_weight * cost[rid]
+            score[taken | ~np.isfinite(cost[rid])] = -np.inf
+            i = int(np.argmax(score))
+            if np.isfinite(score[i]) and (best is None or score[i] > best[0]):
+                best = (float(score[i]), rid, i)
+        if best is None:
+            break
+        _, rid, i = best
+        out.append(
+            Assignment(
+                rid, (float(xy[i, 0]), float(xy[i, 1])), float(utility[i]), float(cost[rid][i])
+            )
+        )
+        free_robots.remove(rid)
+        taken[i] = True
+        d = np.hypot(xy[:, 0] - xy[i, 0], xy[:, 1] - xy[i, 1])
+        utility *= np.clip(d / discount_radius, 0.0, 1.0)
+    return out

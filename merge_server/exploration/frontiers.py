@@ -1,0 +1,116 @@
+"""Frontiers of the global map and what a robot would see from them.
+
+A frontier cell is a free cell (``0..free_max``) with an unknown 4-neighbour; 8-connected
+clusters of at least ``min_cells`` cells are frontiers, each represented by its cell nearest
+to the cluster's centroid. The information gain of a frontier is the unknown area (m^2) a
+lidar of ``sensor_range`` would see from that point: ``beams`` rays cast on the global map,
+each counting the unknown cells it crosses until it meets an occupied cell.
+
+Grids follow :mod:`protocol.grid`: ``data[row, col]``, row 0 at the bottom, ``origin`` the
+lower-left corner of cell (0, 0) in the fleet frame (no yaw).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["Frontier", "find_frontiers", "information_gain"]
+
+
+@dataclass(frozen=True)
+class Frontier:
+    x: float  # m, fleet frame
+    y: float
+    cells: int
+    gain: float  # m^2 of unknown space visible from (x, y)
+
+
+def _classes(
+    data: NDArray[np.int8], free_max: int, occupied_min: int
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
+    free = (data >= 0) & (data <= free_max)
+    occ = data >= occupied_min
+    return free, occ, ~free & ~occ
+
+
+def information_gain(
+    data: NDArray[np.int8],
+    resolution: float,
+    origin: tuple[float, float],
+    x: float,
+    y: float,
+    *,
+    sensor_range: float = 4.0,
+    beams: int = 72,
+    occupied_min: int = 65,
+    free_max: int = 45,
+) -> float:
+    """Unknown area (m^2) seen from (x, y): rays stop at occupied cells and the grid's edge."""
+    _, occ, unknown = _classes(data, free_max, occupied_min)
+    h, w = data.shape
+    step = 0.5
+    n = int(sensor_range / resolution / step)
+    s = np.arange(1, n + 1) * step
+    a = np.linspace(-math.pi, math.pi, beams, endpoint=False)
+    cx = (x - origin[0]) / resolution
+    cy = (y - origin[1]) / resolution
+    cols = np.floor(cx + np.cos(a)[:, None] * s[None, :]).astype(np.int64)
+    rows = np.floor(cy + np.sin(a)[:, None] * s[None, :]).astype(np.int64)
+    inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+    r, c = np.clip(rows, 0, h - 1), np.clip(cols, 0, w - 1)
+    blocked = occ[r, c] | ~inside
+    alive = np.cumsum(blocked, axis=1) == 0
+    seen = np.zeros((h, w), dtype=bool)
+    seen[r[alive], c[alive]] = True
+    return float(np.count_nonzero(seen & unknown)) * resolution * resolution
+
+
+def find_frontiers(
+    data: NDArray[np.int8],
+    resolution: float,
+    origin: tuple[float, float],
+    *,
+    min_cells: int = 6,
+    sensor_range: float = 4.0,
+    free_max: int = 45,
+    occupied_min: int = 65,
+) -> list[Frontier]:
+    """The frontier clusters of a grid with their gains, largest gain first."""
+    d = np.asarray(data)
+    if d.ndim != 2 or d.size == 0:
+        raise ValueError("find_frontiers needs a non-empty 2-D grid")
+    free, _, unknown = _classes(d, free_max, occupied_min)
+    u = np.pad(unknown, 1, constant_values=False)
+    front = free & (u[:-2, 1:-1] | u[2:, 1:-1] | u[1:-1, :-2] | u[1:-1, 2:])
+    if not front.any():
+        return []
+    n, labels, stats, centroids = cv2.connectedComponentsWithStats(
+        front.astype(np.uint8), connectivity=8
+    )
+    out = []
+    for k in range(1, n):
+        cells = int(stats[k, cv2.CC_STAT_AREA])
+        if cells < min_cells:
+            continue
+        rows, cols = np.nonzero(labels == k)
+        i = int(np.argmin((cols - centroids[k][0]) ** 2 + (rows - centroids[k][1]) ** 2))
+        x = origin[0] + (int(cols[i]) + 0.5) * resolution
+        y = origin[1] + (int(rows[i]) + 0.5) * resolution
+        gain = information_gain(
+            d,
+            resolution,
+            origin,
+            x,
+            y,
+            sensor_range=sensor_range,
+            free_max=free_max,
+            occupied_min=occupied_min,
+        )
+        out.append(Frontier(x, y, cells, gain))
+    out.sort(key=lambda f: -f.gain)
+    return out

@@ -1,0 +1,81 @@
+"""The server's exploration algorithms on synthetic global maps: frontiers, their gain by
+ray casting, and Burgard's coordinated assignment (two robots never hold the same goal)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from merge_server.exploration.assignment import assign, path_costs
+from merge_server.exploration.frontiers import Frontier, find_frontiers, information_gain
+
+RES = 0.1
+
+
+def corridor() -> np.ndarray:
+    """A 10 x 2 m known corridor in a 20 x 10 m unknown grid, open at both ends."""
+    g = np.full((100, 200), -1, dtype=np.int8)
+    g[40:60, 50:150] = 0
+    g[39, 50:150] = g[60, 50:150] = 100
+    return g
+
+
+def test_the_corridor_has_two_frontiers_one_at_each_end() -> None:
+    fs = find_frontiers(corridor(), RES, (0.0, 0.0))
+    assert len(fs) == 2
+    xs = sorted(f.x for f in fs)
+    assert xs[0] == pytest.approx(5.05, abs=0.11) and xs[1] == pytest.approx(14.95, abs=0.11)
+    assert all(f.gain > 5.0 and f.cells == 20 for f in fs)
+
+
+def test_walls_block_the_gain() -> None:
+    g = corridor()
+    open_gain = information_gain(g, RES, (0.0, 0.0), 14.9, 5.0)
+    g[30:70, 151] = 100  # a wall right after the east end
+    assert information_gain(g, RES, (0.0, 0.0), 14.9, 5.0) < 0.2 * open_gain
+
+
+def test_two_robots_never_hold_the_same_goal() -> None:
+    g = corridor()
+    fs = find_frontiers(g, RES, (0.0, 0.0))
+    free = (g >= 0) & (g <= 45)
+    # both robots stand near the west end: without coordination both would go west
+    robots = {"r1": (6.0, 5.0), "r2": (6.5, 5.0)}
+    costs = {
+        rid: path_costs(free, RES, (0.0, 0.0), p, [(f.x, f.y) for f in fs])
+        for rid, p in robots.items()
+    }
+    out = assign(fs, costs)
+    assert sorted(a.robot_id for a in out) == ["r1", "r2"]
+    assert out[0].goal != out[1].goal
+    west = min(fs, key=lambda f: f.x)
+    # the robot closest to the west end goes there, the other one east
+    by = {a.robot_id: a.goal for a in out}
+    assert by["r1"] == (west.x, west.y)
+
+
+def test_close_frontiers_are_discounted_so_the_second_robot_goes_elsewhere() -> None:
+    fs = [Frontier(0.0, 0.0, 10, 10.0), Frontier(0.5, 0.0, 10, 9.5), Frontier(8.0, 0.0, 10, 6.0)]
+    costs = {"a": [1.0, 1.0, 8.0], "b": [1.0, 1.0, 8.0]}
+    out = assign(fs, costs, cost_weight=0.1)
+    goals = {a.goal for a in out}
+    assert len(goals) == 2 and (8.0, 0.0) in goals
+    # without the discount the second robot would take the neighbour of the first goal
+    plain = assign(fs, costs, cost_weight=0.1, discount_radius=1e-9)
+    assert {a.goal for a in plain} == {(0.0, 0.0), (0.5, 0.0)}
+
+
+def test_unreachable_frontiers_are_never_given_and_more_robots_than_frontiers_wait() -> None:
+    fs = [Frontier(0.0, 0.0, 10, 10.0)]
+    out = assign(fs, {"a": [math.inf], "b": [3.0], "c": [1.0]})
+    assert [(a.robot_id, a.goal) for a in out] == [("c", (0.0, 0.0))]
+
+
+def test_path_costs_go_around_walls() -> None:
+    free = np.ones((50, 50), dtype=bool)
+    free[0:45, 25] = False  # a wall with a gap at the top
+    d = path_costs(free, RES, (0.0, 0.0), (1.0, 0.5), [(4.0, 0.5), (1.0, 4.0)])
+    assert d[0] > 2 * 3.0  # up to the gap and down again, not 3 m straight
+    assert d[1] == pytest.approx(3.5, abs=0.5)
