@@ -13,6 +13,7 @@ from protocol.errors import DecodeError, KeyExprError, ProtocolError
 from protocol.gridcodec import decode_snapshot
 from protocol.keys import DEFAULT_PREFIX, Keys
 from protocol.messages import (
+    ExploreGoal,
     MapDelta,
     MapSnapshot,
     Pose,
@@ -35,6 +36,7 @@ DECODERS: dict[str, Any] = {
     "global.status": ServerStatus,
     "robot.cmd_vel": VelocityCommand,
     "global.transform": Transform,
+    "global.goal": ExploreGoal,
     "robot.map": MapSnapshot,
     "global.map": MapSnapshot,
 }

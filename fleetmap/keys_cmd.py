@@ -7,7 +7,7 @@ import json
 import sys
 
 from protocol.errors import ProtocolError
-from protocol.keys import STREAMS, Keys
+from protocol.keys import COMMAND_VERBS, STREAMS, Keys
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -24,7 +24,7 @@ def run(args: argparse.Namespace) -> int:
             if s.per_robot and args.robot:
                 key = keys.key(s.name, args.robot, verb="estop" if "{verb}" in s.pattern else None)
                 if "{verb}" in s.pattern:
-                    key = key.rsplit("/", 1)[0] + "/{estop,rearm,save}"
+                    key = key.rsplit("/", 1)[0] + "/{" + ",".join(COMMAND_VERBS) + "}"
             else:
                 key = keys.wildcard(s.name)
             rate = (

@@ -8,12 +8,13 @@ different prefixes)::
     <prefix>/robot/<id>/pose          robot -> all   pose + covariance (JSON)
     <prefix>/robot/<id>/status        robot -> all   status (JSON)
     <prefix>/robot/<id>/cmd_vel       ops -> robot   velocity command (msgpack or JSON)
-    <prefix>/robot/<id>/cmd/<verb>    queryable      estop / rearm / save (JSON reply)
+    <prefix>/robot/<id>/cmd/<verb>    queryable      estop / rearm / save / explore (JSON reply)
     <prefix>/robot/<id>/alive         liveliness     presence
     <prefix>/global/map/delta         server -> all  global map deltas (msgpack)
     <prefix>/global/map               queryable      full global map (msgpack)
     <prefix>/global/transform/<id>    server -> all  robot map frame -> fleet frame (JSON)
     <prefix>/global/pose/<id>         server -> all  robot pose in the fleet frame (JSON)
+    <prefix>/global/goal/<id>         server -> robot exploration goal, robot map frame (JSON)
     <prefix>/global/status            server -> all  server status (JSON)
     <prefix>/global/alive             liveliness     merge server presence
 
@@ -49,7 +50,7 @@ __all__ = [
 DEFAULT_PREFIX = "fleet"
 ROBOT_ID_RE = re.compile(r"^[a-z0-9][a-z0-9_-]{0,62}$")
 _CHUNK_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
-COMMAND_VERBS = ("estop", "rearm", "save")
+COMMAND_VERBS = ("estop", "rearm", "save", "explore")
 
 Kind = Literal["publisher", "queryable", "liveliness"]
 Priority = Literal["real_time", "interactive_high", "data", "data_low", "background"]
@@ -147,7 +148,7 @@ STREAMS: dict[str, Stream] = {
             JSON,
             None,
             priority="interactive_high",
-            description="estop, rearm, save: JSON reply",
+            description="estop, rearm, save, explore (action start|stop|home): JSON reply",
         ),
         Stream(
             "robot.alive",
@@ -196,6 +197,16 @@ STREAMS: dict[str, Stream] = {
             JSON,
             10.0,
             description="robot pose in the fleet frame",
+        ),
+        Stream(
+            "global.goal",
+            "global/goal/{id}",
+            "publisher",
+            "server -> robot",
+            JSON,
+            1.0,
+            priority="interactive_high",
+            description="exploration order for a robot, in its own map frame",
         ),
         Stream(
             "global.status",

@@ -19,9 +19,11 @@ from protocol.keys import ROBOT_ID_RE
 from protocol.wire import Fields, pack, unpack
 
 __all__ = [
+    "EXPLORE_MODES",
     "MAP_FRAMES",
     "MOTOR_STATES",
     "ROBOT_MODES",
+    "ExploreGoal",
     "MapDelta",
     "MapSnapshot",
     "Pose",
@@ -256,6 +258,46 @@ class Transform(_JsonMessage):
             theta=f.real("theta", lo=-PI_TOL, hi=PI_TOL),
             score=f.real("score", lo=-1e6, hi=1e6),
             method=f.text("method", max_len=64),
+        )
+
+
+EXPLORE_MODES = ("goal", "own", "stop", "home")
+
+
+@dataclass(frozen=True)
+class ExploreGoal(_JsonMessage):
+    """The merge server's exploration order for one robot, in that robot's own map frame
+    (the fleet-frame goal through the inverse of the robot's transform). ``mode``: "goal"
+    go to (x, y); "own" explore your own frontiers; "stop" stand still; "home" go to your
+    map's origin (where you started). ``seq`` grows with every new order."""
+
+    TYPE: ClassVar[str] = "explore_goal"
+    robot_id: str
+    stamp: float
+    seq: int
+    mode: str
+    x: float = 0.0
+    y: float = 0.0
+
+    def to_fields(self) -> dict[str, Any]:
+        return {
+            "robot_id": self.robot_id,
+            "stamp": self.stamp,
+            "seq": self.seq,
+            "mode": self.mode,
+            "x": self.x,
+            "y": self.y,
+        }
+
+    @classmethod
+    def from_fields(cls, f: Fields) -> Self:
+        return cls(
+            robot_id=f.text("robot_id", pattern=_ID),
+            stamp=f.real("stamp", lo=0, hi=MAX_STAMP),
+            seq=f.integer("seq", lo=0, hi=2**63 - 1),
+            mode=f.text("mode", choices=EXPLORE_MODES),
+            x=f.real("x", lo=-1e6, hi=1e6),
+            y=f.real("y", lo=-1e6, hi=1e6),
         )
 
 

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from protocol.errors import DecodeError
 from protocol.messages import (
+    ExploreGoal,
     MapDelta,
     MapSnapshot,
     Pose,
@@ -87,6 +88,8 @@ EXAMPLES = [
         tiles=b"\x00\x00\x01\x00",
         payload=b"\x00" * 2048,
     ),
+    ExploreGoal("r2", 1.7e9, 3, "goal", 2.5, -1.25),
+    ExploreGoal("r3", 1.7e9, 0, "own"),
 ]
 
 
@@ -182,7 +185,16 @@ def test_delta_base_must_precede_seq() -> None:
         MapDelta.decode(msgpack.packb(d, use_bin_type=True))
 
 
-MESSAGE_TYPES = [Pose, VelocityCommand, RobotStatus, Transform, ServerStatus, MapSnapshot, MapDelta]
+MESSAGE_TYPES = [
+    Pose,
+    VelocityCommand,
+    RobotStatus,
+    Transform,
+    ExploreGoal,
+    ServerStatus,
+    MapSnapshot,
+    MapDelta,
+]
 
 
 @settings(max_examples=300, deadline=None)
