@@ -29,6 +29,7 @@ from robot_agent.commands import CommandArbiter, CommandSource
 from robot_agent.config import AgentConfig
 from robot_agent.drive.kinematics import Twist
 from robot_agent.drivetrain import DriveTrain
+from robot_agent.exploring import ACTIONS, ExploreRunner, scan_points
 from robot_agent.hw.interfaces import LidarDriver, Revolution
 from robot_agent.mappub import MapPublisher
 from robot_agent.mapview import TrinaryView
@@ -95,6 +96,7 @@ class Agent:
         wall: Callable[[], float] = time.time,
         command_source: CommandSource | None = None,
         observers: Sequence[ScanObserver] = (),
+        explorer: ExploreRunner | None = None,
     ) -> None:
         self.cfg = cfg
         self.lidar = lidar
@@ -107,6 +109,9 @@ class Agent:
         self.clock = clock
         self.wall = wall
         self.observers = tuple(observers)
+        self.explorer = explorer
+        if explorer is not None and command_source is None:
+            command_source = explorer.command
         self.commands = CommandArbiter(command_source, cfg.drive.control_period, clock())
         self.robot_id = cfg.robot.id
         self.view = (
@@ -167,7 +172,10 @@ class Agent:
         if self._map_dirty and now - self._last_map >= p.map_interval_s:
             self._last_map = now
             self._map_dirty = False
-            self.publisher.submit(self.published_grid())
+            grid = self.grid()
+            if self.explorer is not None:
+                self.explorer.submit_map(grid.data, grid.resolution, (grid.origin_x, grid.origin_y))
+            self.publisher.submit(self.view.update(grid) if self.view is not None else grid)
         if now - self._last_status >= 1.0 / p.status_hz:
             self._last_status = now
             self.transport.publish_status(self.status(now))
@@ -204,6 +212,8 @@ class Agent:
         self.last_result = res
         self._prev_pose = (rev.t_last, res.pose)
         self._map_dirty |= res.map_updated
+        if self.explorer is not None:
+            self.explorer.observe(res, scan_points(rev.angles, rev.ranges), rev.t_last)
         for observer in self.observers:
             observer.on_scan(rev, res)
 
@@ -250,6 +260,9 @@ class Agent:
         tf = self.transport.latest_transform()
         if tf is not None:
             self.transform = tf
+        goal = self.transport.latest_goal()
+        if goal is not None and self.explorer is not None:
+            self.explorer.goal(goal)
         for req in self.transport.pending_commands():
             self._command(req)
 
@@ -261,6 +274,8 @@ class Agent:
         elif req.verb == "rearm":
             ok = self.drive.rearm()
             req.reply(ok, "re-armed" if ok else f"cannot re-arm: {self.drive.status().reason}")
+        elif req.verb == "explore":
+            self._explore(req)
         elif req.verb == "save":
             try:
                 self._write_state(self.state())
@@ -271,6 +286,19 @@ class Agent:
                 req.reply(False, str(e))
             else:
                 req.reply(True, "saved", files=[str(f) for f in files])
+
+    def _explore(self, req: CommandRequest) -> None:
+        action = req.body.get("action", "start")
+        if self.explorer is None:
+            req.reply(False, "exploration is off on this robot ([explore] enabled = false)")
+        elif action not in ACTIONS:
+            req.reply(False, f"unknown explore action {action!r}; use one of {', '.join(ACTIONS)}")
+        else:
+            message = self.explorer.order(str(action))
+            if action == "stop":
+                self.drive.command(Twist())  # now, not at the next automatic command
+            s = self.explorer.status()
+            req.reply(True, message, state=s.state, goal=s.goal)
 
     def _check_lidar(self, now: float) -> None:
         quiet = now - self._last_rev
@@ -309,6 +337,7 @@ class Agent:
             "map_published": self.publisher.published,
             "map_dropped": self.publisher.dropped,
             "map_errors": self.publisher.errors,
+            **(self._explore_counters() if self.explorer is not None else {}),
         }
         pose = self._pose_at(now) if self._prev_pose is not None else None
         return robot_status(
@@ -325,6 +354,17 @@ class Agent:
             counters=counters,
             fleet_pose=fleet_pose(self.transform, pose) if pose is not None else None,
         )
+
+    def _explore_counters(self) -> dict[str, int]:
+        assert self.explorer is not None
+        s = self.explorer.status()
+        return {
+            **self.explorer.counters,
+            "explore_active": int(s.state in ("exploring", "going_home")),
+            "explore_done": int(s.state == "done"),
+            "explore_frontiers": s.frontiers,
+            "explore_blacklisted": s.blacklisted,
+        }
 
     def state(self) -> AgentState:
         return AgentState(self.robot_id, self.slam.state(), self.wall())

@@ -149,6 +149,32 @@ class RecordSection:
 
 
 @dataclass(frozen=True)
+class ExploreSection:
+    """``[explore]``: frontier exploration on the robot's own map and SLAM pose (started by
+    ``fleetmap explore start``, goals from the merge server once the robot is placed)."""
+
+    enabled: bool = True  # the explorer thread runs (it drives only when started)
+    autostart: bool = False  # explore from boot, without waiting for a start command
+    max_speed: float = 0.35  # m/s
+    robot_radius: float = 0.15  # m, the base as a disc
+    margin: float = 0.1  # m kept from walls by the planner, beyond the radius
+    stop_distance: float = 0.12  # m: a scan return this close ahead of the rim stops the base
+    slow_distance: float = 0.6  # m: inside this gap the speed ramps down
+    progress_timeout_s: float = 30.0  # a goal with no progress for this long is given up
+    plan_period_s: float = 1.0
+    pose_timeout_s: float = 0.6  # an older SLAM pose or scan stops the base
+    degenerate_speed: float = 0.1  # m/s while the SLAM calls the scan degenerate
+
+    def validate(self) -> None:
+        for name in self.__dataclass_fields__:
+            v = getattr(self, name)
+            if not isinstance(v, bool) and not v > 0:
+                raise ValueError(f"{name} must be > 0")
+        if self.slow_distance <= self.stop_distance:
+            raise ValueError("slow_distance must exceed stop_distance")
+
+
+@dataclass(frozen=True)
 class AgentConfig:
     robot: RobotSection = field(default_factory=RobotSection)
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
@@ -159,6 +185,7 @@ class AgentConfig:
     sim: SimSection = field(default_factory=SimSection)
     publish: PublishSection = field(default_factory=PublishSection)
     record: RecordSection = field(default_factory=RecordSection)
+    explore: ExploreSection = field(default_factory=ExploreSection)
 
     def validate(self) -> None:
         if self.lidar.driver == "sim" and self.motors.backend != "sim":

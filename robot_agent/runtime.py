@@ -27,6 +27,7 @@ from robot_agent.agent import STATE_KIND, STATE_VERSION, Agent, AgentState, Scan
 from robot_agent.config import AgentConfig
 from robot_agent.drive.controller import DriveController
 from robot_agent.drivetrain import DriveTrain
+from robot_agent.exploring import ExploreRunner
 from robot_agent.hardware import Hardware, build_hardware, sim_truth_at
 from robot_agent.hw.motors.registry import motor_guard, stop_quietly
 from robot_agent.mappub import MapPublisher
@@ -151,6 +152,11 @@ class AgentRuntime:
             truth_recorder = TruthRecorder(truth)
             observers.append(truth_recorder)
         autopilot = sim.route_command if sim is not None and cfg.sim.autopilot else None
+        explorer = None
+        if cfg.explore.enabled and autopilot is None:
+            explorer = ExploreRunner(cfg.explore)
+            explorer.start()
+            stack.callback(explorer.close)
         agent = self.agent = Agent(
             cfg,
             hw.lidar,
@@ -162,6 +168,7 @@ class AgentRuntime:
             stop=self.stop,
             command_source=autopilot,
             observers=observers,
+            explorer=explorer,
         )
         stack.callback(agent.shutdown)
         if sim is not None and truth_recorder is not None:

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import json
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import zenoh
 
 from protocol.errors import DecodeError, KeyExprError
 from protocol.keys import COMMAND_VERBS, Keys
 from protocol.messages import (
+    ExploreGoal,
     MapDelta,
     MapSnapshot,
     Pose,
@@ -38,6 +39,7 @@ from protocol.session import (
 __all__ = ["AgentTransport", "CommandRequest"]
 
 log = logging.getLogger(__name__)
+BODY_VERBS = ("explore",)  # the command verbs that take a JSON object
 
 
 @dataclass
@@ -47,6 +49,7 @@ class CommandRequest:
     verb: str
     query: zenoh.Query
     reply_key: str
+    body: dict[str, object] = field(default_factory=dict)  # the query's JSON object, if any
 
     def reply(self, ok: bool, message: str = "", **fields: object) -> None:
         body = json.dumps({"ok": ok, "verb": self.verb, "message": message, **fields})
@@ -73,6 +76,9 @@ class AgentTransport(SessionTransport):
         )
         self._transforms = session.declare_subscriber(
             k.key("global.transform", robot_id), zenoh.handlers.RingChannel(4)
+        )
+        self._goals = session.declare_subscriber(
+            k.key("global.goal", robot_id), zenoh.handlers.RingChannel(4)
         )
         self._map_queries = session.declare_queryable(
             k.key("robot.map", robot_id), zenoh.handlers.FifoChannel(16), complete=True
@@ -134,6 +140,21 @@ class AgentTransport(SessionTransport):
             newest = tf
         return newest
 
+    def latest_goal(self) -> ExploreGoal | None:
+        """The newest valid exploration order from the merge server (or None)."""
+        newest: ExploreGoal | None = None
+        while (sample := self._goals.try_recv()) is not None:
+            try:
+                goal = ExploreGoal.decode(sample.payload.to_bytes())
+            except DecodeError as e:
+                self._bad("goal", e)
+                continue
+            if goal.robot_id != self.robot_id:
+                self._bad("goal", DecodeError(f"goal for {goal.robot_id} on our key"))
+                continue
+            newest = goal
+        return newest
+
     def pending_map_queries(self) -> list[zenoh.Query]:
         return drain(self._map_queries)
 
@@ -162,9 +183,32 @@ class AgentTransport(SessionTransport):
                 finally:
                     finish_query(q)
                 continue
-            out.append(CommandRequest(verb, q, self.keys.key("robot.cmd", self.robot_id, verb)))
+            reply_key = self.keys.key("robot.cmd", self.robot_id, verb)
+            try:
+                # only explore reads a payload: an e-stop is never refused over its payload
+                body = _query_body(q) if verb in BODY_VERBS else {}
+            except DecodeError as e:
+                self._bad("command", e)
+                CommandRequest(verb, q, reply_key).reply(False, str(e))
+                continue
+            out.append(CommandRequest(verb, q, reply_key, body))
         return out
 
     def snapshot_counters(self) -> dict[str, int]:
         with self._lock:
             return dict(self.counters)
+
+
+def _query_body(q: zenoh.Query) -> dict[str, object]:
+    """A command query's payload: nothing, or a JSON object (DecodeError otherwise)."""
+    payload = q.payload
+    raw = payload.to_bytes() if payload is not None else b""
+    if not raw.strip():
+        return {}
+    try:
+        body = json.loads(raw)
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise DecodeError(f"{q.key_expr}: the payload is not JSON ({e})") from e
+    if not isinstance(body, dict):
+        raise DecodeError(f"{q.key_expr}: the payload must be a JSON object")
+    return body

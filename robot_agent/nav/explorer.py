@@ -175,6 +175,14 @@ class Explorer:
             self.goal, self.source = goal, source
             self._follow(path, now, keep_watchdog=False)
             return
+        try:
+            planner.snap(*xy, "robot")
+        except PlanningError:
+            # no known free space around the robot (no map yet, or a pose off the map):
+            # nothing can be decided from here; wait for a better map
+            self.reason = "waiting for a map around the robot"
+            self.follower.done = True
+            return
         if self.state == "going_home":
             self.state, self.reason = "stopped", "home is unreachable"
         else:

@@ -129,3 +129,16 @@ def test_a_stale_pose_stops_the_robot() -> None:
     assert moving.vx > 0
     assert ex.command((0.0, 0.0, 0.0), 2.0, pts, 0.05, 0.1, 0.05) == Twist()
     assert ex.command((0.0, 0.0, 0.0), 0.05, pts, 0.05, 0.2, 0.05, slam_ok=False) == Twist()
+
+
+def test_an_unknown_map_is_not_done_and_a_closed_room_is() -> None:
+    from robot_agent.nav.ownmap import OwnMap
+
+    ex = Explorer()
+    ex.start(0.0)
+    ex.plan(OwnMap(np.full((60, 60), -1, dtype=np.int8), 0.05, (-1.5, -1.5)), (0.0, 0.0, 0.0), 0.0)
+    assert ex.state == "exploring" and "waiting" in ex.reason
+    room = np.zeros((60, 60), dtype=np.int8)
+    room[:2, :] = room[-2:, :] = room[:, :2] = room[:, -2:] = 100
+    ex.plan(OwnMap(room, 0.05, (-1.5, -1.5)), (0.0, 0.0, 0.0), 1.0)
+    assert ex.state == "done"

@@ -1,0 +1,126 @@
+"""robot-agent exploring on simulated hardware (real runtime, real zenoh on loopback): the
+``explore`` command starts it from the robot's own SLAM pose and map; ``explore stop`` and
+the e-stop stop the wheels within the drive's command timeout; the merge server's goals
+arrive in the robot's map frame."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from fleetmap.devtools.loopback import wait_until
+from protocol.keys import Keys
+from protocol.messages import ExploreGoal
+from robot_agent.drive.config import DriveConfig
+from tests.conftest import SessionFactory
+from tests.integration.test_agent import Running, running, write_config
+
+KEYS = Keys()
+TIMEOUT = DriveConfig().command_timeout
+__all__ = ["running"]  # the fixture, shared with test_agent
+
+
+def ask(
+    session: zenoh.Session, verb: str, body: dict[str, object] | None = None
+) -> dict[str, object]:
+    payload = json.dumps(body) if body is not None else None
+    replies = [
+        r.ok
+        for r in session.get(KEYS.key("robot.cmd", "r1", verb), payload=payload, timeout=5.0)
+        if r.ok
+    ]
+    assert len(replies) == 1
+    out = json.loads(replies[0].payload.to_bytes())
+    assert isinstance(out, dict)
+    return out
+
+
+def moving(r: Running) -> bool:
+    sim = r.rt.hw.sim if r.rt.hw else None
+    assert sim is not None
+    return bool(np.any(np.abs(sim.sim.base.commanded_rates) > 0.3))
+
+
+def stopped(r: Running) -> bool:
+    sim = r.rt.hw.sim if r.rt.hw else None
+    assert sim is not None
+    return bool(np.all(sim.sim.base.commanded_rates == 0.0))
+
+
+def start(r: Running, ops: zenoh.Session) -> None:
+    assert wait_until(lambda: r.rt.agent is not None and r.rt.agent.last_result is not None, 20)
+    assert stopped(r)  # exploration waits for the command
+    reply = ask(ops, "explore", {"action": "start"})
+    assert reply["ok"] is True and reply["state"] == "exploring"
+    ok = wait_until(lambda: moving(r), timeout=30)
+    agent = r.rt.agent
+    assert agent is not None and agent.explorer is not None
+    assert ok, (agent.explorer.status(), agent.explorer.counters, agent.drive.status())
+
+
+def test_explore_start_drives_and_explore_stop_stops_the_wheels(
+    open_session: SessionFactory,
+    router_endpoint: str,
+    running: list[Running],
+    tmp_path: Path,
+) -> None:
+    r = Running(write_config(tmp_path, router_endpoint, autopilot=False))
+    running.append(r)
+    ops = open_session(mode="client", connect=[router_endpoint])
+    start(r, ops)
+    reply = ask(ops, "explore", {"action": "stop"})
+    assert reply["ok"] is True and reply["state"] == "stopped"
+    assert wait_until(lambda: stopped(r), timeout=TIMEOUT + 0.2)
+    assert ask(ops, "explore", {"action": "dance"})["ok"] is False
+    agent = r.rt.agent
+    assert agent is not None and agent.explorer is not None
+    assert agent.explorer.status().state == "stopped"
+
+
+def test_the_estop_wins_over_exploration(
+    open_session: SessionFactory,
+    router_endpoint: str,
+    running: list[Running],
+    tmp_path: Path,
+) -> None:
+    r = Running(write_config(tmp_path, router_endpoint, autopilot=False))
+    running.append(r)
+    ops = open_session(mode="client", connect=[router_endpoint])
+    start(r, ops)
+    assert ask(ops, "estop")["ok"] is True
+    assert wait_until(lambda: stopped(r), timeout=TIMEOUT + 0.2)
+    agent = r.rt.agent
+    assert agent is not None and agent.explorer is not None
+    assert agent.explorer.status().state == "exploring"  # it still wants to, and may not
+    assert agent.drive.status().state == "estop"
+    assert not wait_until(lambda: moving(r), timeout=1.0)
+
+
+def test_the_servers_goal_reaches_the_explorer_in_the_robot_frame(
+    open_session: SessionFactory,
+    router_endpoint: str,
+    running: list[Running],
+    tmp_path: Path,
+) -> None:
+    r = Running(write_config(tmp_path, router_endpoint, autopilot=False))
+    running.append(r)
+    ops = open_session(mode="client", connect=[router_endpoint])
+    start(r, ops)
+    pub = ops.declare_publisher(KEYS.key("global.goal", "r1"))
+    agent = r.rt.agent
+    assert agent is not None and agent.explorer is not None
+    ex = agent.explorer
+
+    def assigned() -> bool:
+        pub.put(ExploreGoal("r1", 1.7e9, 1, "goal", 0.4, 0.0).to_json())
+        return ex.status().state == "exploring" and ex.explorer.assigned == (0.4, 0.0)
+
+    assert wait_until(assigned, timeout=10)
+    pub.put(ExploreGoal("r2", 1.7e9, 2, "stop").to_json())  # not ours: counted, ignored
+    pub.put(ExploreGoal("r1", 1.7e9, 0, "stop").to_json())  # older than the last: ignored
+    pub.put(ExploreGoal("r1", 1.7e9, 3, "stop").to_json())
+    assert wait_until(lambda: ex.status().state == "stopped", timeout=10)
+    assert wait_until(lambda: stopped(r), timeout=10)
