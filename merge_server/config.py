@@ -104,6 +104,21 @@ class PublishSection:
             raise ValueError("transform_hz and status_hz must be within (0, 50]")
 
 
+@dataclass(frozen=True)
+class ExploreSection:
+    """[explore]: coordinated frontier exploration (``fleetmap explore start``)."""
+
+    period_s: float = 2.0  # goals are re-assigned this often
+    sensor_range: float = 4.0  # m, for a frontier's information gain
+    cost_weight: float = 1.0  # m^2 of gain a metre of path is worth
+    discount_radius: float = 3.0  # m: frontiers this close to a given goal are worth less
+
+    def validate(self) -> None:
+        for name in self.__dataclass_fields__:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0")
+
+
 DEFAULT_LISTEN = ("tcp/0.0.0.0:7447",)
 
 
@@ -119,6 +134,7 @@ class ServerConfig:
 
     merging: MergingSection = field(default_factory=MergingSection)
     publish: PublishSection = field(default_factory=PublishSection)
+    explore: ExploreSection = field(default_factory=ExploreSection)
 
 
 def load_config(

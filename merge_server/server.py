@@ -24,6 +24,7 @@ import numpy as np
 from merge_server import __version__
 from merge_server.config import ServerConfig
 from merge_server.convert import from_occupancy
+from merge_server.exploring import ExploreCoordinator, RobotPlace
 from merge_server.fleet import FleetState
 from merge_server.merger import MergeJob, MergeResult, MergeWorker
 from merge_server.merging.engine import MergeEngine, Placement
@@ -122,6 +123,13 @@ class MergeServer:
         self._last_status = -math.inf
         self._last_transforms = -math.inf
         self._all_placed_at: float | None = None
+        e = cfg.explore
+        self.explore = ExploreCoordinator(
+            e.period_s,
+            sensor_range=e.sensor_range,
+            cost_weight=e.cost_weight,
+            discount_radius=e.discount_radius,
+        )
         self.stop_event = stop or threading.Event()
         self._threads: list[threading.Thread] = []
 
@@ -244,7 +252,11 @@ class MergeServer:
         self._schedule_merge(now)
         for q in t.pending_map_queries():
             t.answer_map_query(q, self._global_snapshot_bytes(wall))
-        for _verb, q in t.pending_commands():
+        for verb, q, body in t.pending_commands():
+            if verb == "explore":
+                ok, fields = self._explore_command(body)
+                t.answer_command(q, ok, **fields)
+                continue
             try:
                 files = self.write_global_map()
             except OSError as e:
@@ -256,6 +268,8 @@ class MergeServer:
                     files=[str(f) for f in files],
                     message="" if files else "no global map yet",
                 )
+        if self.explore.due(now) and (self.explore.exploring or self.explore.homing):
+            self._explore_round(now, wall)
         if now - self._last_transforms >= 1.0 / self.cfg.publish.transform_hz:
             self._last_transforms = now
             self._publish_transforms(wall)
@@ -265,6 +279,44 @@ class MergeServer:
         if now - self._last_save >= self.cfg.server.save_interval_s:
             self._last_save = now
             self._save.put(self._state_snapshot())
+
+    def _explore_command(self, body: dict[str, object]) -> tuple[bool, dict[str, object]]:
+        """``{"action": start|stop|home, "robots": "all" | [ids]}`` -> (ok, reply fields)."""
+        action, robots = body.get("action", "start"), body.get("robots", "all")
+        if robots == "all":
+            ids = sorted(self.fleet.robots)
+        elif isinstance(robots, list) and all(isinstance(r, str) for r in robots):
+            ids = [str(r) for r in robots]
+        else:
+            return False, {"message": "robots must be 'all' or a list of robot ids"}
+        try:
+            message = self.explore.order(str(action), ids)
+        except ValueError as e:
+            return False, {"message": str(e)}
+        log.info("%s", message)
+        return True, {"message": message, "robots": ids}
+
+    def _explore_round(self, now: float, wall: float) -> None:
+        places = {}
+        for rid, rec in self.fleet.robots.items():
+            pl = self.placements.get(rid)
+            tf = pl.transform if pl is not None and pl.placed else None
+            pos = None
+            if tf is not None and rec.pose is not None:
+                ((x, y),) = tf.apply(np.array([[rec.pose.x, rec.pose.y]]))
+                pos = (float(x), float(y))
+            places[rid] = RobotPlace(tf, pos)
+        was_done = self.explore.done
+        try:
+            goals = self.explore.update(now, wall, self.global_enc.last, places)
+        except ValueError as e:
+            self.counters["explore_errors"] = self.counters.get("explore_errors", 0) + 1
+            log.warning("exploration round failed: %s", e)
+            return
+        for g in goals:
+            self.transport.publish_goal(g)
+        if self.explore.done and not was_done:
+            log.info("exploration done: no reachable frontier left")
 
     def _schedule_merge(self, now: float) -> None:
         """Every ``interval_s`` the robots whose maps gained ``min_new_cells`` go to the
@@ -388,6 +440,7 @@ class MergeServer:
             "merges": self.worker.merges,
             "merge_errors": self.worker.errors,
             "publish_dropped": self._publish.dropped,
+            **self.explore.counters(),
         }
         for rec in self.fleet.robots.values():
             for k, v in rec.counters.items():

@@ -19,6 +19,7 @@ import zenoh
 from protocol.errors import DecodeError, KeyExprError
 from protocol.keys import Keys
 from protocol.messages import (
+    ExploreGoal,
     MapDelta,
     MapSnapshot,
     Pose,
@@ -40,6 +41,7 @@ from protocol.session import (
 __all__ = ["MapUpdate", "Presence", "ServerTransport"]
 
 log = logging.getLogger(__name__)
+SERVER_VERBS = ("save", "explore")
 
 
 @dataclass(frozen=True)
@@ -79,6 +81,7 @@ class ServerTransport(SessionTransport):
         self._status = declare_publisher(session, k, "global.status")
         self._transform_pubs: dict[str, zenoh.Publisher] = {}
         self._pose_pubs: dict[str, zenoh.Publisher] = {}
+        self._goal_pubs: dict[str, zenoh.Publisher] = {}
         self._fetches: dict[str, Any] = {}
         self._token = session.liveliness().declare_token(k.key("global.alive"))
 
@@ -195,17 +198,40 @@ class ServerTransport(SessionTransport):
         if err is not None:
             self._ratelog(logging.WARNING, "map-query", "could not answer a map query: %s", err)
 
-    def pending_commands(self) -> list[tuple[str, zenoh.Query]]:
-        """``(verb, query)`` of command queries; answer each with :meth:`answer_command`."""
+    def pending_commands(self) -> list[tuple[str, zenoh.Query, dict[str, object]]]:
+        """``(verb, query, body)`` of command queries (body: the JSON object of an explore
+        query, else empty); answer each with :meth:`answer_command`."""
         out = []
         while (q := self._cmd_queries.try_recv()) is not None:
             verb = str(q.key_expr).rsplit("/", 1)[-1]
-            if verb != "save":
+            if verb not in SERVER_VERBS:
                 self._bad("command", KeyExprError(f"unknown server command {q.key_expr}"))
-                self.answer_command(q, False, message="the merge server only knows 'save'")
+                self.answer_command(
+                    q, False, message=f"the merge server knows {', '.join(SERVER_VERBS)}"
+                )
                 continue
-            out.append((verb, q))
+            body: dict[str, object] = {}
+            if verb == "explore":
+                raw = q.payload.to_bytes() if q.payload is not None else b""
+                try:
+                    parsed = json.loads(raw) if raw.strip() else {}
+                except (UnicodeDecodeError, json.JSONDecodeError) as e:
+                    parsed = e
+                if not isinstance(parsed, dict):
+                    self._bad("command", DecodeError(f"{q.key_expr}: payload is not an object"))
+                    self.answer_command(q, False, message="the payload must be a JSON object")
+                    continue
+                body = parsed
+            out.append((verb, q, body))
         return out
+
+    def publish_goal(self, goal: ExploreGoal) -> None:
+        pub = self._goal_pubs.get(goal.robot_id)
+        if pub is None:
+            pub = self._goal_pubs[goal.robot_id] = declare_publisher(
+                self.session, self.keys, "global.goal", goal.robot_id
+            )
+        self._put(pub, goal.to_json(), "goal")
 
     def answer_command(self, query: zenoh.Query, ok: bool, **fields: object) -> None:
         try:

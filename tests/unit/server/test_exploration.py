@@ -79,3 +79,48 @@ def test_path_costs_go_around_walls() -> None:
     d = path_costs(free, RES, (0.0, 0.0), (1.0, 0.5), [(4.0, 0.5), (1.0, 4.0)])
     assert d[0] > 2 * 3.0  # up to the gap and down again, not 3 m straight
     assert d[1] == pytest.approx(3.5, abs=0.5)
+
+
+def test_the_coordinator_sends_distinct_goals_in_each_robots_own_frame() -> None:
+    from merge_server.exploring import ExploreCoordinator, RobotPlace
+    from merge_server.merging.se2 import Rigid2
+    from protocol.grid import OccupancyGrid
+
+    grid = OccupancyGrid(corridor(), RES, 0.0, 0.0)
+    tf1, tf2 = Rigid2(6.0, 5.0, 0.0), Rigid2(6.5, 5.0, math.pi / 2)
+    places = {
+        "r1": RobotPlace(tf1, (6.0, 5.0)),
+        "r2": RobotPlace(tf2, (6.5, 5.0)),
+        "r3": RobotPlace(None, None),
+    }
+    co = ExploreCoordinator()
+    co.order("start", ["r1", "r2", "r3"])
+    out = {g.robot_id: g for g in co.update(0.0, 1.7e9, grid, places)}
+    assert out["r3"].mode == "own"  # not placed: explores alone
+    assert out["r1"].mode == out["r2"].mode == "goal"
+    fleet = {
+        rid: tuple(tf.apply(np.array([[out[rid].x, out[rid].y]]))[0])
+        for rid, tf in (("r1", tf1), ("r2", tf2))
+    }
+    assert fleet["r1"] != fleet["r2"]
+    fs = {(f.x, f.y) for f in find_frontiers(grid.data, RES, (0.0, 0.0))}
+    for p in fleet.values():
+        assert min(math.hypot(p[0] - x, p[1] - y) for x, y in fs) < 1e-6
+    again = co.update(2.0, 1.7e9, grid, places)
+    assert {g.seq for g in again} == {g.seq for g in out.values()}  # unchanged: same orders
+
+
+def test_the_coordinator_is_done_when_no_frontier_is_left() -> None:
+    from merge_server.exploring import ExploreCoordinator, RobotPlace
+    from merge_server.merging.se2 import Rigid2
+    from protocol.grid import OccupancyGrid
+
+    g = corridor()
+    g[40:60, 49] = g[40:60, 150] = 100  # close both ends
+    grid = OccupancyGrid(g, RES, 0.0, 0.0)
+    co = ExploreCoordinator(done_rounds=2)
+    co.order("start", ["r1"])
+    places = {"r1": RobotPlace(Rigid2(), (6.0, 5.0))}
+    assert co.update(0.0, 1.0, grid, places) == [] and not co.done
+    (stop,) = co.update(2.0, 1.0, grid, places)
+    assert stop.mode == "stop" and co.done and co.counters()["explore_done"] == 1

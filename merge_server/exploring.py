@@ -1,0 +1,170 @@
+"""The merge server's side of exploration: which robots explore, and where each goes next.
+
+Every ``period_s`` :meth:`ExploreCoordinator.update` takes the global map and the placed
+robots' fleet-frame positions, finds the global frontiers with their information gain
+(:mod:`merge_server.exploration.frontiers`), assigns them (Burgard's coordinated rule,
+:mod:`merge_server.exploration.assignment`: two robots never get the same frontier) and
+returns one :class:`~protocol.messages.ExploreGoal` per exploring robot, in that robot's own
+map frame (the fleet-frame goal through the inverse of its transform). A robot that is not
+placed yet explores its own frontiers ("own"). When no placed robot can reach any frontier
+twice in a row, exploration is done: the robots are told to stop and the status says so.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from merge_server.exploration.assignment import assign, path_costs
+from merge_server.exploration.frontiers import find_frontiers
+from merge_server.merging.se2 import Rigid2
+from protocol.grid import OccupancyGrid
+from protocol.messages import ExploreGoal
+
+__all__ = ["ACTIONS", "ExploreCoordinator", "RobotPlace"]
+
+ACTIONS = ("start", "stop", "home")
+FREE_MAX = 45
+
+
+@dataclass(frozen=True)
+class RobotPlace:
+    transform: Rigid2 | None  # robot map frame -> fleet frame; None: not placed
+    position: tuple[float, float] | None  # fleet frame
+
+
+class ExploreCoordinator:
+    def __init__(
+        self,
+        period_s: float = 2.0,
+        *,
+        sensor_range: float = 4.0,
+        cost_weight: float = 1.0,
+        discount_radius: float = 3.0,
+        done_rounds: int = 2,
+    ) -> None:
+        self.period_s = period_s
+        self.sensor_range = sensor_range
+        self.cost_weight = cost_weight
+        self.discount_radius = discount_radius
+        self.done_rounds = done_rounds
+        self.exploring: set[str] = set()
+        self.homing: set[str] = set()
+        self.done = False
+        self.frontiers = 0
+        self.rounds = 0
+        self.goals: dict[str, tuple[float, float]] = {}  # fleet frame, the last given
+        self._orders: dict[str, ExploreGoal] = {}
+        self._seq = 0
+        self._empty_rounds = 0
+        self._last = -math.inf
+
+    def order(self, action: str, robots: Iterable[str]) -> str:
+        if action not in ACTIONS:
+            raise ValueError(f"unknown explore action {action!r}; use one of {ACTIONS}")
+        ids = set(robots)
+        if action == "start":
+            self.exploring |= ids
+            self.homing -= ids
+            self.done = False
+            self._empty_rounds = 0
+            self._last = -math.inf  # plan at the next tick
+        elif action == "stop":
+            self.exploring -= ids
+            self.homing -= ids
+        else:
+            self.exploring -= ids
+            self.homing |= ids
+        for rid in ids:
+            self.goals.pop(rid, None)
+        return f"explore {action}: {', '.join(sorted(ids)) or 'no robots'}"
+
+    def due(self, now: float) -> bool:
+        return now - self._last >= self.period_s
+
+    def update(
+        self,
+        now: float,
+        stamp: float,
+        grid: OccupancyGrid | None,
+        robots: Mapping[str, RobotPlace],
+    ) -> list[ExploreGoal]:
+        """The orders of this round, one per robot exploring, homing or just stopped."""
+        self._last = now
+        self.rounds += 1
+        orders: dict[str, tuple[str, float, float]] = {}
+        for rid in self.homing:
+            orders[rid] = ("home", 0.0, 0.0)
+        placed = {
+            rid: r
+            for rid, r in robots.items()
+            if rid in self.exploring and r.transform is not None and r.position is not None
+        }
+        for rid in self.exploring - set(placed):
+            orders[rid] = ("own", 0.0, 0.0)
+        if placed and grid is not None:
+            orders.update(self._assign(grid, placed))
+        return self._changed(orders, stamp)
+
+    def _assign(
+        self, grid: OccupancyGrid, placed: Mapping[str, RobotPlace]
+    ) -> dict[str, tuple[str, float, float]]:
+        if grid.origin_yaw != 0.0:
+            raise ValueError("the global map must be axis-aligned (origin yaw 0)")
+        origin = (grid.origin_x, grid.origin_y)
+        fs = find_frontiers(
+            grid.data, grid.resolution, origin, sensor_range=self.sensor_range, free_max=FREE_MAX
+        )
+        self.frontiers = len(fs)
+        free = (grid.data >= 0) & (grid.data <= FREE_MAX)
+        points = [(f.x, f.y) for f in fs]
+        costs = {}
+        for rid, r in placed.items():
+            assert r.position is not None
+            costs[rid] = path_costs(free, grid.resolution, origin, r.position, points)
+        given = assign(
+            fs, costs, cost_weight=self.cost_weight, discount_radius=self.discount_radius
+        )
+        out: dict[str, tuple[str, float, float]] = {}
+        if not given:
+            self._empty_rounds += 1
+            if self._empty_rounds >= self.done_rounds:
+                self.done = True
+                for rid in placed:
+                    out[rid] = ("stop", 0.0, 0.0)
+                self.exploring -= set(placed)
+            return out
+        self._empty_rounds = 0
+        for a in given:
+            tf = placed[a.robot_id].transform
+            assert tf is not None
+            ((gx, gy),) = tf.inverse().apply(np.array([a.goal]))
+            out[a.robot_id] = ("goal", float(gx), float(gy))
+            self.goals[a.robot_id] = a.goal
+        for rid in set(placed) - {a.robot_id for a in given}:
+            out[rid] = ("own", 0.0, 0.0)  # more robots than frontiers: explore alone
+        return out
+
+    def _changed(
+        self, orders: Mapping[str, tuple[str, float, float]], stamp: float
+    ) -> list[ExploreGoal]:
+        """Every current order (sent each round, so a robot that missed one catches up); a
+        new ``seq`` only when the order changed (the robot ignores what it has seen)."""
+        for rid, (mode, x, y) in orders.items():
+            old = self._orders.get(rid)
+            if old is not None and old.mode == mode and math.hypot(old.x - x, old.y - y) < 0.3:
+                continue
+            self._seq += 1
+            self._orders[rid] = ExploreGoal(rid, stamp, self._seq, mode, x, y)
+        return [self._orders[rid] for rid in sorted(orders)]
+
+    def counters(self) -> dict[str, int]:
+        return {
+            "explore_robots": len(self.exploring),
+            "explore_frontiers": self.frontiers,
+            "explore_done": int(self.done),
+            "explore_rounds": self.rounds,
+        }
