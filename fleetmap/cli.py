@@ -30,6 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "watch": ("fleetmap.tools:WatchCommand", "print the decoded samples of a key expression"),
     "get-map": ("fleetmap.tools:GetMapCommand", "fetch a robot's or the global map to YAML+PGM"),
     "drive": ("fleetmap.tools:DriveCommand", "teleop a robot (repeats while held, stops on exit)"),
+    "explore": ("fleetmap.explore_cmd", "start/stop exploring, or send robots home (start pose)"),
     "motors": ("robot_agent.cli.motors", "check motor pins, calibrate wheel polarity, motors off"),
     "merge": ("merge_server.cli.merge", "merge map_server maps into the first map's frame"),
     "acl": ("fleetmap.acl_cmd", "generate the router's zenoh access control for a fleet"),

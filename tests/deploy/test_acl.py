@@ -287,3 +287,35 @@ def test_only_operators_call_the_servers_commands(fleet: SecureFleet) -> None:
     operator = fleet.client("operator")
     replies = [r.ok.payload.to_bytes() for r in operator.get(save, timeout=5.0) if r.ok]
     assert replies == [b'{"ok": true}'] and calls == [save]
+
+
+def test_a_viewer_cannot_start_exploration_an_operator_can(fleet: SecureFleet) -> None:
+    r1 = agent(fleet, "r1")
+    calls: list[str] = []
+    server_explore = KEYS.key("global.cmd", verb="explore")
+
+    def on_server_command(q: zenoh.Query) -> None:
+        calls.append(str(q.key_expr))
+        q.reply(server_explore, b'{"ok": true}')
+
+    fleet.router.declare_queryable(server_explore, on_server_command)
+    explore = KEYS.key("robot.cmd", "r1", verb="explore")
+    viewer = fleet.client("viewer")
+    start = b'{"action": "start"}'
+    assert [r.ok for r in viewer.get(explore, payload=start, timeout=1.0) if r.ok] == []
+    assert [r.ok for r in viewer.get(server_explore, payload=start, timeout=1.0) if r.ok] == []
+    fleet.flush(viewer)
+    assert r1.pending_commands() == [] and calls == []
+
+    # positive control: the operator's start reaches r1 (with its body) and the server
+    operator = fleet.client("operator")
+    replies = operator.get(explore, payload=start, timeout=5.0)
+    pending: list[object] = []
+    assert wait_until(lambda: pending.extend(r1.pending_commands()) or pending)
+    for req in pending:
+        assert req.verb == "explore" and req.body == {"action": "start"}  # type: ignore[attr-defined]
+        req.reply(True, "exploring")  # type: ignore[attr-defined]
+    answers = [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+    assert len(answers) == 1 and b"exploring" in answers[0]
+    assert [r.ok for r in operator.get(server_explore, payload=start, timeout=5.0) if r.ok]
+    assert calls == [server_explore]

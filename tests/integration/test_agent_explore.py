@@ -9,6 +9,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 import zenoh
 
 from fleetmap.devtools.loopback import wait_until
@@ -124,3 +125,24 @@ def test_the_servers_goal_reaches_the_explorer_in_the_robot_frame(
     pub.put(ExploreGoal("r1", 1.7e9, 3, "stop").to_json())
     assert wait_until(lambda: ex.status().state == "stopped", timeout=10)
     assert wait_until(lambda: stopped(r), timeout=10)
+
+
+def test_fleetmap_explore_starts_and_stops_every_robot(
+    open_session: SessionFactory,
+    router_endpoint: str,
+    running: list[Running],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from fleetmap.cli import main
+
+    r = Running(write_config(tmp_path, router_endpoint, autopilot=False))
+    running.append(r)
+    assert wait_until(lambda: r.rt.agent is not None and r.rt.agent.last_result is not None, 20)
+    assert main(["explore", "start", "all", "--connect", router_endpoint, "--timeout", "3"]) == 0
+    out = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [o["state"] for o in out if o.get("verb") == "explore"] == ["exploring"]
+    assert wait_until(lambda: moving(r), timeout=30)
+    assert main(["explore", "stop", "r1", "--connect", router_endpoint, "--timeout", "3"]) == 0
+    assert wait_until(lambda: stopped(r), timeout=TIMEOUT + 0.2)
+    assert main(["explore", "stop", "r9", "--connect", router_endpoint, "--timeout", "1"]) == 1
