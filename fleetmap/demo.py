@@ -25,6 +25,7 @@ from typing import IO, Any
 import numpy as np
 import zenoh
 
+from fleetmap.coverage_report import coverage_over_time, write_coverage
 from fleetmap.devtools.loopback import free_port
 from fleetmap.devtools.procstat import ProcUsage, proc_usage
 from fleetmap.devtools.progress import Progress
@@ -175,6 +176,7 @@ def _write_configs(
         f'state_dir = "{out / "server"}"\nreference = "r1"\nsave_interval_s = 10.0\n'
         f"[zenoh]\nlisten = {_toml_list([endpoint])}\nshared_memory = false\n"
         "[merging]\nmin_new_cells = 150\n"
+        "[explore]\nautostart = true\n"
     )
     robots = []
     for i in range(n):
@@ -189,6 +191,9 @@ def _write_configs(
             f'[sim]\nworld = "{world}"\nstart = [{x:.4f}, {y:.4f}, {th:.4f}]\n'
             f'seed = {seed * 100 + i}\nlidar_link = "{link}"\n'
             f'truth_file = "{out / rid / "truth.csv"}"\n'
+            # the robots explore on their own SLAM maps and poses; the truth-driven
+            # autopilot stays a benchmark baseline only
+            "autopilot = false\n[explore]\nautostart = true\n"
         )
         robots.append(path)
     return server, robots
@@ -293,6 +298,13 @@ def run(args: argparse.Namespace) -> int:
                 float((truth_grid.data == 0).sum()) * truth_grid.resolution**2, 1
             ),
         }
+    curve = coverage_over_time(world, truths)
+    write_coverage(curve, out)
+    report["coverage"] = {
+        "final": round(curve[-1][1], 3) if curve else 0.0,
+        "t90_s": next((round(t, 1) for t, c in curve if c >= 0.9), None),
+        "files": [str(out / "coverage.csv"), str(out / "coverage.png")],
+    }
     (out / "report.json").write_text(json.dumps(report, indent=2))
     print(render_report(report))
     print(f"outputs in {out}")
@@ -347,8 +359,11 @@ def _watch(obs: Observer, procs: list[subprocess.Popen[bytes]], args: argparse.N
                 placed = sum(1 for t in obs.transforms.values() if t.placed)
                 g = obs.global_rx.grid
                 known = float((g.data >= 0).sum()) * g.resolution**2 if g is not None else 0.0
+                done = obs.status is not None and obs.status.counters.get("explore_done", 0) == 1
             bar.n = int(elapsed)
             bar.update(0, f"placed {placed}/{args.robots}, global map {known:.0f} m2")
+            if done and placed == args.robots:
+                break  # the server found no reachable frontier left
             if placed == args.robots and not args.keep_going:
                 all_placed_since = all_placed_since or elapsed
                 if elapsed - all_placed_since >= 15.0 and elapsed >= 0.5 * args.duration:

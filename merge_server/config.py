@@ -108,6 +108,7 @@ class PublishSection:
 class ExploreSection:
     """[explore]: coordinated frontier exploration (``fleetmap explore start``)."""
 
+    autostart: bool = False  # coordinate every robot from the moment it appears
     period_s: float = 2.0  # goals are re-assigned this often
     sensor_range: float = 4.0  # m, for a frontier's information gain
     cost_weight: float = 1.0  # m^2 of gain a metre of path is worth
@@ -115,7 +116,8 @@ class ExploreSection:
 
     def validate(self) -> None:
         for name in self.__dataclass_fields__:
-            if not getattr(self, name) > 0:
+            v = getattr(self, name)
+            if not isinstance(v, bool) and not v > 0:
                 raise ValueError(f"{name} must be > 0")
 
 

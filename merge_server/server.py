@@ -224,6 +224,8 @@ class MergeServer:
                     )
                 elif was is None or not was.alive:
                     log.info("robot %s is up", p.robot_id)
+                if was is None and self.cfg.explore.autostart:
+                    self.explore.order("start", [p.robot_id])
             else:
                 self.fleet.on_gone(p.robot_id, now)
                 log.info("robot %s went away (kept, marked stale)", p.robot_id)
