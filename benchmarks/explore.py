@@ -311,6 +311,8 @@ def main(argv: list[str] | None = None) -> int:
             starts = random_start_poses(world, n, rng, min_separation=args.separation)
             denom = observable(world, starts[0][:2], 0.15)
             runs.append(run_one(world, n, seed, mode, args.limit, denom, starts, bar))
+            with open(args.out / "results.json", "w") as f:  # after every run: partial is kept
+                json.dump([{k: v for k, v in asdict(r).items() if k != "curve"} for r in runs], f)
     with open(args.out / "results.json", "w") as f:
         json.dump([{k: v for k, v in asdict(r).items() if k != "curve"} for r in runs], f, indent=1)
     with open(args.out / "coverage.csv", "w", newline="") as f:
