@@ -47,6 +47,7 @@ from merge_server.merging.se2 import Rigid2
 from protocol.grid import OccupancyGrid
 from robot_agent.nav.coverage import CoverageMap
 from robot_agent.nav.planner import GridPlanner
+from robot_agent.sim.raycast import RayCaster
 from robot_agent.sim.simulation import Simulation, random_start_poses
 from robot_agent.sim.virtual_robot import VirtualRobot
 from robot_agent.sim.world import World
@@ -100,12 +101,10 @@ def observable(world: World, start: tuple[float, float], radius: float) -> np.nd
     return np.asarray(cov.seen & world.free)
 
 
-_CASTERS: dict[int, object] = {}
+_CASTERS: dict[int, RayCaster] = {}
 
 
-def world_caster(world: World):  # type: ignore[no-untyped-def]
-    from robot_agent.sim.raycast import RayCaster
-
+def world_caster(world: World) -> RayCaster:
     key = id(world)
     if key not in _CASTERS:
         _CASTERS[key] = RayCaster(world)

@@ -142,3 +142,45 @@ def test_an_unknown_map_is_not_done_and_a_closed_room_is() -> None:
     room[:2, :] = room[-2:, :] = room[:, :2] = room[:, -2:] = 100
     ex.plan(OwnMap(room, 0.05, (-1.5, -1.5)), (0.0, 0.0, 0.0), 1.0)
     assert ex.state == "done"
+
+
+def test_a_pose_jump_stops_the_robot_until_it_has_planned_from_the_new_pose() -> None:
+    from robot_agent.nav.ownmap import OwnMap
+
+    room = np.zeros((80, 80), dtype=np.int8)  # 4 x 4 m, all known free, walls around
+    room[:2, :] = room[-2:, :] = room[:, :2] = room[:, -2:] = 100
+    room[30:50, -2:] = -1  # an opening on the east side: a frontier
+    own = OwnMap(room, 0.05, (-2.0, -2.0))
+    ex = Explorer()
+    ex.start(0.0)
+    ex.plan(own, (-1.0, 0.0, 0.0), 0.0)
+    assert ex.goal is not None and ex.goal[0] > 1.0
+    pts = np.zeros((0, 2))
+    assert ex.command((-1.0, 0.0, 0.0), 0.0, pts, 0.0, 0.0, 0.05).vx > 0
+    # a loop closure moves the pose by 0.5 m: no twist until a plan from there
+    assert ex.command((-1.0, 0.5, 0.0), 0.0, pts, 0.0, 0.05, 0.05) == Twist()
+    assert ex.command((-1.0, 0.5, 0.0), 0.0, pts, 0.0, 0.10, 0.05) == Twist()
+    ex.plan(own, (-1.0, 0.5, 0.0), 0.15)
+    assert ex.follower.path[0][1] == pytest.approx(0.5)
+    assert ex.command((-1.0, 0.5, 0.0), 0.0, pts, 0.0, 0.2, 0.05) != Twist()
+
+
+def test_no_progress_for_the_timeout_blacklists_the_goal() -> None:
+    from robot_agent.nav.ownmap import OwnMap
+
+    room = np.zeros((80, 80), dtype=np.int8)
+    room[:2, :] = room[-2:, :] = room[:, :2] = room[:, -2:] = 100
+    room[30:50, -2:] = -1
+    own = OwnMap(room, 0.05, (-2.0, -2.0))
+    ex = Explorer()
+    ex.start(0.0)
+    ex.plan(own, (-1.0, 0.0, 0.0), 0.0)
+    goal = ex.goal
+    assert goal is not None
+    pts = np.zeros((0, 2))
+    t = 0.0
+    while t < 31.0 and ex.goal == goal:  # the robot never moves
+        ex.command((-1.0, 0.0, 0.0), 0.0, pts, 0.0, t, 0.05)
+        t += 0.5
+    assert ex.goal is None and "no progress" in ex.reason
+    assert ex.status().blacklisted == 1 and t > 30.0
