@@ -7,7 +7,8 @@ robots' fleet-frame positions, finds the global frontiers with their information
 returns one :class:`~protocol.messages.ExploreGoal` per exploring robot, in that robot's own
 map frame (the fleet-frame goal through the inverse of its transform). A robot that is not
 placed yet explores its own frontiers ("own"). When no placed robot can reach any frontier
-twice in a row, exploration is done: the robots are told to stop and the status says so.
+``done_rounds`` rounds in a row, exploration is done and the status says so: the robots are
+told to stop (no frontier left) or to finish their own frontiers (only unreachable ones).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ __all__ = ["ACTIONS", "ExploreCoordinator", "RobotPlace"]
 
 ACTIONS = ("start", "stop", "home")
 FREE_MAX = 45
+OCCUPIED_MIN = 65
 
 
 @dataclass(frozen=True)
@@ -44,7 +46,7 @@ class ExploreCoordinator:
         sensor_range: float = 4.0,
         cost_weight: float = 1.0,
         discount_radius: float = 3.0,
-        done_rounds: int = 2,
+        done_rounds: int = 3,
     ) -> None:
         self.period_s = period_s
         self.sensor_range = sensor_range
@@ -120,11 +122,14 @@ class ExploreCoordinator:
         )
         self.frontiers = len(fs)
         free = (grid.data >= 0) & (grid.data <= FREE_MAX)
+        occupied = grid.data >= OCCUPIED_MIN
         points = [(f.x, f.y) for f in fs]
         costs = {}
         for rid, r in placed.items():
             assert r.position is not None
-            costs[rid] = path_costs(free, grid.resolution, origin, r.position, points)
+            costs[rid] = path_costs(
+                free, grid.resolution, origin, r.position, points, blocked=occupied
+            )
         given = assign(
             fs, costs, cost_weight=self.cost_weight, discount_radius=self.discount_radius
         )
@@ -133,8 +138,12 @@ class ExploreCoordinator:
             self._empty_rounds += 1
             if self._empty_rounds >= self.done_rounds:
                 self.done = True
+                # nothing left at all: stop; only unreachable ones (seen through a window,
+                # or a gap the global map does not connect yet): each robot finishes its
+                # own frontiers and stops itself when its own map has none left
+                mode = "own" if fs else "stop"
                 for rid in placed:
-                    out[rid] = ("stop", 0.0, 0.0)
+                    out[rid] = (mode, 0.0, 0.0)
                 self.exploring -= set(placed)
             return out
         self._empty_rounds = 0

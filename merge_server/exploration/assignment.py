@@ -6,9 +6,9 @@ new), the chosen frontier loses all of it, and so on until every robot has a goa
 frontier is left. Two robots therefore never hold the same goal.
 
 The cost is the path length over the global map's known free space (a breadth-first
-distance on a grid coarsened to ``cell`` metres whose cells are free when all their cells
-are, 8-connected; a goal takes the best of its coarse cell's neighbours, as a frontier
-cell's own coarse cell touches unknown space); a frontier a robot cannot
+distance on a grid coarsened to ``cell`` metres whose cells are passable when one of their
+cells is free and none occupied, 8-connected; a goal takes the best of its coarse cell's
+neighbours); a frontier a robot cannot
 reach costs infinity and is never given to it.
 """
 
@@ -35,12 +35,23 @@ class Assignment:
     cost: float  # m
 
 
-def _coarse_free(free: NDArray[np.bool_], f: int) -> NDArray[np.bool_]:
+def _coarse_free(
+    free: NDArray[np.bool_], blocked: NDArray[np.bool_] | None, f: int
+) -> NDArray[np.bool_]:
+    """A coarse cell is passable when some cell in it is free and none is ``blocked`` (a
+    lidar's free rays leave gaps far from the robot; a wall cell is never crossed)."""
     h, w = free.shape
     ch, cw = -(-h // f), -(-w // f)
-    pad = np.zeros((ch * f, cw * f), dtype=bool)
-    pad[:h, :w] = free
-    return np.asarray(pad.reshape(ch, f, cw, f).all(axis=(1, 3)), dtype=bool)
+
+    def blocks(a: NDArray[np.bool_]) -> NDArray[np.bool_]:
+        pad = np.zeros((ch * f, cw * f), dtype=bool)
+        pad[:h, :w] = a
+        return np.asarray(pad.reshape(ch, f, cw, f).any(axis=(1, 3)), dtype=bool)
+
+    out = blocks(free)
+    if blocked is not None:
+        out &= ~blocks(blocked)
+    return out
 
 
 def path_costs(
@@ -50,11 +61,13 @@ def path_costs(
     start: tuple[float, float],
     goals: Sequence[tuple[float, float]],
     *,
+    blocked: NDArray[np.bool_] | None = None,
     cell: float = 0.2,
 ) -> list[float]:
-    """Path length (m) from ``start`` to each goal through free cells (inf: unreachable)."""
+    """Path length (m) from ``start`` to each goal through free cells, never through a
+    ``blocked`` (occupied) one (inf: unreachable)."""
     f = max(1, round(cell / resolution))
-    grid = _coarse_free(free, f)
+    grid = _coarse_free(free, blocked, f)
     h, w = grid.shape
     size = f * resolution
 

@@ -76,7 +76,7 @@ def test_unreachable_frontiers_are_never_given_and_more_robots_than_frontiers_wa
 def test_path_costs_go_around_walls() -> None:
     free = np.ones((50, 50), dtype=bool)
     free[0:45, 25] = False  # a wall with a gap at the top
-    d = path_costs(free, RES, (0.0, 0.0), (1.0, 0.5), [(4.0, 0.5), (1.0, 4.0)])
+    d = path_costs(free, RES, (0.0, 0.0), (1.0, 0.5), [(4.0, 0.5), (1.0, 4.0)], blocked=~free)
     assert d[0] > 2 * 3.0  # up to the gap and down again, not 3 m straight
     assert d[1] == pytest.approx(3.5, abs=0.5)
 
@@ -124,3 +124,20 @@ def test_the_coordinator_is_done_when_no_frontier_is_left() -> None:
     assert co.update(0.0, 1.0, grid, places) == [] and not co.done
     (stop,) = co.update(2.0, 1.0, grid, places)
     assert stop.mode == "stop" and co.done and co.counters()["explore_done"] == 1
+
+
+def test_unreachable_frontiers_end_exploration_with_robots_finishing_alone() -> None:
+    from merge_server.exploring import ExploreCoordinator, RobotPlace
+    from merge_server.merging.se2 import Rigid2
+    from protocol.grid import OccupancyGrid
+
+    g = corridor()
+    g[30:70, 100] = 100  # a wall across the corridor: the robot's half is closed off ...
+    g[40:60, 49] = 100
+    grid = OccupancyGrid(g, RES, 0.0, 0.0)  # ... the east end's frontier is out of reach
+    co = ExploreCoordinator(done_rounds=2)
+    co.order("start", ["r1"])
+    places = {"r1": RobotPlace(Rigid2(), (6.0, 5.0))}
+    assert co.update(0.0, 1.0, grid, places) == [] and co.frontiers == 1
+    (order,) = co.update(2.0, 1.0, grid, places)
+    assert order.mode == "own" and co.done
