@@ -69,7 +69,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--keep-going",
         action="store_true",
-        help="run the whole duration even after every robot is placed",
+        help="run the whole duration even after exploration is done",
     )
 
 
@@ -345,7 +345,6 @@ def _connect(endpoint: str, server: subprocess.Popen[bytes]) -> zenoh.Session:
 
 def _watch(obs: Observer, procs: list[subprocess.Popen[bytes]], args: argparse.Namespace) -> None:
     t0 = time.monotonic()
-    all_placed_since: float | None = None
     with Progress(int(args.duration), "demo") as bar:
         while (elapsed := time.monotonic() - t0) < args.duration:
             time.sleep(1.0)
@@ -362,12 +361,8 @@ def _watch(obs: Observer, procs: list[subprocess.Popen[bytes]], args: argparse.N
                 done = obs.status is not None and obs.status.counters.get("explore_done", 0) == 1
             bar.n = int(elapsed)
             bar.update(0, f"placed {placed}/{args.robots}, global map {known:.0f} m2")
-            if done and placed == args.robots:
+            if done and placed == args.robots and not args.keep_going:
                 break  # the server found no reachable frontier left
-            if placed == args.robots and not args.keep_going:
-                all_placed_since = all_placed_since or elapsed
-                if elapsed - all_placed_since >= 15.0 and elapsed >= 0.5 * args.duration:
-                    break
 
 
 def _report(

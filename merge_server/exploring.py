@@ -56,6 +56,7 @@ class ExploreCoordinator:
         self.exploring: set[str] = set()
         self.homing: set[str] = set()
         self.done = False
+        self.last_reason = ""
         self.frontiers = 0
         self.rounds = 0
         self.goals: dict[str, tuple[float, float]] = {}  # fleet frame, the last given
@@ -135,6 +136,16 @@ class ExploreCoordinator:
         )
         out: dict[str, tuple[str, float, float]] = {}
         if not given:
+            self.last_reason = (
+                f"{len(fs)} frontiers, none reachable from "
+                + ", ".join(
+                    f"{rid} at ({r.position[0]:.1f}, {r.position[1]:.1f})"
+                    for rid, r in placed.items()
+                    if r.position is not None
+                )
+                + f" on a {grid.data.shape[1]}x{grid.data.shape[0]} map at"
+                f" ({grid.origin_x:.1f}, {grid.origin_y:.1f})"
+            )
             self._empty_rounds += 1
             if self._empty_rounds >= self.done_rounds:
                 self.done = True

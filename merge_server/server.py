@@ -318,7 +318,7 @@ class MergeServer:
         for g in goals:
             self.transport.publish_goal(g)
         if self.explore.done and not was_done:
-            log.info("exploration done: no reachable frontier left")
+            log.info("exploration done: no reachable frontier left (%s)", self.explore.last_reason)
 
     def _schedule_merge(self, now: float) -> None:
         """Every ``interval_s`` the robots whose maps gained ``min_new_cells`` go to the
