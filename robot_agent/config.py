@@ -164,6 +164,7 @@ class ExploreSection:
     enabled: bool = True  # the explorer thread runs (it drives only when started)
     autostart: bool = False  # explore from boot, without waiting for a start command
     max_speed: float = 0.35  # m/s
+    max_turn_rate: float = 1.0  # rad/s: slower turns blur the scans less (the SLAM's worst case)
     robot_radius: float = 0.15  # m, the base as a disc
     margin: float = 0.1  # m kept from walls by the planner, beyond the radius
     stop_distance: float = 0.12  # m: a scan return this close ahead of the rim stops the base

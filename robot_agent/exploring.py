@@ -47,7 +47,7 @@ def explore_spec(cfg: ExploreSection) -> ExploreSpec:
         margin=cfg.margin,
         progress_timeout=cfg.progress_timeout_s,
         pose_timeout=cfg.pose_timeout_s,
-        limits=FollowerLimits(max_speed=cfg.max_speed),
+        limits=FollowerLimits(max_speed=cfg.max_speed, max_turn_rate=cfg.max_turn_rate),
         safety=SafetySpec(
             robot_radius=cfg.robot_radius,
             stop_distance=cfg.stop_distance,
