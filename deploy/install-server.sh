@@ -16,9 +16,14 @@
 #   4. copies deploy/config/server*.toml and the router, operator and viewer zenoh configs
 #      into /etc/fleetmap, never overwriting local changes (a changed shipped version lands
 #      as FILE.new); the router's users.txt and TLS key are made readable by fleetmap only;
-#   5. installs merge-server.service, enables it (and starts it with --start).
-# Without systemd (a container, a chroot) that step is skipped with the reason, the rest
-# completes, and the next run does it.
+#   5. installs merge-server.service, enables it (and starts it with --start);
+#   6. with --with-view: also the browser view (fleetmap[view]) and fleetmap-view.service,
+#      with a steering token in /etc/fleetmap/view-token (made once, readable by fleetmap).
+# Without systemd (a container, a chroot) the unit steps are skipped with the reason, the
+# rest completes, and the next run does them.
+#
+# Options of this script:
+#   --with-view              also install `fleetmap view` as a service (see step 6)
 set -euo pipefail
 PROG=install-server.sh
 # shellcheck source=deploy/install-lib.sh
@@ -30,9 +35,11 @@ usage() {
 }
 
 parse_common "$@"
+WITH_VIEW=0
 for arg in ${REST[@]+"${REST[@]}"}; do
     case "$arg" in
         -h|--help) usage; exit 0 ;;
+        --with-view) WITH_VIEW=1 ;;
         *) usage >&2; die "unknown argument: $arg" ;;
     esac
 done
@@ -42,7 +49,8 @@ check_python
 check_certs
 ensure_user ""
 ensure_venv
-pip_install "" "$SOURCE_DIR/requirements/server.txt"
+if [ "$WITH_VIEW" = 1 ]; then extras=view; else extras=""; fi
+pip_install "$extras" "$SOURCE_DIR/requirements/server.txt"
 verify_venv merge-server
 install_configs server router-lan.json5 router-tls.json5 \
     operator-lan.json5 operator-tls.json5 viewer-lan.json5 viewer-tls.json5
@@ -51,6 +59,18 @@ step "secrets readable by $SERVICE_USER only"
 secrets_readable /etc/fleetmap/zenoh/users.txt /etc/fleetmap/tls/server/key.pem
 
 install_unit merge-server.service
+
+if [ "$WITH_VIEW" = 1 ]; then
+    step "steering token of the view: /etc/fleetmap/view-token"
+    if [ -e "$(at /etc/fleetmap/view-token)" ]; then
+        say "    exists: /etc/fleetmap/view-token (kept)"
+    else
+        run sh -c "umask 077; od -An -N18 -tx1 /dev/urandom | tr -d ' \\n' > '$(at /etc/fleetmap/view-token)'"
+    fi
+    secrets_readable /etc/fleetmap/view-token
+    install_unit fleetmap-view.service
+fi
+
 report_pending
 report_new_configs
 
@@ -64,3 +84,9 @@ say "          --config /etc/fleetmap/zenoh/router-lan.json5 --users /etc/fleetm
 say "    and re-run this script so users.txt is readable by the service"
 say "  - edit /etc/fleetmap/server.toml ([zenoh] config_file = one of the router configs)"
 say "  - sudo systemctl start merge-server; journalctl -u merge-server -f"
+if [ "$WITH_VIEW" = 1 ]; then
+    say "  - the browser view: sudo systemctl start fleetmap-view; the address to open (with"
+    say "    the steering token) is in: journalctl -u fleetmap-view"
+else
+    say "  - optional, the fleet live in a browser: re-run with --with-view (fleetmap-view.service)"
+fi

@@ -87,6 +87,8 @@ def violations(path: Path) -> list[str]:
         own = [n for n in names if n.startswith(pkg)]
         shared = [n for n in names if n in PURE_PROTOCOL]
         allowed = (STDLIB - IMPURE_STDLIB) | {"numpy", "cv2"}
+        if pkg != "robot_agent.drive":
+            allowed |= {"scipy"}  # the pose-graph optimizer (issue 16)
         bad = sorted(
             t
             for t in tops - allowed
