@@ -45,6 +45,7 @@ from fleetmap.devtools.progress import Progress
 from merge_server.exploring import ExploreCoordinator, RobotPlace
 from merge_server.merging.se2 import Rigid2
 from protocol.grid import OccupancyGrid
+from robot_agent.errors import WorldError
 from robot_agent.nav.coverage import CoverageMap
 from robot_agent.nav.planner import GridPlanner
 from robot_agent.sim.raycast import RayCaster
@@ -307,7 +308,11 @@ def main(argv: list[str] | None = None) -> int:
                 )
             world = worlds[name]
             rng = np.random.default_rng(seed)
-            starts = random_start_poses(world, n, rng, min_separation=args.separation)
+            try:
+                starts = random_start_poses(world, n, rng, min_separation=args.separation)
+            except WorldError:  # a small world: as far apart as it allows, said in the output
+                starts = random_start_poses(world, n, rng, min_separation=args.separation / 2)
+                print(f"{name}: {n} robots only {args.separation / 2:.1f} m apart", flush=True)
             denom = observable(world, starts[0][:2], 0.15)
             runs.append(run_one(world, n, seed, mode, args.limit, denom, starts, bar))
             with open(args.out / "results.json", "w") as f:  # after every run: partial is kept
