@@ -169,8 +169,6 @@ class Explorer:
             try:
                 path = planner.plan(xy, goal)
             except PlanningError:
-                if source == "own":
-                    self.blacklist.append(goal)
                 continue
             self.goal, self.source = goal, source
             self._follow(path, now, keep_watchdog=False)
@@ -198,10 +196,12 @@ class Explorer:
             key=lambda f: -f.cells / (math.hypot(f.x - xy[0], f.y - xy[1]) + sp.distance_offset)
         )
         scored: list[tuple[float, tuple[float, float]]] = []
-        for f in fs[: sp.candidates]:
+        for f in fs:
+            if len(scored) >= sp.candidates:
+                break
+            # unreachable from here is not blacklisted: the map may connect it later
             rough = planner.estimate(xy, (f.x, f.y))
             if rough is None:
-                self.blacklist.append((f.x, f.y))
                 continue
             scored.append((f.cells / (planner.path_length(rough) + sp.distance_offset), (f.x, f.y)))
         scored.sort(reverse=True)
