@@ -184,3 +184,23 @@ def test_no_progress_for_the_timeout_blacklists_the_goal() -> None:
         t += 0.5
     assert ex.goal is None and "no progress" in ex.reason
     assert ex.status().blacklisted == 1 and t > 30.0
+
+
+def test_unreachable_big_frontiers_do_not_hide_a_reachable_small_one() -> None:
+    from robot_agent.nav.ownmap import OwnMap
+
+    g = np.zeros((80, 80), dtype=np.int8)  # 4 x 4 m
+    g[:2, :] = g[-2:, :] = g[:, :2] = g[:, -2:] = 100
+    # seven walled-off pockets on the east, each a free strip in front of unknown space:
+    # big frontiers, close, and none reachable
+    for k in range(7):
+        r0 = 4 + 10 * k
+        g[r0 : r0 + 8, 50:78] = 100
+        g[r0 + 1 : r0 + 7, 52:60] = 0
+        g[r0 + 1 : r0 + 7, 60:76] = -1
+    g[38:44, 0:2] = -1  # a small opening in the west wall, reachable but farther
+    ex = Explorer()
+    ex.start(0.0)
+    ex.plan(OwnMap(g, 0.05, (-2.0, -2.0)), (0.1, 0.0, 0.0), 0.0)
+    assert len(ex.frontiers) >= 8
+    assert ex.state == "exploring" and ex.goal is not None and ex.goal[0] < -1.0, ex.status()
