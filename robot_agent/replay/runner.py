@@ -15,6 +15,7 @@ from robot_agent.scanlog.record import ScanRecord
 from robot_agent.slam.config import SlamConfig
 from robot_agent.slam.evaluation import ate_rms, relative_errors
 from robot_agent.slam.hector import HectorSlam, SlamResult
+from robot_agent.slam.stamps import FAULTS as STAMP_FAULTS
 
 __all__ = ["Mapper", "Replay", "replay", "slam_config_for"]
 
@@ -60,6 +61,9 @@ class Replay:
             "recovered": sum(r.recovered for r in self.results),
             "degenerate": sum(r.degenerate for r in self.results),
             "map_updates": sum(r.map_updated for r in self.results),
+            "stamp_faults": {
+                k: sum(r.stamp_fault == k for r in self.results) for k in STAMP_FAULTS
+            },
             "odometry": self.odometry_used,
             "time_ms_median": _r(float(np.median(times_ms))) if len(times_ms) else None,
             "time_ms_p95": _r(float(np.percentile(times_ms, 95))) if len(times_ms) else None,
