@@ -1,0 +1,479 @@
+"""One pose graph for the whole fleet: every robot's submaps as nodes, each robot's own
+relative constraints, and the inter-robot constraints that survive outlier rejection.
+
+    fleet = FleetGraph(FleetConfig(), merge_config)
+    fleet.add(trajectory_a)                      # the first one is the reference
+    fleet.add(trajectory_b)                      # matched against every earlier one
+    result = fleet.solve()                       # {trajectory id: TrajectoryPlacement}
+
+Pipeline (per pair of trajectories A, earlier, and B):
+
+1. *Candidates.* A's map is rendered from its submaps at its own poses; every submap of
+   B, and every group of ``group_sizes`` consecutive submaps not all of which matched alone
+   (rendered in its first submap's frame), is matched against it by the rigid engine (ORB + Hough, refinement, verification, rivals:
+   :func:`estimate_pair`). Each accepted match is a candidate constraint between B's
+   group-first submap and A's submap nearest to where the match put the group.
+2. *Pairwise consistency maximization* (Mangelson et al. 2018). Two candidates are
+   consistent when the B -> A transforms they imply move B's points between their two
+   groups to within a tolerance that grows with the distance between them (how far either
+   robot's map may have drifted or bent over it); the accepted set is the maximum clique of
+   the consistency graph, and only if it has at least ``min_inliers`` members.
+3. *One graph.* Nodes: every submap of every trajectory connected to the reference;
+   edges: each trajectory's links and the accepted constraints; the reference's first
+   submap is pinned. Weighted nonlinear least squares (scipy, sparse Jacobian),
+   warm-started from the last solution, re-solved only when something was added.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from numpy.typing import NDArray
+
+from merge_server.merging.config import MergeConfig
+from merge_server.merging.pairwise import estimate_pair
+from merge_server.merging.prepared import PreparedMap, prepare
+from merge_server.merging.se2 import Rigid2
+from merge_server.merging.trajectory import Submap, Trajectory, render
+from protocol.se2 import wrap
+
+__all__ = [
+    "Constraint",
+    "FleetConfig",
+    "FleetGraph",
+    "TrajectoryPlacement",
+    "consistent_set",
+    "rigid_fit",
+]
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    group_sizes: tuple[int, ...] = (1, 3)  # consecutive submaps matched together
+    sigma_xy: float = 0.05  # m, of an inter-robot constraint (about one map cell)
+    sigma_theta: float = math.radians(0.25)
+    # pairwise consistency: tolerance = base + per-metre x distance between the two matches
+    consistency_xy: float = 0.4
+    consistency_xy_per_metre: float = 0.04
+    consistency_theta: float = math.radians(3.0)
+    consistency_theta_per_metre: float = math.radians(0.4)
+    min_inliers: int = 2  # a trajectory is placed on at least this many consistent matches
+    max_iterations: int = 50
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """Submap ``ib`` of trajectory ``b`` is at ``z`` in submap ``ia`` of ``a``'s frame.
+    ``implied``: the B map frame -> A map frame transform it implies with both robots' own
+    submap poses; ``where``: the B-frame point (metres) it was measured at."""
+
+    a: str
+    ia: int
+    b: str
+    ib: int
+    z: Rigid2
+    implied: Rigid2
+    where: tuple[float, float]
+    evidence: float
+    group: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class TrajectoryPlacement:
+    id: str
+    placed: bool
+    transform: Rigid2 | None  # best rigid fit: trajectory map frame -> fleet frame
+    poses: tuple[Rigid2, ...] = ()  # every submap's optimized fleet-frame pose
+    constraints: tuple[Constraint, ...] = ()  # the accepted inter-robot constraints
+    candidates: int = 0  # verified matches before outlier rejection
+    reason: str = ""
+
+
+def _centres(t: Trajectory) -> F64:
+    return np.array([s.centre() for s in t.submaps], dtype=np.float64)
+
+
+def candidates(
+    a: Trajectory,
+    a_map: PreparedMap,
+    b: Trajectory,
+    fcfg: FleetConfig,
+    mcfg: MergeConfig,
+) -> list[Constraint]:
+    """Step 1: every verified match of a group of B's submaps in A's rendered map."""
+    res = a_map.resolution
+    ca = _centres(a)
+    cb = _centres(b)
+    out: list[Constraint] = []
+    sizes = (1,) if b.piecewise else fcfg.group_sizes
+    seen: set[tuple[int, ...]] = set()
+    matched: set[tuple[int, ...]] = set()
+    for size in sizes:
+        for start in range(max(1, len(b.submaps) - size + 1)):
+            group = tuple(range(start, min(len(b.submaps), start + size)))
+            if group in seen or (size > 1 and all((k,) in matched for k in group)):
+                continue  # groups are for submaps too small to match alone
+            seen.add(group)
+            first = b.submaps[group[0]].pose
+            subs = [b.submaps[k] for k in group]
+            g = render(subs, [s.pose for s in subs], res, first.inverse())
+            pr = estimate_pair(a_map, prepare(g, res, mcfg), mcfg, fallback=True)
+            if pr.best is None:
+                continue
+            matched.add(group)
+            t = pr.best.transform  # group frame -> A map frame
+            where = cb[list(group)].mean(axis=0)
+            local = first.inverse().apply(where[None, :])
+            hit = t.apply(local)[0]
+            ia = int(np.argmin(((ca - hit) ** 2).sum(axis=1)))
+            # a rigid match of a group fits best near its middle: the constraint is there
+            mid = group[len(group) // 2]
+            out.append(
+                Constraint(
+                    a.id,
+                    ia,
+                    b.id,
+                    mid,
+                    a.submaps[ia].pose.inverse() @ t @ first.inverse() @ b.submaps[mid].pose,
+                    t @ first.inverse(),
+                    (float(where[0]), float(where[1])),
+                    pr.best.verification.evidence(mcfg),
+                    group,
+                )
+            )
+    return out
+
+
+def _consistent(k: Constraint, m: Constraint, ca: F64, cfg: FleetConfig) -> bool:
+    """Do ``k`` and ``m`` (same trajectory pair) agree to within what the robots' maps may
+    have drifted or bent between the two places?"""
+    pk, pm = np.array(k.where), np.array(m.where)
+    dist = float(np.hypot(*(pk - pm))) + float(np.hypot(*(ca[k.ia] - ca[m.ia])))
+    mid = ((pk + pm) / 2.0)[None, :]
+    d = float(np.hypot(*(k.implied.apply(mid) - m.implied.apply(mid))[0]))
+    dth = abs(wrap(k.implied.theta - m.implied.theta))
+    return (
+        d <= cfg.consistency_xy + cfg.consistency_xy_per_metre * dist
+        and dth <= cfg.consistency_theta + cfg.consistency_theta_per_metre * dist
+    )
+
+
+def _max_clique(adj: list[set[int]]) -> list[int]:
+    """Bron-Kerbosch with pivoting; ties broken towards lower indices (the caller sorts
+    by evidence), so the result is deterministic."""
+    best: list[int] = []
+
+    def grow(r: list[int], p: set[int], x: set[int]) -> None:
+        nonlocal best
+        if not p and not x:
+            if len(r) > len(best):
+                best = sorted(r)
+            return
+        if len(r) + len(p) <= len(best):
+            return
+        pivot = max(p | x, key=lambda u: len(adj[u] & p))
+        for v in sorted(p - adj[pivot]):
+            grow([*r, v], p & adj[v], x & adj[v])
+            p = p - {v}
+            x = x | {v}
+
+    grow([], set(range(len(adj))), set())
+    return best
+
+
+def consistent_set(cands: list[Constraint], a: Trajectory, cfg: FleetConfig) -> list[Constraint]:
+    """Step 2: the largest pairwise-consistent subset (empty if below ``min_inliers``)."""
+    order = sorted(cands, key=lambda c: -c.evidence)
+    ca = _centres(a)
+    adj: list[set[int]] = [set() for _ in order]
+    for i, j in itertools.combinations(range(len(order)), 2):
+        if _consistent(order[i], order[j], ca, cfg):
+            adj[i].add(j)
+            adj[j].add(i)
+    clique = _max_clique(adj)
+    return [order[i] for i in clique] if len(clique) >= cfg.min_inliers else []
+
+
+def rigid_fit(src: F64, dst: F64) -> Rigid2:
+    """Least-squares rigid transform taking points ``src`` onto ``dst`` (2-D Kabsch)."""
+    ms, md = src.mean(axis=0), dst.mean(axis=0)
+    h = (src - ms).T @ (dst - md)
+    th = math.atan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])
+    c, s = math.cos(th), math.sin(th)
+    t = md - np.array([[c, -s], [s, c]]) @ ms
+    return Rigid2(float(t[0]), float(t[1]), th)
+
+
+@dataclass
+class _Edge:
+    i: int  # global node index
+    j: int
+    z: Rigid2
+    w: F64  # whitening (1/sigma) per component
+    robust: bool = False  # an inter-robot constraint (graduated Cauchy kernel)
+
+
+@dataclass
+class FleetGraph:
+    config: FleetConfig = field(default_factory=FleetConfig)
+    merge_config: MergeConfig = field(default_factory=MergeConfig)
+    trajectories: list[Trajectory] = field(default_factory=list)
+    _rendered: dict[str, PreparedMap] = field(default_factory=dict)
+    _cands: dict[tuple[str, str], list[Constraint]] = field(default_factory=dict)
+    _poses: dict[tuple[str, int], Rigid2] = field(default_factory=dict)
+    _dirty: bool = True
+    _last: dict[str, TrajectoryPlacement] = field(default_factory=dict)
+
+    @property
+    def reference(self) -> str | None:
+        return self.trajectories[0].id if self.trajectories else None
+
+    def add(self, t: Trajectory) -> None:
+        """A new trajectory (matched against every earlier one now) or a new version of
+        one (its submaps and links replace the old; its matches are redone)."""
+        old = [k for k, x in enumerate(self.trajectories) if x.id == t.id]
+        if old:
+            self.trajectories[old[0]] = t
+            self._rendered.pop(t.id, None)
+            self._cands = {k: v for k, v in self._cands.items() if t.id not in k}
+            self._poses = {k: v for k, v in self._poses.items() if k[0] != t.id}
+        else:
+            self.trajectories.append(t)
+        for other in self.trajectories:
+            if other.id == t.id:
+                continue
+            a, b = (other, t) if self._index(other.id) < self._index(t.id) else (t, other)
+            self._cands[(a.id, b.id)] = candidates(
+                a, self._map(a), b, self.config, self.merge_config
+            )
+        self._dirty = True
+
+    def _index(self, tid: str) -> int:
+        return next(k for k, t in enumerate(self.trajectories) if t.id == tid)
+
+    def _map(self, t: Trajectory) -> PreparedMap:
+        p = self._rendered.get(t.id)
+        if p is None:
+            res = t.submaps[0].grid.resolution
+            g = render(list(t.submaps), t.poses, res)
+            p = prepare(g, res, self.merge_config)
+            self._rendered[t.id] = p
+        return p
+
+    def accepted(self) -> dict[tuple[str, str], list[Constraint]]:
+        ref = {t.id: t for t in self.trajectories}
+        return {k: consistent_set(v, ref[k[0]], self.config) for k, v in self._cands.items()}
+
+    def candidate_count(self, tid: str) -> int:
+        return sum(len(v) for k, v in self._cands.items() if tid in k)
+
+    def solve(self) -> dict[str, TrajectoryPlacement]:
+        """Place every trajectory connected to the reference; warm-started, and a no-op
+        when nothing was added since the last call."""
+        if not self._dirty:
+            return self._last
+        acc = self.accepted()
+        placed, init = self._initial(acc)
+        nodes = [
+            (t.id, k) for t in self.trajectories if t.id in placed for k in range(len(t.submaps))
+        ]
+        index = {n: i for i, n in enumerate(nodes)}
+        edges = self._edges(index, acc, placed)
+        x0 = np.array([init[n].pose for n in nodes], dtype=np.float64)
+        x = _least_squares(x0, edges, self.config.max_iterations)
+        self._poses = {n: Rigid2(*map(float, x[i])) for n, i in index.items()}
+        out: dict[str, TrajectoryPlacement] = {}
+        for t in self.trajectories:
+            cons = tuple(c for k, v in acc.items() if t.id in k for c in v)
+            ncand = self.candidate_count(t.id)
+            if t.id not in placed:
+                why = (
+                    f"{ncand} verified matches, no {self.config.min_inliers} of them consistent"
+                    if ncand
+                    else "no group of its submaps matched a placed map"
+                )
+                out[t.id] = TrajectoryPlacement(t.id, False, None, candidates=ncand, reason=why)
+                continue
+            poses = tuple(self._poses[(t.id, k)] for k in range(len(t.submaps)))
+            fleet = np.array([[p.x, p.y] for p in poses])
+            local = np.array([[p.x, p.y] for p in t.poses])
+            fit = rigid_fit(local, fleet) if len(local) > 1 else poses[0] @ t.poses[0].inverse()
+            out[t.id] = TrajectoryPlacement(t.id, True, fit, poses, cons, ncand)
+        self._last, self._dirty = out, False
+        return out
+
+    def _initial(
+        self, acc: dict[tuple[str, str], list[Constraint]]
+    ) -> tuple[set[str], dict[tuple[str, int], Rigid2]]:
+        """Which trajectories are connected to the reference through accepted constraints,
+        and a start for each submap: its last solution, or its robot's own pose moved by
+        the strongest accepted constraint's implied transform."""
+        ref = self.trajectories[0]
+        frame: dict[str, Rigid2] = {ref.id: Rigid2()}
+        changed = True
+        while changed:
+            changed = False
+            for (a, b), cons in acc.items():
+                if not cons:
+                    continue
+                best = max(cons, key=lambda c: c.evidence)
+                if a in frame and b not in frame:
+                    frame[b] = frame[a] @ best.implied
+                    changed = True
+                elif b in frame and a not in frame:
+                    frame[a] = frame[b] @ best.implied.inverse()
+                    changed = True
+        init: dict[tuple[str, int], Rigid2] = {}
+        for t in self.trajectories:
+            if t.id not in frame:
+                continue
+            for k, s in enumerate(t.submaps):
+                init[(t.id, k)] = self._poses.get((t.id, k), frame[t.id] @ s.pose)
+        return set(frame), init
+
+    def _edges(
+        self,
+        index: dict[tuple[str, int], int],
+        acc: dict[tuple[str, str], list[Constraint]],
+        placed: set[str],
+    ) -> list[_Edge]:
+        # the pin: the reference's first submap stays at its own pose (node -1: the origin)
+        edges = [_Edge(-1, 0, self.trajectories[0].submaps[0].pose, np.full(3, 1e4))]
+        for t in self.trajectories:
+            if t.id not in placed:
+                continue
+            for k in t.links:
+                w = np.array([1 / k.sigma_xy, 1 / k.sigma_xy, 1 / k.sigma_theta])
+                edges.append(_Edge(index[(t.id, k.i)], index[(t.id, k.j)], k.z, w))
+        cfg = self.config
+        w = np.array([1 / cfg.sigma_xy, 1 / cfg.sigma_xy, 1 / cfg.sigma_theta])
+        for (a, b), cons in acc.items():
+            if a not in placed or b not in placed:
+                continue
+            for c in cons:
+                edges.append(_Edge(index[(a, c.ia)], index[(b, c.ib)], c.z, w, robust=True))
+        return edges
+
+
+GNC_SCALES = (64.0, 16.0, 8.0)  # Cauchy scales (standard deviations), coarse to fine
+
+
+def _least_squares(x0: F64, edges: list[_Edge], max_iterations: int) -> F64:
+    """Graduated non-convexity: Levenberg-Marquardt solves with a Cauchy kernel on the
+    inter-robot constraints whose scale shrinks (:data:`GNC_SCALES`), each warm-started from
+    the last; a constraint a map's bend made biased (a group of submaps matched rigidly
+    across the bend) then pulls less than the ones the solution agrees with."""
+    robust = np.array([e.robust for e in edges], dtype=bool)
+    x = x0
+    for k in GNC_SCALES:
+        x = _lm(x, edges, max_iterations, robust, k)
+    return x
+
+
+def _lm(
+    x0: F64, edges: list[_Edge], max_iterations: int, robust: NDArray[np.bool_], k: float
+) -> F64:
+    """Minimise sum rho(|W log(z^-1 x_i^-1 x_j)|^2) by Levenberg-Marquardt with IRLS weights
+    on the sparse normal equations (analytic Jacobians; node -1 is the fixed origin)."""
+    n = len(x0)
+    if n == 0:
+        return x0
+    ii = np.array([e.i for e in edges])
+    jj = np.array([e.j for e in edges])
+    z = np.array([e.z.pose for e in edges], dtype=np.float64)
+    w = np.array([e.w for e in edges], dtype=np.float64)
+    cz, sz = np.cos(z[:, 2]), np.sin(z[:, 2])
+    free_i = ii >= 0
+    m = len(edges)
+
+    def linearise(x: F64) -> tuple[F64, sp.csr_matrix]:
+        xi = np.where(free_i[:, None], x[np.maximum(ii, 0)], 0.0)
+        xj = x[jj]
+        c, s = np.cos(xi[:, 2]), np.sin(xi[:, 2])
+        tx, ty = xj[:, 0] - xi[:, 0], xj[:, 1] - xi[:, 1]
+        ex, ey = c * tx + s * ty - z[:, 0], -s * tx + c * ty - z[:, 1]
+        r = np.empty((m, 3))
+        r[:, 0] = cz * ex + sz * ey
+        r[:, 1] = -sz * ex + cz * ey
+        r[:, 2] = np.remainder(xj[:, 2] - xi[:, 2] - z[:, 2] + math.pi, math.tau) - math.pi
+        ca, sa = np.cos(xi[:, 2] + z[:, 2]), np.sin(xi[:, 2] + z[:, 2])
+        rot = np.zeros((m, 3, 3))
+        rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1] = ca, sa, -sa, ca
+        rot[:, 2, 2] = 1.0
+        ji = -rot
+        ji[:, 0, 2] = ca * ty - sa * tx
+        ji[:, 1, 2] = -sa * ty - ca * tx
+        ji *= w[:, :, None]
+        jj_ = rot * w[:, :, None]
+        k = np.arange(3)
+        rows_e = (3 * np.arange(m))[:, None, None] + k[None, :, None]
+        rows = np.broadcast_to(rows_e, (m, 3, 3))
+        cols_j = np.broadcast_to((3 * jj)[:, None, None] + k[None, None, :], (m, 3, 3))
+        cols_i = np.broadcast_to(
+            (3 * np.maximum(ii, 0))[:, None, None] + k[None, None, :], (m, 3, 3)
+        )
+        keep = free_i
+        data = np.concatenate([jj_.ravel(), ji[keep].ravel()])
+        rr = np.concatenate([rows.ravel(), rows[keep].ravel()])
+        cc = np.concatenate([cols_j.ravel(), cols_i[keep].ravel()])
+        jac = sp.csr_matrix((data, (rr, cc)), shape=(3 * m, 3 * n))
+        return np.asarray((r * w).ravel(), dtype=np.float64), jac
+
+    def robust_cost(r: F64) -> float:
+        s2 = (r.reshape(m, 3) ** 2).sum(axis=1)
+        c = np.where(robust, k * k * np.log1p(s2 / (k * k)), s2)
+        return float(c.sum())
+
+    x = x0.copy()
+    r, jac = linearise(x)
+    cost = robust_cost(r)
+    lam = 1e-4
+    for _ in range(max_iterations):
+        s2 = (r.reshape(m, 3) ** 2).sum(axis=1)
+        wt = np.repeat(np.where(robust, 1.0 / (1.0 + s2 / (k * k)), 1.0), 3)
+        jw = sp.diags(wt) @ jac
+        h = (jac.T @ jw).tocsc()
+        g = jw.T @ r
+        diag = h.diagonal()
+        improved = False
+        for _ in range(10):
+            a = h + sp.diags(lam * np.maximum(diag, 1e-9), format="csc")
+            step = spla.spsolve(a, -g).reshape(n, 3)
+            xn = x + step
+            rn, jn = linearise(xn)
+            cn = robust_cost(rn)
+            if cn <= cost:
+                improved = True
+                break
+            lam *= 10.0
+        if not improved:
+            break
+        done = cost - cn < 1e-10 * max(cost, 1.0) or float(np.abs(step).max()) < 1e-9
+        x, r, jac, cost = xn, rn, jn, cn
+        lam = max(lam / 10.0, 1e-12)
+        if done:
+            break
+    x[:, 2] = np.remainder(x[:, 2] + math.pi, math.tau) - math.pi
+    return np.asarray(x, dtype=np.float64)
+
+
+def render_fleet(
+    trajectories: list[Trajectory], placements: dict[str, TrajectoryPlacement]
+) -> tuple[list[Submap], list[Rigid2]]:
+    """Every placed submap with its fleet-frame pose (for :func:`render` or fusion)."""
+    subs: list[Submap] = []
+    poses: list[Rigid2] = []
+    for t in trajectories:
+        p = placements.get(t.id)
+        if p is None or not p.placed:
+            continue
+        subs += list(t.submaps)
+        poses += list(p.poses)
+    return subs, poses
