@@ -10,9 +10,10 @@ Pipeline (per pair of trajectories A, earlier, and B):
 
 1. *Candidates.* A's map is rendered from its submaps at its own poses; every submap of
    B, and every group of ``group_sizes`` consecutive submaps not all of which matched alone
-   (rendered in its first submap's frame), is matched against it by the rigid engine (ORB + Hough, refinement, verification, rivals:
-   :func:`estimate_pair`). Each accepted match is a candidate constraint between B's
-   group-first submap and A's submap nearest to where the match put the group.
+   (rendered in its first submap's frame), is matched against it by the rigid engine
+   (ORB + Hough, refinement, verification, rivals: :func:`estimate_pair`). Each accepted
+   match is a candidate constraint between the group's middle submap and A's submap
+   nearest to where the match put the group.
 2. *Pairwise consistency maximization* (Mangelson et al. 2018). Two candidates are
    consistent when the B -> A transforms they imply move B's points between their two
    groups to within a tolerance that grows with the distance between them (how far either
