@@ -1,6 +1,17 @@
 """``fleetmap merge``: merge map_server maps (YAML + PGM/PNG) into the first map's frame.
 
     fleetmap merge A.yaml B.yaml [C.yaml ...] [-o merged.yaml] [--json] [--init-poses FILE]
+    fleetmap merge sessA/ sessB/ [...] [-o merged.yaml] [--json]
+
+Session directories (``fleetmap slam --out DIR``: graph.json + submaps.npz) go through the
+fleet pose graph (:mod:`merge_server.merging.fleet_graph`): every submap of a later session
+matched against the earlier sessions' maps, the consistent matches and each session's submap
+chain optimized together, the first session's first submap pinned. ``--json`` prints
+``{"reference": DIR, "sessions": [{"session", "placed", "submaps", "candidates",
+"constraints", "transform" (best rigid fit: session map frame -> the first one's),
+"submap_poses": [[x, y, theta]], "trajectory": [[stamp, x, y, theta]] (every node's pose
+moved with its nearest submap), "reason" (when not placed)}], "outputs"}``; the merged map
+is every placed submap rendered at its optimized pose.
 
 Writes ``merged.yaml`` + ``merged.pgm`` + ``merged.png`` and ``merged_overlay.png`` (each
 robot's map in its own colour, cells the maps disagree on in magenta). ``--json`` prints
@@ -30,7 +41,10 @@ from merge_server.cli.overlay import overlay_image
 from merge_server.convert import from_occupancy, to_occupancy
 from merge_server.errors import InputError
 from merge_server.merging.engine import MergeEngine
+from merge_server.merging.fleet_graph import FleetGraph, render_fleet
 from merge_server.merging.se2 import Rigid2
+from merge_server.merging.trajectory import render
+from merge_server.session import is_session, read_session
 from protocol.errors import DecodeError
 from protocol.mapfile import read_map, write_map, write_png
 
@@ -72,10 +86,50 @@ def _read_init_poses(path: str, maps: list[str]) -> dict[int, Rigid2]:
     return out
 
 
+def _merge_sessions(args: argparse.Namespace) -> tuple[dict[str, Any], bool]:
+    """Session directories through the fleet graph (see the module docstring)."""
+    dirs: list[str] = list(args.maps)
+    if not all(is_session(d) for d in dirs):
+        raise InputError("give either session directories or map files, not both")
+    if args.init_poses:
+        raise InputError("--init-poses is for map files, not session directories")
+    sessions = [read_session(d, f"{i}:{d}") for i, d in enumerate(dirs)]
+    fleet = FleetGraph()
+    for s in sessions:
+        fleet.add(s.trajectory)
+    placements = fleet.solve()
+    subs, poses = render_fleet([s.trajectory for s in sessions], placements)
+    fused = render(subs, poses, subs[0].grid.resolution)
+    out = Path(args.output)
+    written = [str(p) for p in write_map(out, to_occupancy(fused))]
+    rows = []
+    for s, d in zip(sessions, dirs, strict=True):
+        t = s.trajectory
+        p = placements[t.id]
+        row: dict[str, Any] = {"session": d, "placed": p.placed, "submaps": len(t.submaps)}
+        row["candidates"] = p.candidates
+        if p.placed and p.transform is not None:
+            tf = p.transform
+            row["transform"] = {"x": tf.x, "y": tf.y, "theta": tf.theta}
+            row["constraints"] = len(p.constraints)
+            row["submap_poses"] = [[round(v, 4) for v in q.pose] for q in p.poses]
+            row["trajectory"] = [
+                [stamp, *(round(v, 4) for v in (p.poses[k] @ t.submaps[k].pose.inverse() @ q).pose)]
+                for stamp, q, k in s.nodes
+            ]
+        else:
+            row["reason"] = p.reason
+        rows.append(row)
+    result = {"reference": dirs[0], "sessions": rows, "outputs": written}
+    return result, all(r["placed"] for r in rows)
+
+
 def _merge(args: argparse.Namespace) -> tuple[dict[str, Any], bool]:
     maps: list[str] = list(args.maps)
     if len(maps) < 2:
         raise InputError("need at least two maps")
+    if any(is_session(m) for m in maps):
+        return _merge_sessions(args)
     grids = []
     for m in maps:
         try:
@@ -132,6 +186,20 @@ def run(args: argparse.Namespace) -> int:
         return 1
     if args.json:
         _say(json.dumps(result))
+    elif "sessions" in result:
+        _say(f"reference: {result['reference']}")
+        for r in result["sessions"][1:]:
+            if r["placed"]:
+                t = r["transform"]
+                _say(
+                    f"{r['session']}: x={t['x']:.3f} m y={t['y']:.3f} m "
+                    f"theta={math.degrees(t['theta']):.2f} deg ({r['constraints']} consistent "
+                    f"of {r['candidates']} verified submap matches)"
+                )
+            else:
+                _say(f"{r['session']}: NOT PLACED: {r['reason']}")
+        for f in result["outputs"]:
+            _say(f"wrote {f}")
     else:
         _say(f"reference: {result['reference']}")
         for r in result["maps"]:
