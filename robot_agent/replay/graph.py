@@ -58,13 +58,13 @@ def graph_replay(
     out.graph = slam
     out.search_times, out.optimize_times = [], []
     for rec in records:
-        scan = rec.to_scan()
+        scan = rec.scan
         c0 = time.thread_time()
         t0 = time.perf_counter()
         res = slam.update(scan, rec.odometry)
         out.times.append(time.perf_counter() - t0)
         out.cpu_times.append(time.thread_time() - c0)
-        out.stamps.append(rec.t)
+        out.stamps.append(rec.stamp)
         out.truth.append(rec.truth)
         out.results.append(res)
         if slam.pending:

@@ -25,7 +25,7 @@ def _session(d: Path, name: str, runs: Runs, capsys: pytest.CaptureFixture[str])
     log = d / f"{name}.fmlog"
     with ScanLogWriter(log, {"robot": name, "lidar": "rplidar-a1", "range_max": 12.0}) as w:
         for scan, truth in runs:
-            w.write(ScanRecord(scan.stamp, scan.angles, scan.ranges, truth=truth, times=scan.times))
+            w.write(ScanRecord(scan, truth=truth))
     out = d / name
     assert main(["slam", str(log), "--out", str(out), "--quiet"]) == 0
     capsys.readouterr()
