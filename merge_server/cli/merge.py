@@ -37,13 +37,19 @@ import sys
 from pathlib import Path
 from typing import Any, TextIO
 
+import numpy as np
+from numpy.typing import NDArray
+
 from merge_server.cli.overlay import overlay_image
 from merge_server.convert import from_occupancy, to_occupancy
 from merge_server.errors import InputError
-from merge_server.merging.engine import MergeEngine
-from merge_server.merging.fleet_graph import FleetGraph, render_fleet
+from merge_server.merging.engine import MergeEngine, Placement
+from merge_server.merging.fleet_graph import FleetGraph, TrajectoryPlacement, render_fleet
+from merge_server.merging.fuse import FusedMap, fuse
+from merge_server.merging.gridmap import GridMap
+from merge_server.merging.piecewise import place_piecewise
 from merge_server.merging.se2 import Rigid2
-from merge_server.merging.trajectory import render
+from merge_server.merging.trajectory import Trajectory, render
 from merge_server.session import is_session, read_session
 from protocol.errors import DecodeError
 from protocol.mapfile import read_map, write_map, write_png
@@ -84,6 +90,34 @@ def _read_init_poses(path: str, maps: list[str]) -> dict[int, Rigid2]:
             nums.append(float(v))
         out[idx[0]] = Rigid2(*nums)
     return out
+
+
+def _fuse_with_pieces(
+    gm: dict[str, GridMap],
+    reference: str,
+    placements: dict[str, Placement],
+    pieces: dict[str, tuple[TrajectoryPlacement, Trajectory]],
+) -> FusedMap:
+    """Rigidly placed maps at their transforms, piecewise ones as their pieces at their
+    optimized poses, fused by log-odds; the overlay shows each map (all its pieces) in one
+    colour."""
+    grids: dict[str, GridMap] = {}
+    poses: dict[str, Rigid2] = {}
+    owner: dict[str, str] = {}
+    for rid, p in placements.items():
+        if p.placed and p.transform is not None:
+            grids[rid], poses[rid], owner[rid] = gm[rid], p.transform, rid
+    for rid, (pp, traj) in pieces.items():
+        for k, (sub, q) in enumerate(zip(traj.submaps, pp.poses, strict=True)):
+            key = f"{rid}#{k}"
+            grids[key], poses[key], owner[key] = sub.grid, q, rid
+    f = fuse(grids, poses, reference)
+    layers: dict[str, NDArray[np.int8]] = {}
+    for key, layer in f.layers.items():
+        rid = owner[key]
+        prev = layers.get(rid)
+        layers[rid] = layer if prev is None else np.where(prev >= 0, prev, layer)
+    return FusedMap(f.grid, f.conflict, layers)
 
 
 def _merge_sessions(args: argparse.Namespace) -> tuple[dict[str, Any], bool]:
@@ -139,12 +173,19 @@ def _merge(args: argparse.Namespace) -> tuple[dict[str, Any], bool]:
     init = _read_init_poses(args.init_poses, maps) if args.init_poses else {}
     ids = [f"{i}:{m}" for i, m in enumerate(maps)]
     engine = MergeEngine(reference=ids[0])
-    for rid, g in zip(ids, grids, strict=True):
-        engine.update(rid, from_occupancy(g))
+    gm = {rid: from_occupancy(g) for rid, g in zip(ids, grids, strict=True)}
+    for rid, g in gm.items():
+        engine.update(rid, g)
     for i, pose in init.items():
         engine.set_initial_pose(ids[i], pose)
     placements = engine.solve()
-    fused = engine.fuse()
+    pieces: dict[str, tuple[TrajectoryPlacement, Trajectory]] = {}
+    for rid in ids[1:]:
+        if not placements[rid].placed:
+            got = place_piecewise(gm[ids[0]], gm[rid])
+            if got[0].placed:
+                pieces[rid] = got
+    fused = _fuse_with_pieces(gm, ids[0], placements, pieces) if pieces else engine.fuse()
     out = Path(args.output)
     written: list[str] = []
     if fused is not None:
@@ -155,7 +196,7 @@ def _merge(args: argparse.Namespace) -> tuple[dict[str, Any], bool]:
     rows = []
     for rid, m in zip(ids[1:], maps[1:], strict=True):
         p = placements[rid]
-        row: dict[str, Any] = {"map": m, "placed": p.placed}
+        row: dict[str, Any] = {"map": m, "placed": p.placed or rid in pieces, "piecewise": False}
         if p.transform is not None:
             t = p.transform
             row["transform"] = {"x": t.x, "y": t.y, "theta": t.theta}
@@ -163,6 +204,19 @@ def _merge(args: argparse.Namespace) -> tuple[dict[str, Any], bool]:
             row["method"] = p.method
             if p.via is not None and p.via != ids[0]:
                 row["via"] = maps[ids.index(p.via)]
+        elif rid in pieces:
+            pp, traj = pieces[rid]
+            assert pp.transform is not None
+            t = pp.transform
+            row["piecewise"] = True
+            row["transform"] = {"x": t.x, "y": t.y, "theta": t.theta}
+            row["method"] = "piecewise"
+            row["rigid_reason"] = p.reason
+            row["constraints"] = len(pp.constraints)
+            row["pieces"] = [
+                {"map_pose": list(s.pose.pose), "pose": list(q.pose)}
+                for s, q in zip(traj.submaps, pp.poses, strict=True)
+            ]
         else:
             row["reason"] = p.reason
         rows.append(row)

@@ -20,6 +20,7 @@ from merge_server.merging.fleet_graph import (
 )
 from merge_server.merging.gridmap import GridMap
 from merge_server.merging.pairwise import estimate_pair
+from merge_server.merging.piecewise import place_piecewise
 from merge_server.merging.prepared import prepare
 from merge_server.merging.se2 import Rigid2
 from merge_server.merging.trajectory import Submap, Trajectory, chain, cut_pieces, render
@@ -175,3 +176,38 @@ def test_cut_pieces_overlap_and_are_linked() -> None:
     assert occ >= 0.95 * np.count_nonzero(world >= 65)
     with pytest.raises(ValueError, match="no submaps"):
         Trajectory("x", (), ())
+
+
+def test_a_bent_map_file_is_placed_piecewise_where_the_rigid_path_declines() -> None:
+    world = building(42.0, 12.0, seed=3)
+    a = GridMap(np.ascontiguousarray(world[:, : round(30.0 / RES)]), RES)
+    b_pieces = crops(world, [8.0 + 3.0 * k for k in range(9)], 8.0)
+    frame = Rigid2(3.0, -2.0, 0.4)
+    bend = about(22.0, 6.0, math.radians(5.0))
+    tb = session("b", b_pieces, frame, (4, bend))
+    b = render(list(tb.submaps), tb.poses, RES)  # B's bent map, as a map file holds it
+    cfg = MergeConfig()
+    assert estimate_pair(prepare(a, RES, cfg), prepare(b, RES, cfg), cfg).best is None
+    placed, pieces = place_piecewise(a, b)
+    assert placed.placed, placed.reason
+    assert len(placed.constraints) >= 2
+    # every piece that shares walls with A lands where its cells truly are: a wall cell of
+    # B's map, moved with its piece, falls on a wall of the world
+    ok = total = 0
+    for sub, pose in zip(pieces.submaps, placed.poses, strict=True):
+        rows, cols = np.nonzero(sub.grid.data >= 65)
+        pts = np.stack([cols, rows], 1).astype(np.float64) * RES + RES / 2
+        if not len(pts):
+            continue
+        w = pose.apply(pts)
+        c, r = np.rint(w[:, 0] / RES - 0.5).astype(int), np.rint(w[:, 1] / RES - 0.5).astype(int)
+        inside = (c >= 0) & (c < a.shape[1]) & (r >= 0) & (r < a.shape[0])
+        near = np.zeros(inside.sum(), dtype=bool)
+        for dr in (-2, -1, 0, 1, 2):
+            for dc in (-2, -1, 0, 1, 2):
+                rr = np.clip(r[inside] + dr, 0, world.shape[0] - 1)
+                cc = np.clip(c[inside] + dc, 0, world.shape[1] - 1)
+                near |= world[rr, cc] >= 65
+        ok += int(near.sum())
+        total += int(inside.sum())
+    assert total > 1000 and ok / total > 0.9, ok / total
