@@ -18,7 +18,8 @@ Pipeline (per pair of trajectories A, earlier, and B):
    consistent when the B -> A transforms they imply move B's points between their two
    groups to within a tolerance that grows with the distance between them (how far either
    robot's map may have drifted or bent over it); the accepted set is the maximum clique of
-   the consistency graph, and only if it has at least ``min_inliers`` members.
+   the consistency graph, and only if it has at least ``min_inliers`` members anchored at
+   as many distinct submaps of each trajectory.
 3. *One graph.* Nodes: every submap of every trajectory connected to the reference;
    edges: each trajectory's links and the accepted constraints; the reference's first
    submap is pinned. Weighted nonlinear least squares (scipy, sparse Jacobian),
@@ -65,7 +66,9 @@ class FleetConfig:
     consistency_xy_per_metre: float = 0.04
     consistency_theta: float = math.radians(3.0)
     consistency_theta_per_metre: float = math.radians(0.4)
-    min_inliers: int = 2  # a trajectory is placed on at least this many consistent matches
+    # a trajectory is placed on at least this many consistent matches, of as many distinct
+    # submaps of each trajectory
+    min_inliers: int = 2
     max_iterations: int = 50
 
 
@@ -198,8 +201,11 @@ def consistent_set(cands: list[Constraint], a: Trajectory, cfg: FleetConfig) -> 
         if _consistent(order[i], order[j], ca, cfg):
             adj[i].add(j)
             adj[j].add(i)
-    clique = _max_clique(adj)
-    return [order[i] for i in clique] if len(clique) >= cfg.min_inliers else []
+    kept = [order[i] for i in _max_clique(adj)]
+    # independent evidence: matches of different submaps of B at different submaps of A
+    # (one place matched several ways, or by overlapping groups, is still one place)
+    distinct = min(len({c.ia for c in kept}), len({c.ib for c in kept}))
+    return kept if len(kept) >= cfg.min_inliers and distinct >= cfg.min_inliers else []
 
 
 def rigid_fit(src: F64, dst: F64) -> Rigid2:
@@ -296,7 +302,8 @@ class FleetGraph:
             ncand = self.candidate_count(t.id)
             if t.id not in placed:
                 why = (
-                    f"{ncand} verified matches, no {self.config.min_inliers} of them consistent"
+                    f"{ncand} verified matches, no {self.config.min_inliers} of them consistent and"
+                    f" of distinct submaps"
                     if ncand
                     else "no group of its submaps matched a placed map"
                 )

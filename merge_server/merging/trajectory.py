@@ -10,6 +10,7 @@ close pieces stay rigid to each other, far ones may bend.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -36,10 +37,17 @@ class Submap:
     pose: Rigid2  # the submap's frame in its trajectory's map frame (the robot's estimate)
 
     def centre(self) -> tuple[float, float]:
-        """Centre of the submap's grid in the trajectory's map frame (metres)."""
+        """Centroid of the submap's known cells (of its grid, if none is known) in the
+        trajectory's map frame (metres)."""
+        return self._centre
+
+    @functools.cached_property
+    def _centre(self) -> tuple[float, float]:
         h, w = self.grid.shape
+        rows, cols = np.nonzero(self.grid.data >= 0)
+        c = (cols.mean(), rows.mean()) if len(rows) else ((w - 1) / 2.0, (h - 1) / 2.0)
         m = self.pose.matrix() @ self.grid.pixel_to_map()
-        x, y, _ = m @ np.array([(w - 1) / 2.0, (h - 1) / 2.0, 1.0])
+        x, y, _ = m @ np.array([c[0], c[1], 1.0])
         return float(x), float(y)
 
 

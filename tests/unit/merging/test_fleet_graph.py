@@ -139,17 +139,23 @@ def test_identical_rooms_give_no_wrong_constraint() -> None:
         assert d < 0.2 and math.degrees(dth) < 1.0
 
 
-def _constraint(implied: Rigid2, where: tuple[float, float], evidence: float) -> Constraint:
-    return Constraint("a", 0, "b", 0, implied, implied, where, evidence, (0,))
+def _constraint(implied: Rigid2, where: tuple[float, float], evidence: float, k: int) -> Constraint:
+    return Constraint("a", k, "b", k, implied, implied, where, evidence, (k,))
 
 
 def test_consistency_keeps_the_agreeing_majority_and_rejects_a_strong_outlier() -> None:
-    a = chain("a", [Submap(GridMap(np.zeros((4, 4), np.int8), RES), Rigid2())], SIGMA)
-    good = [_constraint(Rigid2(1.0, 2.0, 0.1 + 0.002 * k), (3.0 * k, 0.0), 10.0) for k in range(4)]
-    wrong = _constraint(Rigid2(6.0, 2.0, 0.1), (4.0, 0.0), 100.0)  # a room further on
+    empty = GridMap(np.zeros((4, 4), np.int8), RES)
+    a = chain("a", [Submap(empty, Rigid2(3.0 * k, 0.0, 0.0)) for k in range(5)], SIGMA)
+    good = [
+        _constraint(Rigid2(1.0, 2.0, 0.1 + 0.002 * k), (3.0 * k, 0.0), 10.0, k) for k in range(4)
+    ]
+    wrong = _constraint(Rigid2(6.0, 2.0, 0.1), (4.0, 0.0), 100.0, 4)  # a room further on
     kept = consistent_set([wrong, *good], a, FleetConfig())
     assert wrong not in kept and len(kept) == 4
     assert consistent_set(good[:1], a, FleetConfig()) == []  # one match is not enough
+    # nor are several matches of one place (the same submaps)
+    same = [_constraint(Rigid2(1.0, 2.0, 0.1), (0.0, 0.0), 10.0 + k, 0) for k in range(3)]
+    assert consistent_set(same, a, FleetConfig()) == []
 
 
 def test_rigid_fit_recovers_a_transform() -> None:
