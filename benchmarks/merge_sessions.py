@@ -2,7 +2,7 @@
 by fleetmap's graph SLAM, merged three ways in the same run.
 
     .venv/bin/python benchmarks/merge_sessions.py [--out bench-out/merge_sessions] [--json F]
-                                                  [--only NAME]
+                                                  [--only NAME] [--splits half,gap]
 
 Data (REPORTING data: nothing was tuned on it; the fleet graph's tolerances were set on the
 simulated tests): the GMapping-corrected CARMEN logs of ../shared/data/logs/radish_corrected
@@ -27,6 +27,10 @@ Methods, on the same sessions:
 - seed: the seed's method (benchmarks/merge_baseline.py: ORB + BF + affine RANSAC, no
   verification) on the same two grids.
 
+Each session's own SLAM quality is reported beside (ATE RMS after the best rigid alignment
+to the truth; not used to count or judge anything): a folded session has no correct
+placement, only declining is right for it.
+
 Writes each split's sessions and the graph path's merged map (PGM + PNG) under --out.
 """
 
@@ -48,7 +52,7 @@ from benchmarks.merge_baseline import seed_method
 from fleetmap.devtools.progress import Progress
 from merge_server.convert import from_occupancy, to_occupancy
 from merge_server.merging.engine import MergeEngine
-from merge_server.merging.fleet_graph import FleetGraph, render_fleet
+from merge_server.merging.fleet_graph import FleetGraph, render_fleet, rigid_fit
 from merge_server.merging.se2 import Rigid2, rigid_from_matrix
 from merge_server.merging.trajectory import render
 from merge_server.session import read_session
@@ -129,6 +133,14 @@ def run_split(
             g = graph_replay(part, cfg, on_scan=lambda: bar.update(1))
         write_session(slug / tag, g.graph)
         grids.append(replayed_grid(g.graph))
+        # the session's own quality (reported, not used to count): aligned ATE vs the truth
+        truth_part = _truth(part)
+        est = np.array([p[:2] for p in g.poses])
+        tru = np.array([[q.x, q.y] for q in (truth_part[0].inverse() @ t for t in truth_part)])
+        fit = rigid_fit(est, tru)
+        row[f"slam_{tag}_aligned_ate_m"] = round(
+            float(np.sqrt(np.mean(np.sum((fit.apply(est) - tru) ** 2, axis=1)))), 3
+        )
     # rigid: the engine on the whole maps
     eng = MergeEngine(reference="A")
     eng.update("A", from_occupancy(grids[0]))
@@ -175,14 +187,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("bench-out/merge_sessions"))
     p.add_argument("--json", type=Path, help="write every number here too")
     p.add_argument("--only", help="run only cases whose name contains this")
+    p.add_argument("--splits", help="comma-separated split labels to run (default: all)")
     args = p.parse_args(argv)
+    chosen = [s for s in SPLITS if not args.splits or s[0] in args.splits.split(",")]
     rows = []
     for name, path in CASES:
         if args.only and args.only not in name:
             continue
         info = open_log(path)
         recs = list(info.records)
-        for split in SPLITS:
+        for split in chosen:
             row = run_split(name, recs, info.meta, split, args.out)
             rows.append(row)
             print(json.dumps(row), file=sys.stderr)
