@@ -59,21 +59,34 @@ def open_transport(cfg: AgentConfig, stop: threading.Event) -> AgentTransport | 
     return None
 
 
-def resume_slam(cfg: AgentConfig) -> tuple[HectorSlam, str]:
-    """The SLAM, resumed from the saved state when configured; a state file that cannot be
-    used is moved aside (never silently used or deleted) and a new map starts."""
+# a resumed map stream continues above every seq published before: a crash after the last
+# save may have published more versions than were saved (one or two a second, saves every
+# few seconds), and the merge server ignores a snapshot older than the one it holds
+RESUME_SEQ_GAP = 1_000_000
+
+
+def resume_slam(cfg: AgentConfig) -> tuple[HectorSlam, tuple[str, int] | None, str]:
+    """The SLAM, resumed from the saved state when configured, with the map stream's saved
+    (id, seq) to continue (None: a new map, so a new id); a state file that cannot be used
+    is moved aside (never silently used or deleted) and a new map starts."""
     if not cfg.robot.resume:
-        return HectorSlam(cfg.slam), "starting a new map (resume is off)"
+        return HectorSlam(cfg.slam), None, "starting a new map (resume is off)"
     data, message = load_or_move_aside(cfg.state_path, STATE_KIND, STATE_VERSION)
     if data is None:
-        return HectorSlam(cfg.slam), message + "; starting a new map"
+        return HectorSlam(cfg.slam), None, message + "; starting a new map"
     try:
-        return HectorSlam.from_state(AgentState.from_dict(data, cfg.robot.id).slam), message
+        state = AgentState.from_dict(data, cfg.robot.id)
+        slam = HectorSlam.from_state(state.slam)
     except (KeyError, TypeError, ValueError) as e:
         moved = move_aside(cfg.state_path)
-        return HectorSlam(cfg.slam), (
-            f"{cfg.state_path}: unusable ({e}); moved aside to {moved}; starting a new map"
+        return (
+            HectorSlam(cfg.slam),
+            None,
+            (f"{cfg.state_path}: unusable ({e}); moved aside to {moved}; starting a new map"),
         )
+    if not state.map_id:
+        return slam, None, message + "; with a new map id (saved before map ids were kept)"
+    return slam, (state.map_id, state.map_seq + RESUME_SEQ_GAP), message
 
 
 @dataclass
@@ -118,14 +131,16 @@ class AgentRuntime:
             DriveTrain(DriveController(cfg.drive), motors, shutdown=self.stop)
         )
         drive.start()
-        slam, message = resume_slam(cfg)
-        log.info("%s", message)
+        slam, stream, message = resume_slam(cfg)
+        map_id, seq = stream or (secrets.token_hex(8), 0)
+        log.info("%s; map %s from seq %d", message, map_id, seq)
         encoder = MapStreamEncoder(
             cfg.robot.id,
-            secrets.token_hex(8),
+            map_id,
             compression=cfg.publish.compression,
             level=cfg.publish.level,
             tile_size=cfg.publish.tile_size,
+            seq=seq,
         )
         publisher = MapPublisher(transport, encoder)
         publisher.start()
