@@ -24,6 +24,9 @@ Pipeline (per pair of trajectories A, earlier, and B):
    edges: each trajectory's links and the accepted constraints; the reference's first
    submap is pinned. Weighted nonlinear least squares (scipy, sparse Jacobian),
    warm-started from the last solution, re-solved only when something was added.
+4. *Check.* Each placed trajectory's optimized map must pass the rigid engine's
+   verification against the other placed maps where they overlap; one that does not is
+   taken out and the rest re-solved.
 """
 
 from __future__ import annotations
@@ -38,10 +41,11 @@ import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 
 from merge_server.merging.config import MergeConfig
-from merge_server.merging.pairwise import estimate_pair
+from merge_server.merging.pairwise import estimate_pair, to_pixels
 from merge_server.merging.prepared import PreparedMap, prepare
 from merge_server.merging.se2 import Rigid2
 from merge_server.merging.trajectory import Submap, Trajectory, render
+from merge_server.merging.verify import verify
 from protocol.se2 import wrap
 
 __all__ = [
@@ -283,10 +287,27 @@ class FleetGraph:
 
     def solve(self) -> dict[str, TrajectoryPlacement]:
         """Place every trajectory connected to the reference; warm-started, and a no-op
-        when nothing was added since the last call."""
+        when nothing was added since the last call. A trajectory whose optimized map does
+        not verify against the other placed maps (the rigid engine's verification at the
+        identity, both rendered at their fleet-frame poses) is taken out and the rest
+        re-solved: consistent matches between folded maps are not a merge."""
         if not self._dirty:
             return self._last
         acc = self.accepted()
+        refuted: dict[str, str] = {}
+        while True:
+            out = self._solve(acc, refuted)
+            bad = self._refuted(out)
+            if not bad:
+                break
+            refuted.update(bad)
+        self._last, self._dirty = out, False
+        return out
+
+    def _solve(
+        self, acc: dict[tuple[str, str], list[Constraint]], refuted: dict[str, str]
+    ) -> dict[str, TrajectoryPlacement]:
+        acc = {k: v for k, v in acc.items() if not (set(k) & set(refuted))}
         placed, init = self._initial(acc)
         nodes = [
             (t.id, k) for t in self.trajectories if t.id in placed for k in range(len(t.submaps))
@@ -301,7 +322,7 @@ class FleetGraph:
             cons = tuple(c for k, v in acc.items() if t.id in k for c in v)
             ncand = self.candidate_count(t.id)
             if t.id not in placed:
-                why = (
+                why = refuted.get(t.id) or (
                     f"{ncand} verified matches, no {self.config.min_inliers} of them consistent and"
                     f" of distinct submaps"
                     if ncand
@@ -314,8 +335,27 @@ class FleetGraph:
             local = np.array([[p.x, p.y] for p in t.poses])
             fit = rigid_fit(local, fleet) if len(local) > 1 else poses[0] @ t.poses[0].inverse()
             out[t.id] = TrajectoryPlacement(t.id, True, fit, poses, cons, ncand)
-        self._last, self._dirty = out, False
         return out
+
+    def _refuted(self, out: dict[str, TrajectoryPlacement]) -> dict[str, str]:
+        """Placed trajectories (not the reference) whose optimized map does not verify
+        against the other placed ones, with why."""
+        placed = [t for t in self.trajectories if out[t.id].placed]
+        if len(placed) < 2:
+            return {}
+        res = self.trajectories[0].submaps[0].grid.resolution
+        cfg = self.merge_config
+        bad: dict[str, str] = {}
+        for t in placed[1:]:
+            others = [o for o in placed if o.id != t.id]
+            subs = [s for o in others for s in o.submaps]
+            poses = [q for o in others for q in out[o.id].poses]
+            pa = prepare(render(subs, poses, res), res, cfg)
+            pb = prepare(render(list(t.submaps), list(out[t.id].poses), res), res, cfg)
+            v = verify(pa, pb, to_pixels(pa, pb, Rigid2()), cfg)
+            if not v.passes(cfg):
+                bad[t.id] = f"the optimized map does not verify ({'; '.join(v.reasons(cfg))})"
+        return bad
 
     def _initial(
         self, acc: dict[tuple[str, str], list[Constraint]]
