@@ -329,6 +329,8 @@ class Agent:
             "map_published": self.publisher.published,
             "map_dropped": self.publisher.dropped,
             "map_errors": self.publisher.errors,
+            "slam_recoveries": self.slam.recoveries,
+            **{f"slam_stamp_{k}": v for k, v in self.slam.stamp_faults().items()},
         }
         pose = self._pose_at(now) if self._prev_pose is not None else None
         return robot_status(

@@ -1,17 +1,22 @@
 """Hector-style SLAM, one scan at a time (Kohlbrecher et al. 2011, plus what RPLIDAR
 robots need). Per scan:
 
-1. predict the pose and velocity (constant velocity from the last two matched poses, or
-   the odometry increment);
+1. check the gap since the last scan's stamp (:mod:`robot_agent.slam.stamps`: a gap that
+   is <= 0, shorter than the scan took, or far from the median gap is counted and
+   replaced by the median), then predict the pose and velocity over it (constant
+   velocity from the last two matched poses, or the odometry increment);
 2. turn the valid beams into base-frame points, de-skewed with that velocity;
 3. try a fan of headings around the prediction on the coarsest level (a changing turn
    rate is what the prediction gets wrong), then Gauss-Newton match against the
    multi-resolution map, coarse to fine;
 4. de-skew again with the motion from the last pose to the matched one (the mean
    velocity of the interval the scan was measured in) and refine on the finest level;
-5. if the scan then disagrees with the map (or the last scan is old), run the
-   correlative recovery search and keep its best refined candidate when that agrees
-   clearly better;
+5. if the scan then disagrees with the map (or, after a long gap or a big predicted
+   motion, does not agree excellently), run the correlative recovery search and keep
+   its best refined candidate only when that agrees clearly better and lies within the
+   motion possible since the last scan (with odometry, also when the match lies outside
+   the odometry's covariance: a candidate within it may then replace a match that agrees
+   about as well, so a turn the wheels measured is not thrown away);
 6. covariance sigma^2 H^-1 and degeneracy from the Hessian;
 7. insert the scan into every level if the robot moved or turned enough since the last
    insertion.
@@ -44,13 +49,15 @@ from robot_agent.slam.quality import (
 from robot_agent.slam.recovery import correlative_search
 from robot_agent.slam.result import SlamResult
 from robot_agent.slam.scan import Points, Scan, scan_points
+from robot_agent.slam.stamps import Interval, StampGuard
 from robot_agent.slam.state import SlamState
 
 __all__ = ["HectorSlam", "SlamResult"]
 
 F64 = NDArray[np.float64]
 Twist = tuple[float, float, float]
-_ACCEPT_MARGIN = 0.1  # a recovery may not agree with the map this much worse
+_ODOMETRY_CHI2 = 16.27  # chi^2 of 3 dof at 0.999: a match this far from the odometry
+# (in its Mahalanobis distance) has thrown away motion the wheels measured
 _SKEW_TOLERANCE = 0.25  # re-de-skew when beams would move by more than this many cells
 
 
@@ -71,6 +78,8 @@ class HectorSlam:
         self._clock = clock
         self._map = MultiResolutionMap(c, (c.initial_pose[0], c.initial_pose[1]))
         self._motion = MotionModel(c)
+        self._stamps = StampGuard(c.stamp_tolerance, c.stamp_spread)
+        self._time = 0.0  # the motion model's clock: the sum of the believed gaps
         self._pose: Pose = self._motion.pose
         self._cov: F64 = np.zeros((3, 3))
         self._last_insert: Pose | None = None
@@ -102,6 +111,10 @@ class HectorSlam:
     def map(self) -> MultiResolutionMap:
         return self._map
 
+    def stamp_faults(self) -> dict[str, int]:
+        """How many gaps between scan stamps were not believed, by fault."""
+        return dict(self._stamps.faults)
+
     def occupancy(self) -> tuple[NDArray[np.int8], float, tuple[float, float]]:
         """The finest level as int8 (-1 unknown, else occupancy probability 0..100), its
         resolution and the world position of cell (0, 0)'s lower-left corner (row 0 is the
@@ -113,20 +126,29 @@ class HectorSlam:
         """Match one scan and, if the robot moved enough, add it to the map. Internally a
         scan is matched at the middle of its beams' times (where a wrong velocity guess
         bends the de-skewed scan instead of shifting it, so velocities estimated from
-        matched poses do not feed back into them); the pose reported is at the stamp."""
+        matched poses do not feed back into them); the pose reported is at the stamp.
+        The stamp is only believed as far as :class:`StampGuard` does: the motion model
+        runs on the believed gaps."""
         c = self.config
         t_start = self._clock()
         timings: dict[str, float] = {}
         raw = scan_points(scan, c.min_range, c.max_range, c.sensor_pose)
         lead = raw.centre
         pts = raw.recentred()
-        t_ref = scan.stamp - lead
-        pred = self._motion.predict(t_ref, odometry)
+        interval = self._stamps.check(scan.stamp, raw.span)
+        if interval is not None:
+            self._time += interval.dt
+        pred = self._motion.predict(self._time - lead, odometry)
+        if interval is not None and interval.fault == "off_median" and interval.gap > interval.dt:
+            # a pause may be real: predicted over one period, but whatever motion the
+            # match finds is spread over the time claimed (velocity, de-skew)
+            self._time += interval.gap - interval.dt
+        t_ref = self._time - lead
         twist = pred.twist if c.deskew and pts.dt is not None else None
         xy = pts.deskewed(twist)
         if self._last_insert is None or len(pts) < c.min_points:
             return self._finish(
-                scan.stamp, lead, pred, xy, None, None, False, timings, t_start, odometry
+                scan.stamp, interval, lead, pred, xy, None, None, False, timings, t_start, odometry
             )
         t0 = self._clock()
         self._surface = surface_degeneracy(xy)
@@ -135,18 +157,28 @@ class HectorSlam:
         quality = self._agreement(match.xy, match.level.pose)
         timings["match"] = self._clock() - t0
         recovered = False
-        if c.recovery and (
-            quality.poor(c.recovery_threshold, self._min_known(pts))
-            or self._big_motion(pred, t_ref)
-        ):
+        poor = quality.poor(c.recovery_threshold, self._min_known(pts))
+        excellent = quality.fraction >= c.recovery_excellent
+        against = self._against_odometry(match.level.pose, pred)
+        if c.recovery and (poor or against or (not excellent and self._big_motion(pred, interval))):
             t0 = self._clock()
-            found = self._recover(pts, pred, match, quality, t_ref)
+            found = self._recover(pts, pred, match, quality, t_ref, interval, against)
             timings["recovery"] = self._clock() - t0
             if found is not None:
                 match, quality = found
                 recovered = True
         return self._finish(
-            scan.stamp, lead, pred, match.xy, match, quality, recovered, timings, t_start, odometry
+            scan.stamp,
+            interval,
+            lead,
+            pred,
+            match.xy,
+            match,
+            quality,
+            recovered,
+            timings,
+            t_start,
+            odometry,
         )
 
     # -- steps ----------------------------------------------------------------------------
@@ -224,25 +256,34 @@ class HectorSlam:
     def _min_known(self, pts: Points) -> int:
         return max(self.config.min_points, len(pts) // 4)
 
-    def _big_motion(self, pred: Prediction, stamp: float) -> bool:
-        """The prediction is far from the last pose, or the last scan is old: the robot may
-        be beyond the matcher's basin, where a wrong velocity guess leaves it in a wrong
-        local optimum (along a corridor)."""
+    def _big_motion(self, pred: Prediction, interval: Interval | None) -> bool:
+        """The prediction is far from the last pose, or the last scan is old (by the
+        believed gap or the claimed one): the robot may be beyond the matcher's basin,
+        where a wrong velocity guess leaves it in a wrong local optimum (along a
+        corridor)."""
         c = self.config
-        last = self._motion.stamp
-        if last is not None and stamp - last > c.recovery_gap:
+        if interval is not None and interval.possible > c.recovery_gap:
             return True
         d = relative(self._motion.pose, pred.pose)
         return math.hypot(d[0], d[1]) > c.recovery_motion_xy or abs(d[2]) > c.recovery_motion_theta
 
     def _recover(
-        self, pts: Points, pred: Prediction, current: _Match, agree: Agreement, stamp: float
+        self,
+        pts: Points,
+        pred: Prediction,
+        current: _Match,
+        agree: Agreement,
+        stamp: float,
+        interval: Interval | None,
+        against: bool = False,
     ) -> tuple[_Match, Agreement] | None:
         """Correlative search around the prediction (stretched to cover the last pose when
         the velocity extrapolated far); each candidate is refined by Gauss-Newton with the
-        prior, and the one with the lowest objective (fit plus prior distance) replaces the
-        current match if it is lower than the current one's and the scan agrees with the
-        map nearly as well there."""
+        prior. The one with the lowest objective (fit plus prior distance) among those
+        within the motion possible since the last scan (and, with odometry, within the
+        odometry's covariance) replaces the current match only if
+        the scan agrees with the map clearly better there (by ``recovery_margin`` of its
+        points): a gap never moves a well-matched pose along a corridor."""
         c = self.config
         last = self._motion.pose
         d = relative(last, pred.pose)
@@ -258,9 +299,15 @@ class HectorSlam:
         sigma2 = current.level.sigma2
         best: _Match | None = None
         best_cost = self._objective(current, pred, sigma2)
+        reach = self._reach(interval)
         for cand in cands:
             m = self._match(xy0, twist, cand.pose, pred, search=False, coarsest=level)
             m = self._deskew_again(pts, m, pred, stamp)
+            step = relative(last, m.level.pose)
+            if math.hypot(step[0], step[1]) > reach[0] or abs(step[2]) > reach[1]:
+                continue  # farther than the robot could have moved
+            if self._against_odometry(m.level.pose, pred):
+                continue  # the wheels say the robot did not move there
             cost = self._objective(m, pred, sigma2)
             if cost < best_cost:
                 best, best_cost = m, cost
@@ -270,9 +317,30 @@ class HectorSlam:
         if math.hypot(moved[0], moved[1]) < 2 * c.resolution and abs(moved[2]) < 0.01:
             return None  # the same optimum
         q = self._agreement(best.xy, best.level.pose)
-        if q.fraction < agree.fraction - _ACCEPT_MARGIN:
+        need = agree.fraction + (-c.recovery_margin if against else c.recovery_margin)
+        if q.fraction < need:
             return None
         return best, q
+
+    def _against_odometry(self, pose: Pose, pred: Prediction) -> bool:
+        """Whether ``pose`` lies outside the odometry prediction's covariance."""
+        if pred.source != "odometry" or pred.prior is None:
+            return False
+        mu = pred.prior.mean
+        e = np.array([pose[0] - mu[0], pose[1] - mu[1], wrap(pose[2] - mu[2])])
+        return float(e @ pred.prior.information @ e) > _ODOMETRY_CHI2
+
+    def _reach(self, interval: Interval | None) -> tuple[float, float]:
+        """How far (m, rad) the robot may have moved since the last scan: its speed limits
+        over the longest time the gap may have lasted, and at least one recovery window
+        (a stamp that stalls, runs back or is random says nothing about the time: the
+        search window bounds the motion then)."""
+        c = self.config
+        t = interval.possible if interval is not None else 0.0
+        return (
+            max(c.recovery_window_xy, c.max_speed * t),
+            max(c.recovery_window_theta, c.max_turn_rate * t),
+        )
 
     def _objective(self, m: _Match, pred: Prediction, sigma2: float) -> float:
         """What Gauss-Newton minimises, comparable between candidates: the scan's squared
@@ -287,6 +355,7 @@ class HectorSlam:
     def _finish(
         self,
         stamp: float,
+        interval: Interval | None,
         lead: float,
         pred: Prediction,
         xy: F64,
@@ -310,10 +379,11 @@ class HectorSlam:
             if pred.prior is not None:
                 self._cov = np.asarray(np.linalg.inv(pred.prior.information), dtype=np.float64)
             deg = None
-        t_ref = stamp - lead
-        interval = self._motion.interval_twist(t_ref, pose)
-        twist = interval or pred.twist
-        ahead = twist if interval is None else self._motion.ahead_twist(t_ref, interval, lead)
+        t_ref = self._time - lead
+        mean = self._motion.interval_twist(t_ref, pose)
+        twist = mean or pred.twist
+        steady = interval is None or interval.fault is None
+        ahead = twist if mean is None or not steady else self._motion.ahead_twist(t_ref, mean, lead)
         self._motion.correct(t_ref, pose, odometry)
         self._pose = compose(pose, exp(ahead, lead))
         self.scans += 1
@@ -345,6 +415,7 @@ class HectorSlam:
             iterations=match.iterations if match else 0,
             prediction=pred.source,
             timings=timings,
+            stamp_fault=None if interval is None else interval.fault,
         )
 
     def _moved_enough(self, pose: Pose) -> bool:
@@ -366,6 +437,7 @@ class HectorSlam:
             covariance=self.covariance,
             last_insert=self._last_insert,
             motion=self._motion.state_dict(),
+            stamps={**self._stamps.state_dict(), "time": self._time},
             scans=self.scans,
             map_updates=self.map_updates,
             recoveries=self.recoveries,
@@ -382,6 +454,14 @@ class HectorSlam:
             slam._motion.load_state_dict(dict(state.motion))
         except (KeyError, TypeError, ValueError) as e:
             raise ValueError(f"SLAM state: bad motion state: {e}") from e
+        if state.stamps is not None:
+            try:
+                slam._stamps.load_state_dict(state.stamps)
+                slam._time = float(state.stamps.get("time", 0.0))
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"SLAM state: bad stamps state: {e}") from e
+        elif slam._motion.stamp is not None:
+            slam._time = slam._motion.stamp
         for level, a in zip(slam.map.levels, state.levels, strict=True):
             level.data = a
             level.origin = state.origin

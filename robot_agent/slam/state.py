@@ -54,7 +54,8 @@ def _config(raw: Any) -> SlamConfig:
 @dataclass
 class SlamState:
     """Everything the SLAM needs to continue: the map (log-odds levels and origin), the pose
-    and its covariance, the last inserted pose, the motion model's state and counters."""
+    and its covariance, the last inserted pose, the motion model's and the stamp guard's
+    state and counters."""
 
     config: SlamConfig
     origin: tuple[float, float]
@@ -67,6 +68,7 @@ class SlamState:
     map_updates: int = 0
     recoveries: int = 0
     version: int = field(default=STATE_VERSION)
+    stamps: dict[str, Any] | None = None  # None: saved before the stamp guard existed
 
     def to_dict(self) -> dict[str, Any]:
         """Plain Python values and numpy arrays (the agent stores them with msgpack)."""
@@ -79,6 +81,7 @@ class SlamState:
             "covariance": self.covariance,
             "last_insert": None if self.last_insert is None else list(self.last_insert),
             "motion": self.motion,
+            **({} if self.stamps is None else {"stamps": self.stamps}),
             "counters": {
                 "scans": self.scans,
                 "map_updates": self.map_updates,
@@ -119,6 +122,9 @@ class SlamState:
         motion = _need(state, "motion")
         if not isinstance(motion, Mapping):
             raise ValueError("SLAM state: 'motion' must be a mapping")
+        stamps = state.get("stamps")
+        if stamps is not None and not isinstance(stamps, Mapping):
+            raise ValueError("SLAM state: 'stamps' must be a mapping")
         counters = state.get("counters", {})
         return cls(
             config=config,
@@ -136,4 +142,5 @@ class SlamState:
             scans=int(counters.get("scans", 0)),
             map_updates=int(counters.get("map_updates", 0)),
             recoveries=int(counters.get("recoveries", 0)),
+            stamps=None if stamps is None else dict(stamps),
         )
