@@ -11,11 +11,11 @@ from pathlib import Path
 import pytest
 
 from fleetmap.cli import main
+from fleetmap.devtools.synthetic.slam_world import OFFICE_TOUR, corridor, drive, office
 from merge_server.merging.se2 import Rigid2
 from protocol.mapfile import read_map
 from robot_agent.scanlog import ScanLogWriter, ScanRecord
 from robot_agent.slam.scan import Scan
-from synthetic.slam_world import OFFICE_TOUR, corridor, drive, office
 
 Runs = list[tuple[Scan, tuple[float, float, float]]]
 Tour = tuple[Runs, Runs, Runs, Rigid2]
