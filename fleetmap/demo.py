@@ -4,8 +4,9 @@ A merge server (the zenoh router) and N robot agents run as separate processes o
 each robot in the same bundled world at a random start pose that nobody tells the server;
 each explores its own frontiers from its own SLAM map and pose (goals coordinated by the
 server once it is placed; no robot reads the truth) with the real SLAM, the real RPLIDAR
-driver talking to the byte-exact emulator, and the real drive controller. This process watches the fleet like
-any zenoh client would, then scores the result against the simulator's ground truth.
+driver talking to the byte-exact emulator, and the real drive controller. This process
+watches the fleet like any zenoh client would, then scores the result against the
+simulator's ground truth.
 
 Every run starts empty: the state a previous run left in ``--out`` (the server's placements
 and maps, the robots' maps) is deleted first, so no placement of an earlier run is reported
