@@ -46,8 +46,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import SHARED
+from benchmarks.fr079 import Relation, read_relations, relation_errors
 from fleetmap.devtools.progress import Progress
-from protocol.se2 import relative
 from robot_agent.replay import Replay, replay, slam_config_for, write_outputs
 from robot_agent.scanlog import ScanRecord, open_log
 from robot_agent.slam.evaluation import ate_rms, relative_errors
@@ -96,46 +96,6 @@ def restamped(records: list[ScanRecord], stamps: np.ndarray) -> list[ScanRecord]
     return out
 
 
-# -- the Freiburg benchmark metric (Kümmerle et al. 2009), by scan index ------------------------
-def read_relations(path: Path) -> list[tuple[float, float, tuple[float, float, float]]]:
-    """``t1 t2 x y z roll pitch yaw`` per line; a bad line raises ValueError naming it."""
-    out = []
-    for n, line in enumerate(path.read_text().splitlines(), 1):
-        tok = line.split()
-        if not tok or tok[0].startswith("#"):
-            continue
-        if len(tok) != 8:
-            raise ValueError(f"{path}:{n}: expected 8 fields, got {len(tok)}")
-        v = [float(x) for x in tok]
-        out.append((v[0], v[1], (v[2], v[3], v[7])))
-    return out
-
-
-def relation_error(
-    stamps: list[float],
-    poses: list[tuple[float, float, float]],
-    relations: list[tuple[float, float, tuple[float, float, float]]],
-) -> dict[str, float]:
-    """Mean translational (m) and rotational (deg) error of the relations whose two stamps
-    are among ``stamps`` (the original ones, paired with ``poses`` by index)."""
-    at = {round(t * 1e6): p for t, p in zip(stamps, poses, strict=True)}
-    trans, rot = [], []
-    for t1, t2, delta in relations:
-        a, b = at.get(round(t1 * 1e6)), at.get(round(t2 * 1e6))
-        if a is None or b is None:
-            continue
-        e = relative(delta, relative(a, b))
-        trans.append(math.hypot(e[0], e[1]))
-        rot.append(abs(math.degrees(e[2])))
-    if not trans:
-        raise ValueError("no relation has both stamps in the trajectory")
-    return {
-        "relations": len(trans),
-        "trans_mean_m": round(float(np.mean(trans)), 4),
-        "rot_mean_deg": round(float(np.mean(rot)), 3),
-    }
-
-
 # -- cases ------------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class Case:
@@ -161,7 +121,7 @@ def measure(
     run: Replay,
     original: list[float],
     clean: Replay | None,
-    relations: list[tuple[float, float, tuple[float, float, float]]],
+    relations: list[Relation],
 ) -> dict[str, Any]:
     res = run.results
     out: dict[str, Any] = {
@@ -175,8 +135,8 @@ def measure(
         out["error_m"] = round(e.trans_mean, 4)
         out["rot_deg"] = round(math.degrees(e.rot_mean), 3)
     elif case.metric == "fr079":
-        r = relation_error(original, run.poses, relations)
-        out["error_m"], out["rot_deg"] = r["trans_mean_m"], r["rot_mean_deg"]
+        r = relation_errors(original, run.poses, relations)
+        out["error_m"], out["rot_deg"] = round(r.trans_mean, 4), round(r.rot_mean, 3)
     elif clean is not None:
         out["drift_m"] = round(ate_rms(run.trajectory, clean.trajectory), 4)
     return out
