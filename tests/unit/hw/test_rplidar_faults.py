@@ -95,7 +95,10 @@ def test_5_stall_mid_stream_trips_the_watchdog() -> None:
     assert run.wait(3)
     t = run.now() + 0.5
     run.emu.at(t, lambda now: run.emu.device.line.freeze(now + 1.5))
-    recovered_within(run, t + 1.5)
+    # device time is real time here: whether the first restart after the stall catches the
+    # stream or the next one does (0.5 s later) depends on scheduling, so the bound is one
+    # restart cycle wider than RECOVERY_S; the recovery time itself is a benchmark figure
+    recovered_within(run, t + 1.5, RECOVERY_S + 1.0)
     assert run.lidar.counters["stalls"] >= 1 and run.lidar.counters["restarts"] >= 2
     assert bogus(run.after(-math.inf)) == 0
     finish(run)
