@@ -63,6 +63,8 @@ Twist = tuple[float, float, float]
 _ODOMETRY_CHI2 = 16.27  # chi^2 of 3 dof at 0.999: a match this far from the odometry
 # (in its Mahalanobis distance) has thrown away motion the wheels measured
 _SKEW_TOLERANCE = 0.25  # re-de-skew when beams would move by more than this many cells
+_REACH_SLACK_CELLS = 2.0  # the motion possible in a gap, plus the matcher's noise: cells
+_REACH_SLACK_ANGLE = 0.05  # ... and radians
 
 
 @dataclass(frozen=True)
@@ -166,13 +168,19 @@ class HectorSlam:
         poor = quality.poor(c.recovery_threshold, self._min_known(pts))
         excellent = quality.fraction >= c.recovery_excellent
         against = self._against_odometry(match.level.pose, pred)
-        if c.recovery and (poor or against or (not excellent and self._big_motion(pred, interval))):
+        impossible = not self._reachable(match.level.pose, self._reach(interval))
+        held: _Match | None = None
+        if c.recovery and (
+            impossible or poor or against or (not excellent and self._big_motion(pred, interval))
+        ):
             t0 = self._clock()
-            found = self._recover(pts, pred, match, quality, t_ref, interval, against)
+            found = self._recover(pts, pred, match, quality, t_ref, interval, against, impossible)
             timings["recovery"] = self._clock() - t0
             if found is not None:
                 match, quality = found
                 recovered = True
+            elif impossible:  # nothing the robot could have reached fits: hold the prediction
+                held = match
         lost = self._big_motion(pred, interval) and quality.poor(
             c.recovery_threshold, self._min_known(pts)
         )
@@ -183,7 +191,23 @@ class HectorSlam:
             if found is not None:
                 match, quality = found
                 recovered = True
+                held = None
                 self.wide_recoveries += 1
+        if held is not None:  # not matched, not inserted: the map keeps no impossible scan
+            return self._finish(
+                scan.stamp,
+                interval,
+                lead,
+                pred,
+                held.xy,
+                None,
+                None,
+                False,
+                timings,
+                t_start,
+                odometry,
+                insert=False,
+            )
         return self._finish(
             scan.stamp,
             interval,
@@ -279,8 +303,12 @@ class HectorSlam:
         where a wrong velocity guess leaves it in a wrong local optimum (along a
         corridor)."""
         c = self.config
-        if interval is not None and interval.possible > c.recovery_gap:
-            return True
+        if (
+            pred.source != "odometry"
+            and interval is not None
+            and interval.possible > c.recovery_gap
+        ):
+            return True  # (odometry measured the motion over the gap, however long it was)
         d = relative(self._motion.pose, pred.pose)
         return math.hypot(d[0], d[1]) > c.recovery_motion_xy or abs(d[2]) > c.recovery_motion_theta
 
@@ -293,6 +321,7 @@ class HectorSlam:
         stamp: float,
         interval: Interval | None,
         against: bool = False,
+        impossible: bool = False,
     ) -> tuple[_Match, Agreement] | None:
         """Correlative search around the prediction (stretched to cover the last pose when
         the velocity extrapolated far); each candidate is refined by Gauss-Newton with the
@@ -300,13 +329,16 @@ class HectorSlam:
         within the motion possible since the last scan (and, with odometry, within the
         odometry's covariance) replaces the current match only if
         the scan agrees with the map clearly better there (by ``recovery_margin`` of its
-        points): a gap never moves a well-matched pose along a corridor."""
+        points): a gap never moves a well-matched pose along a corridor. A current match
+        the robot could not have reached (``impossible``) is no baseline: the best candidate
+        within reach replaces it, however well it agrees."""
         c = self.config
         last = self._motion.pose
         d = relative(last, pred.pose)
         centre = compose(last, (d[0] / 2, d[1] / 2, d[2] / 2))
-        wxy = c.recovery_window_xy + math.hypot(d[0], d[1]) / 2
-        wth = c.recovery_window_theta + abs(d[2]) / 2
+        reach = self._reach(interval)
+        wxy = min(c.recovery_window_xy + math.hypot(d[0], d[1]) / 2, reach[0])
+        wth = min(c.recovery_window_theta + abs(d[2]) / 2, reach[1])
         level = min(1, len(self._map.levels) - 1)
         twist = pred.twist if c.deskew and pts.dt is not None else None
         xy0 = pts.deskewed(twist)
@@ -315,13 +347,11 @@ class HectorSlam:
         )
         sigma2 = current.level.sigma2
         best: _Match | None = None
-        best_cost = self._objective(current, pred, sigma2)
-        reach = self._reach(interval)
+        best_cost = math.inf if impossible else self._objective(current, pred, sigma2)
         for cand in cands:
             m = self._match(xy0, twist, cand.pose, pred, search=False, coarsest=level)
             m = self._deskew_again(pts, m, pred, stamp)
-            step = relative(last, m.level.pose)
-            if math.hypot(step[0], step[1]) > reach[0] or abs(step[2]) > reach[1]:
+            if not self._reachable(m.level.pose, reach):
                 continue  # farther than the robot could have moved
             if self._against_odometry(m.level.pose, pred):
                 continue  # the wheels say the robot did not move there
@@ -330,10 +360,12 @@ class HectorSlam:
                 best, best_cost = m, cost
         if best is None:
             return None
+        q = self._agreement(best.xy, best.level.pose)
+        if impossible:
+            return best, q
         moved = relative(current.level.pose, best.level.pose)
         if math.hypot(moved[0], moved[1]) < 2 * c.resolution and abs(moved[2]) < 0.01:
             return None  # the same optimum
-        q = self._agreement(best.xy, best.level.pose)
         need = agree.fraction + (-c.recovery_margin if against else c.recovery_margin)
         if q.fraction < need:
             return None
@@ -386,15 +418,22 @@ class HectorSlam:
 
     def _reach(self, interval: Interval | None) -> tuple[float, float]:
         """How far (m, rad) the robot may have moved since the last scan: its speed limits
-        over the longest time the gap may have lasted, and at least one recovery window
-        (a stamp that stalls, runs back or is random says nothing about the time: the
-        search window bounds the motion then)."""
+        over the longest time the gap may have lasted, plus the matcher's noise (a stamp
+        that stalls, runs back or is random says nothing about the time: one recovery
+        window bounds the motion then)."""
         c = self.config
-        t = interval.possible if interval is not None else 0.0
+        t = interval.possible if interval is not None else math.inf
+        if not math.isfinite(t):
+            return (c.recovery_window_xy, c.recovery_window_theta)
         return (
-            max(c.recovery_window_xy, c.max_speed * t),
-            max(c.recovery_window_theta, c.max_turn_rate * t),
+            c.max_speed * t + _REACH_SLACK_CELLS * c.resolution,
+            c.max_turn_rate * t + _REACH_SLACK_ANGLE,
         )
+
+    def _reachable(self, pose: Pose, reach: tuple[float, float]) -> bool:
+        """Whether the robot could have moved from the last scan's pose to ``pose``."""
+        step = relative(self._motion.pose, pose)
+        return math.hypot(step[0], step[1]) <= reach[0] and abs(step[2]) <= reach[1]
 
     def _objective(self, m: _Match, pred: Prediction, sigma2: float) -> float:
         """What Gauss-Newton minimises, comparable between candidates: the scan's squared
@@ -419,6 +458,8 @@ class HectorSlam:
         timings: dict[str, float],
         t_start: float,
         odometry: Pose | None,
+        *,
+        insert: bool = True,
     ) -> SlamResult:
         c = self.config
         if match is not None:
@@ -444,7 +485,7 @@ class HectorSlam:
         self.recoveries += int(recovered)
         updated = False
         why = self._insertion(pose)
-        if xy.shape[1] >= 3 and why is not None:
+        if insert and xy.shape[1] >= 3 and why is not None:
             t0 = self._clock()
             wx, wy = transform_points(pose, xy[0], xy[1])
             sensor = compose(pose, c.sensor_pose)
