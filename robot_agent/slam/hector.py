@@ -65,6 +65,9 @@ _ODOMETRY_CHI2 = 16.27  # chi^2 of 3 dof at 0.999: a match this far from the odo
 _SKEW_TOLERANCE = 0.25  # re-de-skew when beams would move by more than this many cells
 _REACH_SLACK_CELLS = 2.0  # the motion possible in a gap, plus the matcher's noise: cells
 _REACH_SLACK_ANGLE = 0.05  # ... and radians
+_MAX_HELD = 5  # scans in a row that may be held at the prediction (a scan that agrees
+# poorly wherever the robot could be: someone in front of it, a stale revolution); after
+# that the map takes what it sees (the scene changed, or the robot is lost for good)
 
 
 @dataclass(frozen=True)
@@ -104,6 +107,7 @@ class HectorSlam:
         self.scans = 0
         self.map_updates = 0
         self.recoveries = 0
+        self._held = 0
         self.wide_recoveries = 0  # of them, by the wide search when lost
 
     # -- public state --------------------------------------------------------------------
@@ -193,6 +197,16 @@ class HectorSlam:
                 recovered = True
                 held = None
                 self.wide_recoveries += 1
+        trusted = pred.source == "odometry" or (interval is not None and interval.fault is None)
+        if (
+            held is None
+            and c.recovery
+            and trusted
+            and self._held < _MAX_HELD
+            and quality.poor(c.recovery_threshold, self._min_known(pts))
+        ):
+            held = match  # it fits nowhere the robot could be: hold the prediction
+        self._held = self._held + 1 if held is not None else 0
         if held is not None:  # not matched, not inserted: the map keeps no impossible scan
             return self._finish(
                 scan.stamp,
@@ -418,13 +432,13 @@ class HectorSlam:
 
     def _reach(self, interval: Interval | None) -> tuple[float, float]:
         """How far (m, rad) the robot may have moved since the last scan: its speed limits
-        over the longest time the gap may have lasted, plus the matcher's noise (a stamp
-        that stalls, runs back or is random says nothing about the time: one recovery
-        window bounds the motion then)."""
+        over the longest time the gap may have lasted, plus the matcher's noise. A stamp
+        that stalls, runs back or is random says nothing about the time: nothing is then
+        out of reach (the recovery's search window still bounds where it looks)."""
         c = self.config
         t = interval.possible if interval is not None else math.inf
         if not math.isfinite(t):
-            return (c.recovery_window_xy, c.recovery_window_theta)
+            return (math.inf, math.inf)
         return (
             c.max_speed * t + _REACH_SLACK_CELLS * c.resolution,
             c.max_turn_rate * t + _REACH_SLACK_ANGLE,
