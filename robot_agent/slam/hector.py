@@ -65,9 +65,6 @@ _ODOMETRY_CHI2 = 16.27  # chi^2 of 3 dof at 0.999: a match this far from the odo
 _SKEW_TOLERANCE = 0.25  # re-de-skew when beams would move by more than this many cells
 _REACH_SLACK_CELLS = 2.0  # the motion possible in a gap, plus the matcher's noise: cells
 _REACH_SLACK_ANGLE = 0.05  # ... and radians
-_MAX_HELD = 5  # scans in a row that may be held at the prediction (a scan that agrees
-# poorly wherever the robot could be: someone in front of it, a stale revolution); after
-# that the map takes what it sees (the scene changed, or the robot is lost for good)
 
 
 @dataclass(frozen=True)
@@ -107,7 +104,6 @@ class HectorSlam:
         self.scans = 0
         self.map_updates = 0
         self.recoveries = 0
-        self._held = 0
         self.wide_recoveries = 0  # of them, by the wide search when lost
 
     # -- public state --------------------------------------------------------------------
@@ -197,16 +193,6 @@ class HectorSlam:
                 recovered = True
                 held = None
                 self.wide_recoveries += 1
-        trusted = pred.source == "odometry" or (interval is not None and interval.fault is None)
-        if (
-            held is None
-            and c.recovery
-            and trusted
-            and self._held < _MAX_HELD
-            and quality.poor(c.recovery_threshold, self._min_known(pts))
-        ):
-            held = match  # it fits nowhere the robot could be: hold the prediction
-        self._held = self._held + 1 if held is not None else 0
         if held is not None:  # not matched, not inserted: the map keeps no impossible scan
             return self._finish(
                 scan.stamp,
