@@ -19,7 +19,12 @@ Pipeline (per pair of trajectories A, earlier, and B):
    groups to within a tolerance that grows with the distance between them (how far either
    robot's map may have drifted or bent over it); the accepted set is the maximum clique of
    the consistency graph, and only if it has at least ``min_inliers`` members anchored at
-   as many distinct submaps of each trajectory.
+   as many distinct submaps of each trajectory. Its matches count as independent only
+   when they are of distinct *places* (:func:`places`: B-frame points farther apart than
+   their submaps' size; several overlapping submaps of one spot see the same walls, so
+   they are one match, however many): a set of ``min_places`` places is accepted; a set
+   of one place only if it is *confirmed* (:func:`contradiction`): no other submap of B
+   that its transform puts over A's map fails verification there.
 3. *One graph.* Nodes: every submap of every trajectory connected to the reference;
    edges: each trajectory's links and the accepted constraints; the reference's first
    submap is pinned. Robust sparse Levenberg-Marquardt (:mod:`protocol.posegraph`, the
@@ -32,8 +37,10 @@ Pipeline (per pair of trajectories A, earlier, and B):
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,9 +62,11 @@ __all__ = [
     "GraphEdge",
     "TrajectoryPlacement",
     "consistent_set",
+    "contradiction",
     "least_squares",
     "match_group",
     "max_clique",
+    "places",
     "rigid_fit",
 ]
 
@@ -75,8 +84,15 @@ class FleetConfig:
     consistency_theta: float = math.radians(3.0)
     consistency_theta_per_metre: float = math.radians(0.4)
     # a trajectory is placed on at least this many consistent matches, of as many distinct
-    # submaps of each trajectory
+    # submaps of each trajectory ...
     min_inliers: int = 2
+    # ... of at least this many distinct places (see places); of fewer only when no other
+    # submap of B that the set puts over A's map contradicts it (see contradiction)
+    min_places: int = 2
+    # the live graph publishes a robot only when it is tied to the reference through
+    # accepted sets of at least this many places each, all but the last one (a chain of
+    # sets of fewer places adds up their errors: see LiveGraph.published)
+    strong_places: int = 3
     max_iterations: int = 50
 
 
@@ -95,6 +111,7 @@ class Constraint:
     where: tuple[float, float]
     evidence: float
     group: tuple[int, ...]
+    size: float = 0.0  # m: the radius of B's matched submaps (Submap.radius), its place's
 
 
 @dataclass(frozen=True)
@@ -151,6 +168,7 @@ def match_group(
         (float(where[0]), float(where[1])),
         pr.best.verification.evidence(mcfg),
         group,
+        max(s.radius() for s in subs),
     )
 
 
@@ -233,6 +251,63 @@ def consistent_set(cands: list[Constraint], a: Trajectory, cfg: FleetConfig) -> 
     return kept if len(kept) >= cfg.min_inliers and distinct >= cfg.min_inliers else []
 
 
+def places(cons: list[Constraint]) -> int:
+    """How many distinct places the matches are of: greedily, strongest first, a match
+    starts a new place when its B-frame point is farther than its own and each earlier
+    place's submap size (:attr:`Constraint.size`, the larger of the two) from every
+    earlier place. Neighbouring submaps of one spot see the same walls: a wrong match
+    there is repeated by each of them, so together they are one piece of evidence."""
+    kept: list[Constraint] = []
+    for c in sorted(cons, key=lambda c: -c.evidence):
+        if all(
+            math.hypot(c.where[0] - k.where[0], c.where[1] - k.where[1]) > max(c.size, k.size)
+            for k in kept
+        ):
+            kept.append(c)
+    return len(kept)
+
+
+def contradiction(
+    kept: list[Constraint],
+    a_map: PreparedMap,
+    b: Trajectory,
+    prepared_b: Callable[[int], PreparedMap],
+    mcfg: MergeConfig,
+) -> str:
+    """Why a set of matches of one place is not confirmed ("" when it is): the strongest
+    match's transform puts each other submap of B (``prepared_b(k)``: its grid prepared,
+    in its own frame) over A's map, and one that overlaps A's known cells by at least
+    the engine's ``min_overlap`` must pass the engine's verification there. One spot can
+    look alike in two places of a building; the rest of the map, where it overlaps, says
+    which."""
+    best = max(kept, key=lambda c: c.evidence)
+    inset = {c.ib for c in kept} | {k for c in kept for k in c.group}
+    box = _box(a_map.to_map, a_map.shape)
+    for k, sub in enumerate(b.submaps):
+        if k in inset:
+            continue
+        pose = best.implied @ sub.pose  # submap k's frame -> A's map frame
+        if not _boxes_meet(box, _box(pose.matrix() @ sub.grid.pixel_to_map(), sub.grid.shape)):
+            continue
+        pb = prepared_b(k)
+        v = verify(a_map, pb, to_pixels(a_map, pb, pose), mcfg)
+        if v.overlap >= mcfg.min_overlap and not v.passes(mcfg):
+            why = "; ".join(v.reasons(mcfg))
+            return f"{len(kept)} matches of one place, and its submap {k} does not verify ({why})"
+    return ""
+
+
+def _box(to_map: F64, shape: tuple[int, int]) -> tuple[float, float, float, float]:
+    h, w = shape
+    px = np.array([[-0.5, -0.5, 1], [w - 0.5, -0.5, 1], [-0.5, h - 0.5, 1], [w - 0.5, h - 0.5, 1]])
+    pts = (to_map @ px.T).T[:, :2]
+    return (*pts.min(axis=0), *pts.max(axis=0))
+
+
+def _boxes_meet(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
+    return not (a[2] < b[0] or b[2] < a[0] or a[3] < b[1] or b[3] < a[1])
+
+
 def rigid_fit(src: F64, dst: F64) -> Rigid2:
     """Least-squares rigid transform taking points ``src`` onto ``dst`` (2-D Kabsch)."""
     ms, md = src.mean(axis=0), dst.mean(axis=0)
@@ -258,6 +333,8 @@ class FleetGraph:
     merge_config: MergeConfig = field(default_factory=MergeConfig)
     trajectories: list[Trajectory] = field(default_factory=list)
     _rendered: dict[str, PreparedMap] = field(default_factory=dict)
+    _single: dict[tuple[str, int], PreparedMap] = field(default_factory=dict)
+    _declined: dict[tuple[str, str], str] = field(default_factory=dict)
     _cands: dict[tuple[str, str], list[Constraint]] = field(default_factory=dict)
     _poses: dict[tuple[str, int], Rigid2] = field(default_factory=dict)
     _dirty: bool = True
@@ -274,6 +351,7 @@ class FleetGraph:
         if old:
             self.trajectories[old[0]] = t
             self._rendered.pop(t.id, None)
+            self._single = {k: v for k, v in self._single.items() if k[0] != t.id}
             self._cands = {k: v for k, v in self._cands.items() if t.id not in k}
             self._poses = {k: v for k, v in self._poses.items() if k[0] != t.id}
         else:
@@ -300,8 +378,31 @@ class FleetGraph:
         return p
 
     def accepted(self) -> dict[tuple[str, str], list[Constraint]]:
+        """Each pair's consistent set, if of ``min_places`` places or confirmed (the
+        refused ones' reasons in :attr:`_declined`)."""
         ref = {t.id: t for t in self.trajectories}
-        return {k: consistent_set(v, ref[k[0]], self.config) for k, v in self._cands.items()}
+        out: dict[tuple[str, str], list[Constraint]] = {}
+        self._declined = {}
+        for (a, b), v in self._cands.items():
+            kept = consistent_set(v, ref[a], self.config)
+            if kept and places(kept) < self.config.min_places:
+                tb = ref[b]
+                why = contradiction(
+                    kept, self._map(ref[a]), tb, functools.partial(self._sub, tb), self.merge_config
+                )
+                if why:
+                    self._declined[(a, b)] = why
+                    kept = []
+            out[(a, b)] = kept
+        return out
+
+    def _sub(self, t: Trajectory, k: int) -> PreparedMap:
+        """Submap ``k`` of ``t``, prepared in its own frame (kept)."""
+        p = self._single.get((t.id, k))
+        if p is None:
+            g = t.submaps[k].grid
+            p = self._single[(t.id, k)] = prepare(g, g.resolution, self.merge_config)
+        return p
 
     def candidate_count(self, tid: str) -> int:
         return sum(len(v) for k, v in self._cands.items() if tid in k)
@@ -344,11 +445,16 @@ class FleetGraph:
             cons = tuple(c for k, v in acc.items() if t.id in k for c in v)
             ncand = self.candidate_count(t.id)
             if t.id not in placed:
-                why = refuted.get(t.id) or (
-                    f"{ncand} verified matches, no {self.config.min_inliers} of them consistent and"
-                    f" of distinct submaps"
-                    if ncand
-                    else "no group of its submaps matched a placed map"
+                declined = [w for k, w in self._declined.items() if t.id in k]
+                why = (
+                    refuted.get(t.id)
+                    or "; ".join(declined)
+                    or (
+                        f"{ncand} verified matches, no {self.config.min_inliers} of them"
+                        " consistent and of distinct submaps"
+                        if ncand
+                        else "no group of its submaps matched a placed map"
+                    )
                 )
                 out[t.id] = TrajectoryPlacement(t.id, False, None, candidates=ncand, reason=why)
                 continue

@@ -51,8 +51,10 @@ from merge_server.merging.fleet_graph import (
     FleetConfig,
     GraphEdge,
     consistent_set,
+    contradiction,
     least_squares,
     match_group,
+    places,
     rigid_fit,
 )
 from merge_server.merging.gridmap import GridMap
@@ -206,6 +208,11 @@ class LiveGraph:
         self._own: dict[str, tuple[int, GridMap]] = {}
         self._poses: dict[tuple[str, int], Rigid2] = {}  # the last solution (fleet frame)
         self._placed: set[str] = set()
+        # placed and given out (see _publish): tied to the reference well enough
+        self._published: set[str] = set()
+        # a one-place accepted set's confirmation, per pair: (the matches, both versions,
+        # why it is refused or "")
+        self._confirmed: dict[tuple[str, str], tuple[frozenset[Match], int, int, str]] = {}
         self._needs_solve = False
         self.solves = 0
         self.match_calls = 0
@@ -308,6 +315,8 @@ class LiveGraph:
         self._own = {rn(k): v for k, v in self._own.items()}
         self._poses = {(rn(a), s): p for (a, s), p in self._poses.items()}
         self._placed = {rn(x) for x in self._placed}
+        self._published = {rn(x) for x in self._published}
+        self._confirmed = {}
         if self.reference == tid:
             self.reference = new_name
 
@@ -692,7 +701,16 @@ class LiveGraph:
             implied = sa.pose @ m.z @ sb.pose.inverse()
             out.append(
                 Constraint(
-                    m.a, ia[m.sa], m.b, ib[m.sb], m.z, implied, sb.centre(), m.evidence, (ib[m.sb],)
+                    m.a,
+                    ia[m.sa],
+                    m.b,
+                    ib[m.sb],
+                    m.z,
+                    implied,
+                    sb.centre(),
+                    m.evidence,
+                    (ib[m.sb],),
+                    sb.radius(),
                 )
             )
         return out
@@ -706,7 +724,28 @@ class LiveGraph:
         kept = consistent_set(cons, a, self.config)
         ids = {id(c) for c in kept}
         acc = [m for m, c in zip(ms, cons, strict=True) if id(c) in ids]
+        if kept and places(kept) < self.config.min_places and self._contradiction(key, kept, acc):
+            return []
         return sorted(acc, key=lambda m: (m.sa, m.sb, -m.evidence))
+
+    def _contradiction(self, key: tuple[str, str], kept: list[Constraint], ms: list[Match]) -> str:
+        """:func:`contradiction` of a one-place set (B's other submaps over A's map), kept
+        until the matches or either trajectory change."""
+        ta, tb = self._tracks[key[0]], self._tracks[key[1]]
+        got = self._confirmed.get(key)
+        mine = frozenset(ms)
+        if got is not None and got[:3] == (mine, ta.version, tb.version):
+            return got[3]
+        b, ids = tb.trajectory()
+        why = contradiction(
+            kept,
+            self._prepared(key[0]),
+            b,
+            lambda k: self._prepared_submap(key[1], ids[k]),
+            self.merge_config,
+        )
+        self._confirmed[key] = (mine, ta.version, tb.version, why)
+        return why
 
     def _usable(self) -> dict[tuple[str, str], list[Match]]:
         """The accepted sets, less those of a trajectory whose map did not verify on
@@ -804,11 +843,47 @@ class LiveGraph:
             if not bad:
                 for tid in sorted(newly):
                     self._known_now(tid)
+                self._publish(acc)
                 self._gen += 1
                 return
             for tid, (v, why) in bad.items():
                 self._refused[tid] = (v, why)
                 self._poses = {k: p for k, p in self._poses.items() if k[0] != tid}
+
+    def _publish(self, acc: dict[tuple[str, str], list[Match]]) -> None:
+        """Which placed trajectories are given out (:meth:`placements`): those tied to the
+        reference by a path of accepted sets each of at least ``strong_places`` places
+        (:func:`places`), except that its last set may be any accepted one. A group of
+        robots matched to each other while unplaced is solved as soon as one of them
+        meets a placed robot, but a chain of sets of two or three matches each adds up
+        their errors (0.1 m at its first robot, metres twenty robots on): its members are
+        placed in the graph (their submaps are then matched where they lie, which brings
+        more constraints) and given out only as the sets tying them grow. Once given out,
+        a trajectory stays given out while it stays placed."""
+        ref = self.reference
+        if ref is None or ref not in self._placed:
+            self._published = set()
+            return
+        strong = [
+            k
+            for k, v in acc.items()
+            if set(k) <= self._placed
+            and places(self._constraints(k, v)) >= self.config.strong_places
+        ]
+        held = {ref}
+        grew = True
+        while grew:
+            grew = False
+            for a, b in strong:
+                if (a in held) != (b in held):
+                    held |= {a, b}
+                    grew = True
+        tied = {x for k in acc if set(k) <= self._placed and set(k) & held for x in k}
+        self._published = (self._published & self._placed) | held | tied
+
+    def published(self) -> set[str]:
+        """The placed trajectories given out (see :meth:`_publish`)."""
+        return set(self._published)
 
     def _edges(
         self,
@@ -888,11 +963,18 @@ class LiveGraph:
         for tid, t in self._tracks.items():
             ncand = sum(len(v) for k, v in self._matches.items() if tid in k)
             ncons = sum(len(v) for k, v in usable.items() if tid in k)
-            if tid not in self._placed:
+            if tid not in self._published:
                 refused = self._refused.get(tid)
+                declined = [c[3] for k, c in self._confirmed.items() if tid in k and c[3]]
                 why = (
                     refused[1]
                     if refused is not None
+                    else f"placed in the graph, not given out yet: tied to the reference only"
+                    f" through a chain of accepted sets of fewer than"
+                    f" {self.config.strong_places} places"
+                    if tid in self._placed
+                    else "; ".join(declined)
+                    if declined
                     else f"{ncand} verified matches, no {self.config.min_inliers} of them"
                     " consistent and of distinct submaps"
                     if ncand

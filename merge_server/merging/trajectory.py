@@ -50,6 +50,20 @@ class Submap:
         x, y, _ = m @ np.array([c[0], c[1], 1.0])
         return float(x), float(y)
 
+    def radius(self) -> float:
+        """RMS distance of the submap's known cells from their centroid (metres; of its
+        grid's cells if none is known): the size of the place it shows."""
+        return self._radius
+
+    @functools.cached_property
+    def _radius(self) -> float:
+        h, w = self.grid.shape
+        rows, cols = np.nonzero(self.grid.data >= 0)
+        if not len(rows):
+            rows, cols = np.mgrid[0:h, 0:w].reshape(2, -1)
+        var = float(rows.var() + cols.var())
+        return math.sqrt(var) * self.grid.resolution
+
 
 @dataclass(frozen=True)
 class Link:
