@@ -252,13 +252,13 @@ def consistent_set(cands: list[Constraint], a: Trajectory, cfg: FleetConfig) -> 
 
 
 def places(cons: list[Constraint]) -> int:
-    """How many distinct places the matches are of: greedily, strongest first, a match
-    starts a new place when its B-frame point is farther than its own and each earlier
-    place's submap size (:attr:`Constraint.size`, the larger of the two) from every
-    earlier place. Neighbouring submaps of one spot see the same walls: a wrong match
-    there is repeated by each of them, so together they are one piece of evidence."""
+    """How many distinct places the matches are of: greedily along B's trajectory, a
+    match starts a new place when its B-frame point is farther than its submap's size
+    (:attr:`Constraint.size`, or the earlier place's, the larger) from every earlier
+    place. Neighbouring submaps of one spot see the same walls: a wrong match there is
+    repeated by each of them, so together they are one piece of evidence."""
     kept: list[Constraint] = []
-    for c in sorted(cons, key=lambda c: -c.evidence):
+    for c in sorted(cons, key=lambda c: (c.ib, -c.evidence)):
         if all(
             math.hypot(c.where[0] - k.where[0], c.where[1] - k.where[1]) > max(c.size, k.size)
             for k in kept

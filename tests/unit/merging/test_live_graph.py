@@ -14,10 +14,10 @@ import pytest
 from merge_server.merging import live_graph
 from merge_server.merging.canvas import Canvas
 from merge_server.merging.config import MergeConfig
-from merge_server.merging.fleet_graph import FleetConfig
+from merge_server.merging.fleet_graph import Constraint, FleetConfig, places
 from merge_server.merging.fuse import fuse
 from merge_server.merging.gridmap import GridMap
-from merge_server.merging.live_graph import LiveGraph, OwnLink
+from merge_server.merging.live_graph import LiveGraph, LivePlacement, OwnLink
 from merge_server.merging.pairwise import estimate_pair
 from merge_server.merging.prepared import prepare
 from merge_server.merging.se2 import Rigid2
@@ -210,37 +210,61 @@ def test_canvas_fuses_like_fuse_and_moves_without_residue() -> None:
     assert c.remove("2") and not c.remove("2")
 
 
-def test_a_chain_of_unplaced_robots_is_placed_together_once_one_link_is_placed() -> None:
+def test_a_chain_of_unplaced_robots_is_given_out_only_when_its_links_are_strong() -> None:
     # a (the reference) -- b -- c: c overlaps only b, b is placed only through a, and a's
-    # map reaches b only after b and c have mapped everything
-    world = building(56.0, 12.0, seed=11)
-    a_pieces = crops(world, [3.0 * k for k in range(9)], 8.0)  # 0 .. 32 m
-    b_pieces = crops(world, [14.0 + 3.0 * k for k in range(8)], 8.0)  # 14 .. 43 m
-    c_pieces = crops(world, [34.0 + 3.0 * k for k in range(5)], 8.0)  # 34 .. 54 m
+    # map reaches b only after b and c have mapped everything; b's submaps are 6 m apart
+    # (each match of one is a place of its own)
+    world = building(74.0, 12.0, seed=11)
+    a_pieces = crops(world, [3.0 * k for k in range(15)], 8.0)  # 0 .. 50 m
+    b_pieces = crops(world, [27.0 + 6.0 * k for k in range(5)], 8.0)  # 27 .. 59 m
+    c_pieces = crops(world, [50.0 + 3.0 * k for k in range(5)], 8.0)  # 50 .. 70 m: not a
     fb, fc = Rigid2(4.0, -3.0, 1.1), Rigid2(-6.0, 2.0, -2.3)
     a_subs, b_subs, c_subs = own(a_pieces, Rigid2()), own(b_pieces, fb), own(c_pieces, fc)
-    g = LiveGraph(reference="a")
+    cfg = FleetConfig(strong_places=4)
+    g = LiveGraph(cfg, reference="a")
     feed(g, {"a": a_subs[:2], "b": b_subs, "c": c_subs})  # a's map ends at 11 m
     out = g.placements()
     assert not out["b"].placed and not out["c"].placed
     # the two unplaced robots were matched against each other: one accepted set
     assert g.accepted().get(("b", "c")), g.placements()["c"].reason
-    for k in range(2, len(a_subs)):
-        g.add_submap("a", k, a_subs[k])
-        g.step(budget=1)
-        if g.placements()["b"].placed:
-            break
-    else:
-        while g.pending and not g.placements()["b"].placed:
-            g.step(budget=1)
-    out = g.placements()
+    seen: dict[str, list[Rigid2]] = {"b": [], "c": []}
+
+    def grow(upto: int) -> dict[str, LivePlacement]:
+        """a maps on to submap ``upto``; every transform b and c are given is kept."""
+        for k in range(len(g.submap_ids("a")), upto):
+            g.add_submap("a", k, a_subs[k])
+            while g.pending:
+                g.step(budget=1)
+                out = g.placements()
+                for tid, got in seen.items():
+                    t = out[tid].transform
+                    if out[tid].placed and t is not None:
+                        got.append(t)
+        return g.placements()
+
+    out = grow(11)  # a's map reaches 38 m: b's first two submaps and a bit of the third
     assert out["b"].placed, out["b"].reason
-    assert out["c"].placed, out["c"].reason  # in the same solve as b: no search in between
+    assert places(_constraints(g, "a", "b")) < cfg.strong_places
+    # c is solved with b (its submaps are matched where that puts them) but not given
+    # out: it hangs on b by a set that hangs on a weak one
+    assert not out["c"].placed and "not given out" in out["c"].reason, out["c"].reason
+    out = grow(15)  # a's map reaches 50 m: all b's overlap with it
+    assert places(_constraints(g, "a", "b")) >= cfg.strong_places
+    assert out["c"].placed, out["c"].reason
     for tid, frame in (("b", fb), ("c", fc)):
-        tf = out[tid].transform
-        assert tf is not None
-        d, dth = tf.distance_to(frame)
-        assert d < 0.15 and math.degrees(dth) < 1.0, (tid, tf, frame)
+        assert seen[tid]
+        for tf in seen[tid]:  # every transform it was ever given
+            d, dth = tf.distance_to(frame)
+            assert d < 0.15 and math.degrees(dth) < 1.0, (tid, tf, frame)
+
+
+def _constraints(g: LiveGraph, a: str, b: str) -> list[Constraint]:
+    """The accepted matches of (a, b) as constraints at B's submaps (their places)."""
+    out = []
+    for m in g.accepted()[(a, b)]:
+        sb = g.submap(b, m.sb)
+        out.append(Constraint(a, m.sa, b, m.sb, m.z, m.z, sb.centre(), 1.0, (m.sb,), sb.radius()))
+    return out
 
 
 def test_an_unplaced_submap_is_searched_only_in_its_most_similar_maps() -> None:
