@@ -16,12 +16,14 @@ from merge_server.merging.fleet_graph import (
     FleetConfig,
     FleetGraph,
     consistent_set,
+    contradiction,
+    places,
     rigid_fit,
 )
 from merge_server.merging.gridmap import GridMap
 from merge_server.merging.pairwise import estimate_pair
 from merge_server.merging.piecewise import place_piecewise
-from merge_server.merging.prepared import prepare
+from merge_server.merging.prepared import PreparedMap, prepare
 from merge_server.merging.se2 import Rigid2
 from merge_server.merging.trajectory import Submap, Trajectory, chain, cut_pieces, render
 
@@ -156,6 +158,54 @@ def test_consistency_keeps_the_agreeing_majority_and_rejects_a_strong_outlier() 
     # nor are several matches of one place (the same submaps)
     same = [_constraint(Rigid2(1.0, 2.0, 0.1), (0.0, 0.0), 10.0 + k, 0) for k in range(3)]
     assert consistent_set(same, a, FleetConfig()) == []
+
+
+def test_matches_of_one_spot_count_as_one_place() -> None:
+    t = Rigid2(1.0, 2.0, 0.1)
+
+    def at(x: float, k: int, size: float = 4.0) -> Constraint:
+        return Constraint("a", k, "b", k, t, t, (x, 0.0), 10.0, (k,), size)
+
+    # four submaps of B 0.6 m apart (a robot turning on the spot), each 4 m across
+    assert places([at(0.6 * k, k) for k in range(4)]) == 1
+    # the same matches 5 m apart along B's trajectory: four places
+    assert places([at(5.0 * k, k) for k in range(4)]) == 4
+    # two spots, each seen by two neighbouring submaps
+    assert places([at(0.0, 0), at(1.0, 1), at(9.0, 2), at(10.0, 3)]) == 2
+    # a big submap's place swallows a small one's nearby
+    assert places([at(0.0, 0, 12.0), at(6.0, 1, 1.0)]) == 1
+
+
+def test_a_one_place_set_is_confirmed_by_the_rest_of_b_or_refused() -> None:
+    world = building(42.0, 12.0, seed=3)
+    a = session("a", crops(world, [3.0 * k for k in range(11)], 8.0), Rigid2(), None)
+    frame = Rigid2(3.0, -2.0, 0.4)
+    b = session("b", crops(world, [8.0 + 3.0 * k for k in range(9)], 8.0), frame, None)
+    cfg = MergeConfig()
+    a_map = prepare(render(list(a.submaps), a.poses, RES), RES, cfg)
+
+    def prepared(k: int) -> PreparedMap:
+        g = b.submaps[k].grid
+        return prepare(g, g.resolution, cfg)
+
+    def one_place(implied: Rigid2) -> list[Constraint]:
+        # B's first two submaps (one place) matched at ``implied`` (B map -> A map)
+        out = []
+        for k in (0, 1):
+            s = b.submaps[k]
+            ia = k + 3
+            z = a.submaps[ia].pose.inverse() @ implied @ s.pose
+            out.append(Constraint("a", ia, "b", k, z, implied, s.centre(), 100.0, (k,), 4.0))
+        return out
+
+    right = one_place(frame)
+    assert places(right) == 1
+    assert contradiction(right, a_map, b, prepared, cfg) == ""
+    # the same spot put 6 m further along A's map: the rest of B lands on walls that are
+    # not there
+    wrong = one_place(Rigid2(6.0, 0.0, 0.0) @ frame)
+    why = contradiction(wrong, a_map, b, prepared, cfg)
+    assert "does not verify" in why, why
 
 
 def test_rigid_fit_recovers_a_transform() -> None:
