@@ -19,9 +19,10 @@ a near twin in the other's (each submap's features computed once), an order for 
 never evidence. These searches are scheduled by priority (:meth:`LiveGraph._due`), each
 (submap, other map) once until that map grew, and share :meth:`LiveGraph.step`'s budget
 with the new submaps. Matches between two unplaced trajectories are accepted as a
-consistent set like any other, so a group of mutually matched unplaced robots is placed in
-the solve that places one of them (a chain A-B-C where C overlaps only B is placed
-together once B meets A). A pair that gained a candidate re-runs consistency; the graph
+consistent set like any other, so a group of mutually matched unplaced robots is solved in
+the solve that places one of them (a chain A-B-C where C overlaps only B is solved
+together once B meets A); but it is *given out* (:meth:`LiveGraph.placements`) only as
+the sets tying it to the reference grow strong (:meth:`LiveGraph._publish`). A pair that gained a candidate re-runs consistency; the graph
 is re-solved (Levenberg-Marquardt with graduated non-convexity, warm-started from the last
 solution) only when an accepted set or a robot's own poses changed; a new submap of a
 placed robot with no new constraint is placed through its link to its predecessor,
