@@ -9,24 +9,25 @@ consistency maximization, one graph with the reference's first submap pinned), i
     g.step(budget=8)                   # match queued submaps, consistency, solve if needed
     g.placements()                     # {trajectory id: LivePlacement}
 
-*Incremental.* A new submap whose place is known (its robot placed, or hinted) is matched
-at once against the known trajectories whose maps it can overlap, by refining the
-prediction. A submap of a trajectory of unknown place is searched (ORB, in the other's map
-rendered from its submaps; alone, and with its two predecessors when one of them matched
-nothing there) in the maps of its trajectory's :data:`SHORTLIST` most similar
-trajectories, placed or not: similarity is the share of its submaps' ORB descriptors with
-a near twin in the other's (each submap's features computed once), an order for the work,
-never evidence. These searches are scheduled by priority (:meth:`LiveGraph._due`), each
-(submap, other map) once until that map grew, and share :meth:`LiveGraph.step`'s budget
-with the new submaps. Matches between two unplaced trajectories are accepted as a
-consistent set like any other, so a group of mutually matched unplaced robots is solved in
-the solve that places one of them (a chain A-B-C where C overlaps only B is solved
-together once B meets A); but it is *given out* (:meth:`LiveGraph.placements`) only as
-the sets tying it to the reference grow strong (:meth:`LiveGraph._publish`). A pair that gained a candidate re-runs consistency; the graph
-is re-solved (Levenberg-Marquardt with graduated non-convexity, warm-started from the last
-solution) only when an accepted set or a robot's own poses changed; a new submap of a
-placed robot with no new constraint is placed through its link to its predecessor,
-without a solve.
+*Incremental.* A new submap whose place is known (its robot placed, or hinted) is
+matched at once against the known trajectories whose maps it can overlap, by refining
+the prediction. A submap of a trajectory of unknown place is searched (ORB, in the
+other's map rendered from its submaps; alone, and with its two predecessors when one of
+them matched nothing there) in the maps of its trajectory's :data:`SHORTLIST` most
+similar trajectories, placed or not: similarity is the share of its submaps' ORB
+descriptors with a near twin in the other's (each submap's features computed once), an
+order for the work, never evidence. These searches are scheduled by priority
+(:meth:`LiveGraph._due`), each (submap, other map) once until that map grew, and share
+:meth:`LiveGraph.step`'s budget with the new submaps. Matches between two unplaced
+trajectories are accepted as a consistent set like any other, so a group of mutually
+matched unplaced robots is solved in the solve that places one of them (a chain A-B-C
+where C overlaps only B is solved together once B meets A); but it is *given out*
+(:meth:`LiveGraph.placements`) only as the sets tying it to the reference grow strong
+(:meth:`LiveGraph._publish`). A pair that gained a candidate re-runs consistency; the
+graph is re-solved (Levenberg-Marquardt with graduated non-convexity, warm-started from
+the last solution) only when an accepted set or a robot's own poses changed; a new
+submap of a placed robot with no new constraint is placed through its link to its
+predecessor, without a solve.
 
 *Checked.* A trajectory placed for the first time (or on a new accepted set) is rendered at
 its optimized poses and verified against the trajectories it was matched to; if that fails
@@ -63,7 +64,7 @@ from merge_server.merging.pairwise import evaluate, to_pixels
 from merge_server.merging.prepared import PreparedMap, prepare
 from merge_server.merging.se2 import Rigid2
 from merge_server.merging.search import Hypothesis
-from merge_server.merging.trajectory import Link, Submap, Trajectory, chain, render
+from merge_server.merging.trajectory import Link, Submap, Trajectory, chain, render, shared
 from merge_server.merging.verify import verify
 
 __all__ = ["LIVE_SIGMA", "FleetGraphState", "LiveGraph", "LivePlacement", "Match", "OwnLink"]
@@ -85,6 +86,13 @@ SIMILARITY_LEVEL = 2  # the search level (1/2 resolution) the similarity's ORB r
 # dropped and rebuilt on demand: a submap's are needed only while searches touch it, and
 # kept for all they grew with the fleet (3.3 GB at 32 robots)
 SUBMAP_GRIDS_KEPT = 64  # single submaps'
+# a constraint (fixed 5 cm, 0.25 deg) ties two submaps that share at least this much of the
+# first one's extent: matched where they share a sliver (a group of B's submaps matched
+# across A's map, the constraint put on its middle one at the end of A's), the turn is
+# pinned by a strip of walls, and such constraints were off by up to 0.67 deg (against
+# 0.12 deg at most where they share more) in the 32-robot benchmark; a few of them bent
+# the chain of robots after them by 0.4 deg
+MIN_SHARED = 0.25
 WHOLE_GRIDS_KEPT = 6  # whole trajectories' maps (rendered from their submaps)
 
 
@@ -605,8 +613,11 @@ class LiveGraph:
                 hyp = Hypothesis(to_pixels(ps, pg, guess), cfg.guess_factor, math.inf, "guess")
                 for e in evaluate(ps, pg, [hyp], cfg)[:1]:
                     ev = e.verification.evidence(cfg)
-                    if e.verification.passes(cfg) and (best is None or ev > best[0]):
-                        best = (ev, j, e.transform)
+                    if not e.verification.passes(cfg) or (best is not None and ev <= best[0]):
+                        continue
+                    if shared(b.submaps[mid], a.submaps[j], e.transform) < MIN_SHARED:
+                        continue  # a sliver: see MIN_SHARED
+                    best = (ev, j, e.transform)
             if best is not None:
                 ev, j, z = best  # submap mid in submap j's frame
                 return Match(other, aids[j], tid, ids[mid], z, ev)

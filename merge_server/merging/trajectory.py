@@ -28,6 +28,7 @@ __all__ = [
     "cut_pieces",
     "link_sigma",
     "render",
+    "shared",
 ]
 
 
@@ -55,6 +56,24 @@ class Submap:
         grid's cells if none is known): the size of the place it shows."""
         return self._radius
 
+    def known_box(self) -> tuple[float, float, float, float]:
+        """The bounding box (x0, y0, x1, y1) of the known cells in the submap's own frame
+        (metres; of the whole grid if none is known)."""
+        return self._box
+
+    @functools.cached_property
+    def _box(self) -> tuple[float, float, float, float]:
+        h, w = self.grid.shape
+        rows, cols = np.nonzero(self.grid.data >= 0)
+        r0, r1, c0, c1 = (
+            (rows.min(), rows.max() + 1, cols.min(), cols.max() + 1) if len(rows) else (0, h, 0, w)
+        )
+        px = np.array([[c0, r0, 1], [c1, r0, 1], [c0, r1, 1], [c1, r1, 1]], dtype=np.float64)
+        px[:, :2] -= 0.5  # cell edges (pixel_to_map puts cell centres at integers)
+        pts = (self.grid.pixel_to_map() @ px.T).T[:, :2]
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
     @functools.cached_property
     def _radius(self) -> float:
         h, w = self.grid.shape
@@ -63,6 +82,19 @@ class Submap:
             rows, cols = np.mgrid[0:h, 0:w].reshape(2, -1)
         var = float(rows.var() + cols.var())
         return math.sqrt(var) * self.grid.resolution
+
+
+def shared(s: Submap, other: Submap, z: Rigid2) -> float:
+    """The share of ``s``'s known-cell box that lies in ``other``'s, ``s`` at ``z`` in
+    ``other``'s frame (its box's corners moved there, and their bounding box taken)."""
+    x0, y0, x1, y1 = s.known_box()
+    pts = z.apply(np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]]))
+    a0, b0 = pts.min(axis=0)
+    a1, b1 = pts.max(axis=0)
+    o0, p0, o1, p1 = other.known_box()
+    iw, ih = min(a1, o1) - max(a0, o0), min(b1, p1) - max(b0, p0)
+    area = (a1 - a0) * (b1 - b0)
+    return float(max(0.0, iw) * max(0.0, ih) / area) if area > 0 else 0.0
 
 
 @dataclass(frozen=True)
