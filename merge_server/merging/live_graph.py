@@ -392,13 +392,16 @@ class LiveGraph:
             self._known_now(tid)
 
     def _known_now(self, tid: str) -> None:
-        """``tid``'s place just became known: its submaps that matched nothing while it
-        was unknown are matched again, now where it puts them (a refinement each)."""
+        """``tid``'s place just became known: its submaps are matched again, now where it
+        puts them (a refinement each), against every known map they can overlap that
+        they did not match yet (:meth:`_match` skips those they did): while unknown, a
+        submap that matched one neighbour was never tried against the other, and the
+        sets tying a group of robots solved together must grow before it is given out
+        (:meth:`_publish`)."""
         queued = {(t, s) for t, s, _ in self._queue}
         for sid in sorted(self._tracks[tid].submaps):
-            if (tid, sid) in queued or any((tid, sid, o) in self._matched for o in self._tracks):
-                continue
-            self._queue.append((tid, sid, ""))
+            if (tid, sid) not in queued:
+                self._queue.append((tid, sid, ""))
 
     def _where(self, tid: str) -> Rigid2 | None:
         """The trajectory's map frame in the fleet frame, if known (solved, the
