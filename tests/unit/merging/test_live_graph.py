@@ -21,7 +21,7 @@ from merge_server.merging.live_graph import LiveGraph, LivePlacement, OwnLink
 from merge_server.merging.pairwise import estimate_pair
 from merge_server.merging.prepared import prepare
 from merge_server.merging.se2 import Rigid2
-from merge_server.merging.trajectory import Submap, render
+from merge_server.merging.trajectory import Submap, render, shared
 from tests.unit.merging.test_fleet_graph import RES, about, building, crops, rooms
 
 Pieces = list[tuple[Rigid2, GridMap]]
@@ -251,11 +251,26 @@ def test_a_chain_of_unplaced_robots_is_given_out_only_when_its_links_are_strong(
     out = grow(15)  # a's map reaches 50 m: all b's overlap with it
     assert places(_constraints(g, "a", "b")) >= cfg.strong_places
     assert out["c"].placed, out["c"].reason
+    # every constraint ties two submaps that share a good part of their extent
+    for (ta, tb), ms in g.accepted().items():
+        for m in ms:
+            share = shared(g.submap(tb, m.sb), g.submap(ta, m.sa), m.z)
+            assert share >= live_graph.MIN_SHARED, (ta, tb, m, share)
     for tid, frame in (("b", fb), ("c", fc)):
         assert seen[tid]
         for tf in seen[tid]:  # every transform it was ever given
             d, dth = tf.distance_to(frame)
             assert d < 0.15 and math.degrees(dth) < 1.0, (tid, tf, frame)
+
+
+def test_shared_is_the_part_of_a_submap_inside_another() -> None:
+    world = building(40.0, 12.0, seed=1)
+    (pa, ga), (pb, gb) = crops(world, [0.0, 7.0], 8.0)
+    a, b = Submap(ga, pa), Submap(gb, pb)
+    assert shared(a, a, Rigid2()) == pytest.approx(1.0)
+    assert shared(b, a, pa.inverse() @ pb) == pytest.approx(1.0 / 8.0)  # a 1 m sliver
+    assert shared(b, a, Rigid2(4.0, 0.0, 0.0)) == pytest.approx(0.5)
+    assert shared(b, a, Rigid2(9.0, 0.0, 0.0)) == 0.0
 
 
 def _constraints(g: LiveGraph, a: str, b: str) -> list[Constraint]:
