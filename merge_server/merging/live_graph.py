@@ -840,7 +840,7 @@ class LiveGraph:
             tids = sorted(frame, key=lambda t: t != self.reference)
             nodes = [(tid, s) for tid in tids for s in sorted(self._tracks[tid].submaps)]
             if not nodes:
-                self._placed = set()
+                self._placed, self._published = set(), set()
                 return
             index = {n: i for i, n in enumerate(nodes)}
             x0: list[tuple[float, float, float]] = []
@@ -978,7 +978,7 @@ class LiveGraph:
         for tid, t in self._tracks.items():
             ncand = sum(len(v) for k, v in self._matches.items() if tid in k)
             ncons = sum(len(v) for k, v in usable.items() if tid in k)
-            if tid not in self._published:
+            if tid not in self._published or tid not in self._placed:
                 refused = self._refused.get(tid)
                 declined = [c[3] for k, c in self._confirmed.items() if tid in k and c[3]]
                 why = (
