@@ -118,7 +118,12 @@ class MatchGrid:
             rows, cols = -(-p.shape[0] // pool) * pool, -(-p.shape[1] // pool) * pool
             padded = np.zeros((rows, cols), dtype=np.float32)
             padded[: p.shape[0], : p.shape[1]] = p
-            p = padded.reshape(rows // pool, pool, cols // pool, pool).max(axis=(1, 3))
+            pooled = padded[::pool, ::pool].copy()
+            for i in range(pool):  # strided maxima: many times faster than a 4-d reduce
+                for j in range(pool):
+                    if i or j:
+                        np.maximum(pooled, padded[i::pool, j::pool], out=pooled)
+            p = pooled
         return cls(p, resolution * pool, origin, depth, margin)
 
     @property

@@ -131,6 +131,13 @@ class SlamConfig:
     recovery_window_xy: float = 1.0  # search +- this around the prediction ...
     recovery_window_theta: float = 0.8
     recovery_candidates: int = 6  # best coarse poses refined by Gauss-Newton
+    # -- search over the gap (branch and bound on the map, when the robot may have moved
+    # beyond the matcher's basin since the last scan: a long gap or a big predicted step) -
+    gap_search: bool = True  # search the recovery window (last pose to twice the predicted
+    # step, plus recovery_window_xy / _theta) with the scan thinned to lost_points; the
+    # Gauss-Newton match from its optimum (no prior) replaces the match from the prediction
+    # when more of the scan agrees with the finest level (a log that kept one scan per
+    # metre, aces: 0.5-1 m and 20-35 degrees between scans)
     # -- wide search when lost (branch and bound on the map, after the recovery failed) ---
     lost_search: bool = True  # when the scan still agrees poorly after the recovery search
     # (and the robot may have moved beyond its window: big motion or a long gap) ...

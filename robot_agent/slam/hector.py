@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 from protocol.se2 import Pose, compose, exp, relative, transform_points, wrap
 from robot_agent.slam.branch_bound import MatchGrid, Window, search
 from robot_agent.slam.config import SlamConfig
+from robot_agent.slam.grid import LogOddsGrid
 from robot_agent.slam.heading import heading_search
 from robot_agent.slam.maps import MultiResolutionMap
 from robot_agent.slam.matcher import LevelMatch, Steps, fit_cost, match_level, match_levels
@@ -103,6 +104,7 @@ class HectorSlam:
         self.map_updates = 0
         self.recoveries = 0
         self.wide_recoveries = 0  # of them, by the wide search when lost
+        self.gap_recoveries = 0  # of them, by the search over a long gap
 
     # -- public state --------------------------------------------------------------------
     @property
@@ -173,6 +175,14 @@ class HectorSlam:
             if found is not None:
                 match, quality = found
                 recovered = True
+        if c.gap_search and self._big_motion(pred, interval):
+            t0 = self._clock()
+            gap = self._search_gap(pts, pred, match, t_ref)
+            timings["gap_search"] = self._clock() - t0
+            if gap is not None:
+                match, quality = gap
+                recovered = True
+                self.gap_recoveries += 1
         lost = self._big_motion(pred, interval) and quality.poor(
             c.recovery_threshold, self._min_known(pts)
         )
@@ -338,6 +348,70 @@ class HectorSlam:
         if q.fraction < need:
             return None
         return best, q
+
+    def _search_gap(
+        self, pts: Points, pred: Prediction, current: _Match, stamp: float
+    ) -> tuple[_Match, Agreement] | None:
+        """The robot may have moved beyond the matcher's basin since the last scan (a long
+        gap, a big predicted step): branch and bound over the recovery window (from the
+        last pose to twice the predicted step, plus ``recovery_window_xy`` / ``_theta``)
+        on the finest level pooled to twice its cells, the scan thinned to
+        ``lost_points``; then Gauss-Newton from the optimum WITHOUT the prior (after a
+        long gap the prediction says little: a prior holds the pose where the velocity of
+        the last step put it, and along a corridor the scan cannot pull it away). The
+        result replaces the match from the prediction only if more of the scan agrees with
+        the finest level there: where the window has many near-equal optima (a corridor)
+        the sharper one wins, and a well-matched pose never moves to one that is merely as
+        good. (On aces, of the 40 scans where the two disagreed, this picked the one
+        nearer the truth 35 times; the fit cost 34, the search's own score 31.)"""
+        c = self.config
+        lv = self._map.levels[0]
+        last = self._motion.pose
+        d = relative(last, pred.pose)
+        centre = compose(last, (d[0] / 2, d[1] / 2, d[2] / 2))
+        window = Window(
+            c.recovery_window_xy + math.hypot(d[0], d[1]) / 2,
+            c.recovery_window_theta + abs(d[2]) / 2,
+        )
+        twist = pred.twist if c.deskew and pts.dt is not None else None
+        xy = pts.deskewed(twist)
+        sub = xy[:, np.linspace(0, xy.shape[1] - 1, min(c.lost_points, xy.shape[1])).astype(int)]
+        grid = self._search_grid(lv, centre, window.xy, sub)
+        cand = search(grid, sub, centre, window, 0.0)
+        if cand is None:
+            return None
+        free = Prediction(cand.pose, pred.twist, None, "gap")
+        m = self._match(
+            xy, twist, cand.pose, free, search=False, coarsest=min(1, len(self._map.levels) - 1)
+        )
+        m = self._deskew_again(pts, m, free, stamp)
+        moved = relative(current.level.pose, m.level.pose)
+        if math.hypot(moved[0], moved[1]) < 2 * c.resolution and abs(moved[2]) < 0.01:
+            return None  # the same optimum
+        if (
+            agreement(lv, m.xy, m.level.pose).fraction
+            <= agreement(lv, current.xy, current.level.pose).fraction
+        ):
+            return None
+        return m, self._agreement(m.xy, m.level.pose)
+
+    @staticmethod
+    def _search_grid(lv: LogOddsGrid, centre: Pose, wxy: float, pts: F64) -> MatchGrid:
+        """The finest level pooled 2 x 2 for branch and bound, cut to the cells the
+        points can reach from the window (the whole map costs its area on every scan)."""
+        reach = wxy + float(np.hypot(pts[0], pts[1]).max(initial=0.0)) + 2 * lv.resolution
+        res = lv.resolution
+        h, w = lv.data.shape
+        c0 = max(0, math.floor((centre[0] - reach - lv.origin[0]) / res) // 2 * 2)
+        r0 = max(0, math.floor((centre[1] - reach - lv.origin[1]) / res) // 2 * 2)
+        c1 = min(w, math.ceil((centre[0] + reach - lv.origin[0]) / res) + 1)
+        r1 = min(h, math.ceil((centre[1] + reach - lv.origin[1]) / res) + 1)
+        c0, r0 = min(c0, (w - 1) // 2 * 2), min(r0, (h - 1) // 2 * 2)  # off the map: a corner
+        c1, r1 = max(c1, c0 + 1), max(r1, r0 + 1)
+        org = (lv.origin[0] + c0 * res, lv.origin[1] + r0 * res)
+        margin = math.ceil(wxy / (2 * res)) + 1
+        data = np.asarray(lv.data[r0:r1, c0:c1], dtype=np.float32)
+        return MatchGrid.from_log_odds(data, res, org, 5, 2, margin)
 
     def _search_wide(
         self, pts: Points, pred: Prediction, agree: Agreement, stamp: float
