@@ -22,7 +22,7 @@ synchronous) on the same scans: its RPE is of the final optimized trajectory, it
 local step alone (the loop-closure search and the optimization are reported apart).
 
 Baseline: "Hector-like", fleetmap's SLAM with hector_mapping's choices where they differ:
-the last pose as the start (no prediction, no prior), no de-skew, no recovery search, no
+the last pose as the start (no prediction, no prior), no de-skew, no recovery or gap search, no
 odometry, fixed 4/4/6 iterations coarse to fine, map update after 0.4 m or 0.06 rad, no
 lower log-odds clamp. It is NOT hector_mapping: it keeps fleetmap's heading fan on the
 coarsest level, matches each scan at the middle of its beams' times and carries the pose on
@@ -85,6 +85,7 @@ def hector_baseline(cfg: SlamConfig) -> SlamConfig:
         log_odds_max=50.0,
         grazing_cells=0.0,
         outline_gap=0.0,
+        gap_search=False,  # hector has no search over a long gap
     )
 
 
