@@ -9,23 +9,25 @@ consistency maximization, one graph with the reference's first submap pinned), i
     g.step(budget=8)                   # match queued submaps, consistency, solve if needed
     g.placements()                     # {trajectory id: LivePlacement}
 
-*Incremental.* A new submap whose place is known (its robot placed, or hinted) is matched
-at once against the known trajectories whose maps it can overlap, by refining the
-prediction. A submap of a trajectory of unknown place is searched (ORB, in the other's map
-rendered from its submaps; alone, and with its two predecessors when one of them matched
-nothing there) in the maps of its trajectory's :data:`SHORTLIST` most similar
-trajectories, placed or not: similarity is the share of its submaps' ORB descriptors with
-a near twin in the other's (each submap's features computed once), an order for the work,
-never evidence. These searches are scheduled by priority (:meth:`LiveGraph._due`), each
-(submap, other map) once until that map grew, and share :meth:`LiveGraph.step`'s budget
-with the new submaps. Matches between two unplaced trajectories are accepted as a
-consistent set like any other, so a group of mutually matched unplaced robots is placed in
-the solve that places one of them (a chain A-B-C where C overlaps only B is placed
-together once B meets A). A pair that gained a candidate re-runs consistency; the graph
-is re-solved (Levenberg-Marquardt with graduated non-convexity, warm-started from the last
-solution) only when an accepted set or a robot's own poses changed; a new submap of a
-placed robot with no new constraint is placed through its link to its predecessor,
-without a solve.
+*Incremental.* A new submap whose place is known (its robot placed, or hinted) is
+matched at once against the known trajectories whose maps it can overlap, by refining
+the prediction. A submap of a trajectory of unknown place is searched (ORB, in the
+other's map rendered from its submaps; alone, and with its two predecessors when one of
+them matched nothing there) in the maps of its trajectory's :data:`SHORTLIST` most
+similar trajectories, placed or not: similarity is the share of its submaps' ORB
+descriptors with a near twin in the other's (each submap's features computed once), an
+order for the work, never evidence. These searches are scheduled by priority
+(:meth:`LiveGraph._due`), each (submap, other map) once until that map grew, and share
+:meth:`LiveGraph.step`'s budget with the new submaps. Matches between two unplaced
+trajectories are accepted as a consistent set like any other, so a group of mutually
+matched unplaced robots is solved in the solve that places one of them (a chain A-B-C
+where C overlaps only B is solved together once B meets A); but it is *given out*
+(:meth:`LiveGraph.placements`) only as the sets tying it to the reference grow strong
+(:meth:`LiveGraph._publish`). A pair that gained a candidate re-runs consistency; the
+graph is re-solved (Levenberg-Marquardt with graduated non-convexity, warm-started from
+the last solution) only when an accepted set or a robot's own poses changed; a new
+submap of a placed robot with no new constraint is placed through its link to its
+predecessor, without a solve.
 
 *Checked.* A trajectory placed for the first time (or on a new accepted set) is rendered at
 its optimized poses and verified against the trajectories it was matched to; if that fails
@@ -51,8 +53,10 @@ from merge_server.merging.fleet_graph import (
     FleetConfig,
     GraphEdge,
     consistent_set,
+    contradiction,
     least_squares,
     match_group,
+    places,
     rigid_fit,
 )
 from merge_server.merging.gridmap import GridMap
@@ -60,7 +64,7 @@ from merge_server.merging.pairwise import evaluate, to_pixels
 from merge_server.merging.prepared import PreparedMap, prepare
 from merge_server.merging.se2 import Rigid2
 from merge_server.merging.search import Hypothesis
-from merge_server.merging.trajectory import Link, Submap, Trajectory, chain, render
+from merge_server.merging.trajectory import Link, Submap, Trajectory, chain, render, shared
 from merge_server.merging.verify import verify
 
 __all__ = ["LIVE_SIGMA", "FleetGraphState", "LiveGraph", "LivePlacement", "Match", "OwnLink"]
@@ -82,6 +86,13 @@ SIMILARITY_LEVEL = 2  # the search level (1/2 resolution) the similarity's ORB r
 # dropped and rebuilt on demand: a submap's are needed only while searches touch it, and
 # kept for all they grew with the fleet (3.3 GB at 32 robots)
 SUBMAP_GRIDS_KEPT = 64  # single submaps'
+# a constraint (fixed 5 cm, 0.25 deg) ties two submaps that share at least this much of the
+# first one's extent: matched where they share a sliver (a group of B's submaps matched
+# across A's map, the constraint put on its middle one at the end of A's), the turn is
+# pinned by a strip of walls, and such constraints were off by up to 0.67 deg (against
+# 0.12 deg at most where they share more) in the 32-robot benchmark; a few of them bent
+# the chain of robots after them by 0.4 deg
+MIN_SHARED = 0.25
 WHOLE_GRIDS_KEPT = 6  # whole trajectories' maps (rendered from their submaps)
 
 
@@ -206,6 +217,11 @@ class LiveGraph:
         self._own: dict[str, tuple[int, GridMap]] = {}
         self._poses: dict[tuple[str, int], Rigid2] = {}  # the last solution (fleet frame)
         self._placed: set[str] = set()
+        # placed and given out (see _publish): tied to the reference well enough
+        self._published: set[str] = set()
+        # a one-place accepted set's confirmation, per pair: (the matches, both versions,
+        # why it is refused or "")
+        self._confirmed: dict[tuple[str, str], tuple[frozenset[Match], int, int, str]] = {}
         self._needs_solve = False
         self.solves = 0
         self.match_calls = 0
@@ -308,6 +324,8 @@ class LiveGraph:
         self._own = {rn(k): v for k, v in self._own.items()}
         self._poses = {(rn(a), s): p for (a, s), p in self._poses.items()}
         self._placed = {rn(x) for x in self._placed}
+        self._published = {rn(x) for x in self._published}
+        self._confirmed = {}
         if self.reference == tid:
             self.reference = new_name
 
@@ -374,13 +392,16 @@ class LiveGraph:
             self._known_now(tid)
 
     def _known_now(self, tid: str) -> None:
-        """``tid``'s place just became known: its submaps that matched nothing while it
-        was unknown are matched again, now where it puts them (a refinement each)."""
+        """``tid``'s place just became known: its submaps are matched again, now where it
+        puts them (a refinement each), against every known map they can overlap that
+        they did not match yet (:meth:`_match` skips those they did): while unknown, a
+        submap that matched one neighbour was never tried against the other, and the
+        sets tying a group of robots solved together must grow before it is given out
+        (:meth:`_publish`)."""
         queued = {(t, s) for t, s, _ in self._queue}
         for sid in sorted(self._tracks[tid].submaps):
-            if (tid, sid) in queued or any((tid, sid, o) in self._matched for o in self._tracks):
-                continue
-            self._queue.append((tid, sid, ""))
+            if (tid, sid) not in queued:
+                self._queue.append((tid, sid, ""))
 
     def _where(self, tid: str) -> Rigid2 | None:
         """The trajectory's map frame in the fleet frame, if known (solved, the
@@ -595,8 +616,11 @@ class LiveGraph:
                 hyp = Hypothesis(to_pixels(ps, pg, guess), cfg.guess_factor, math.inf, "guess")
                 for e in evaluate(ps, pg, [hyp], cfg)[:1]:
                     ev = e.verification.evidence(cfg)
-                    if e.verification.passes(cfg) and (best is None or ev > best[0]):
-                        best = (ev, j, e.transform)
+                    if not e.verification.passes(cfg) or (best is not None and ev <= best[0]):
+                        continue
+                    if shared(b.submaps[mid], a.submaps[j], e.transform) < MIN_SHARED:
+                        continue  # a sliver: see MIN_SHARED
+                    best = (ev, j, e.transform)
             if best is not None:
                 ev, j, z = best  # submap mid in submap j's frame
                 return Match(other, aids[j], tid, ids[mid], z, ev)
@@ -692,7 +716,16 @@ class LiveGraph:
             implied = sa.pose @ m.z @ sb.pose.inverse()
             out.append(
                 Constraint(
-                    m.a, ia[m.sa], m.b, ib[m.sb], m.z, implied, sb.centre(), m.evidence, (ib[m.sb],)
+                    m.a,
+                    ia[m.sa],
+                    m.b,
+                    ib[m.sb],
+                    m.z,
+                    implied,
+                    sb.centre(),
+                    m.evidence,
+                    (ib[m.sb],),
+                    sb.radius(),
                 )
             )
         return out
@@ -706,7 +739,28 @@ class LiveGraph:
         kept = consistent_set(cons, a, self.config)
         ids = {id(c) for c in kept}
         acc = [m for m, c in zip(ms, cons, strict=True) if id(c) in ids]
+        if kept and places(kept) < self.config.min_places and self._contradiction(key, kept, acc):
+            return []
         return sorted(acc, key=lambda m: (m.sa, m.sb, -m.evidence))
+
+    def _contradiction(self, key: tuple[str, str], kept: list[Constraint], ms: list[Match]) -> str:
+        """:func:`contradiction` of a one-place set (B's other submaps over A's map), kept
+        until the matches or either trajectory change."""
+        ta, tb = self._tracks[key[0]], self._tracks[key[1]]
+        got = self._confirmed.get(key)
+        mine = frozenset(ms)
+        if got is not None and got[:3] == (mine, ta.version, tb.version):
+            return got[3]
+        b, ids = tb.trajectory()
+        why = contradiction(
+            kept,
+            self._prepared(key[0]),
+            b,
+            lambda k: self._prepared_submap(key[1], ids[k]),
+            self.merge_config,
+        )
+        self._confirmed[key] = (mine, ta.version, tb.version, why)
+        return why
 
     def _usable(self) -> dict[tuple[str, str], list[Match]]:
         """The accepted sets, less those of a trajectory whose map did not verify on
@@ -786,7 +840,7 @@ class LiveGraph:
             tids = sorted(frame, key=lambda t: t != self.reference)
             nodes = [(tid, s) for tid in tids for s in sorted(self._tracks[tid].submaps)]
             if not nodes:
-                self._placed = set()
+                self._placed, self._published = set(), set()
                 return
             index = {n: i for i, n in enumerate(nodes)}
             x0: list[tuple[float, float, float]] = []
@@ -804,11 +858,47 @@ class LiveGraph:
             if not bad:
                 for tid in sorted(newly):
                     self._known_now(tid)
+                self._publish(acc)
                 self._gen += 1
                 return
             for tid, (v, why) in bad.items():
                 self._refused[tid] = (v, why)
                 self._poses = {k: p for k, p in self._poses.items() if k[0] != tid}
+
+    def _publish(self, acc: dict[tuple[str, str], list[Match]]) -> None:
+        """Which placed trajectories are given out (:meth:`placements`): those tied to the
+        reference by a path of accepted sets each of at least ``strong_places`` places
+        (:func:`places`), except that its last set may be any accepted one. A group of
+        robots matched to each other while unplaced is solved as soon as one of them
+        meets a placed robot, but a chain of sets of two or three matches each adds up
+        their errors (0.1 m at its first robot, metres twenty robots on): its members are
+        placed in the graph (their submaps are then matched where they lie, which brings
+        more constraints) and given out only as the sets tying them grow. Once given out,
+        a trajectory stays given out while it stays placed."""
+        ref = self.reference
+        if ref is None or ref not in self._placed:
+            self._published = set()
+            return
+        strong = [
+            k
+            for k, v in acc.items()
+            if set(k) <= self._placed
+            and places(self._constraints(k, v)) >= self.config.strong_places
+        ]
+        held = {ref}
+        grew = True
+        while grew:
+            grew = False
+            for a, b in strong:
+                if (a in held) != (b in held):
+                    held |= {a, b}
+                    grew = True
+        tied = {x for k in acc if set(k) <= self._placed and set(k) & held for x in k}
+        self._published = (self._published & self._placed) | held | tied
+
+    def published(self) -> set[str]:
+        """The placed trajectories given out (see :meth:`_publish`)."""
+        return set(self._published)
 
     def _edges(
         self,
@@ -888,11 +978,18 @@ class LiveGraph:
         for tid, t in self._tracks.items():
             ncand = sum(len(v) for k, v in self._matches.items() if tid in k)
             ncons = sum(len(v) for k, v in usable.items() if tid in k)
-            if tid not in self._placed:
+            if tid not in self._published or tid not in self._placed:
                 refused = self._refused.get(tid)
+                declined = [c[3] for k, c in self._confirmed.items() if tid in k and c[3]]
                 why = (
                     refused[1]
                     if refused is not None
+                    else f"placed in the graph, not given out yet: tied to the reference only"
+                    f" through a chain of accepted sets of fewer than"
+                    f" {self.config.strong_places} places"
+                    if tid in self._placed
+                    else "; ".join(declined)
+                    if declined
                     else f"{ncand} verified matches, no {self.config.min_inliers} of them"
                     " consistent and of distinct submaps"
                     if ncand
