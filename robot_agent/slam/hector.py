@@ -16,7 +16,10 @@ robots need). Per scan:
    its best refined candidate only when that agrees clearly better and lies within the
    motion possible since the last scan (with odometry, also when the match lies outside
    the odometry's covariance: a candidate within it may then replace a match that agrees
-   about as well, so a turn the wheels measured is not thrown away);
+   about as well, so a turn the wheels measured is not thrown away); after a long gap or
+   a big predicted step, also branch and bound over that window with Gauss-Newton
+   without the prior from its optimum, kept when more of the scan agrees there (the
+   search over the gap: a log that kept one scan per metre stalls in corridors without);
 6. covariance sigma^2 H^-1 and degeneracy from the Hessian;
 7. insert the scan into every level if the robot moved or turned enough since the last
    insertion (turning only until it has turned ``update_sweep`` in place: a lidar that
