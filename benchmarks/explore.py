@@ -93,6 +93,9 @@ class Run:
     goals_given: int = 0  # server orders of mode "goal" with a new seq, summed over robots
     goal_switches: int = 0  # times a robot's current goal changed (any source)
     first_given_up: float | None = None  # s: the server first gave up a stalled kept goal
+    # the overlap at 90 % split by what the robot that saw a cell again was doing then
+    # (see OVERLAP_CAUSES); the parts sum to overlap90
+    overlap_by: dict[str, float] = field(default_factory=dict)
     wall_s: float = 0.0
     curve: list[tuple[float, float]] = field(default_factory=list)
 
@@ -169,6 +172,29 @@ class Fused:
         return OccupancyGrid(out, self.res, *self.origin)
 
 
+# What a robot was doing when it saw again a cell another robot had seen: "start" (the
+# first coordination round not yet made: the robots' first views), "server" (driving to
+# the server's goal), "fallback" (the server gave a goal the robot could not plan to on
+# its own map: an own frontier on the way there), "own" (its own frontier, no server goal:
+# not placed, told "own", or after exploration was done), "none" (no goal: stopped,
+# waiting for a plan, done); "+in" marks a goal lying in space the other robots had
+# already seen (the trip was to their part, not through it).
+OVERLAP_CAUSES = ("start", "server", "fallback", "own", "none")
+
+
+def cause_of(bot: VirtualRobot, t: float, coordinated: bool) -> str:
+    ex = bot.explorer
+    if coordinated and t <= 2.0 * STEP:
+        return "start"
+    if ex.goal is None or not ex.active:
+        return "none"
+    if ex.source == "server":
+        return "server"
+    if ex.source == "own" and ex.assigned is not None:
+        return "fallback"
+    return "own"
+
+
 def overlap_of(covs: list[CoverageMap], denom: np.ndarray) -> float:
     """Sum of each robot's covered cells over their union, minus one."""
     seen = [np.count_nonzero(c.seen & denom) for c in covs]
@@ -176,6 +202,40 @@ def overlap_of(covs: list[CoverageMap], denom: np.ndarray) -> float:
     for cov in covs:
         union |= cov.seen
     return float(sum(seen)) / max(int(np.count_nonzero(union & denom)), 1) - 1.0
+
+
+def attribute(
+    bots: list[VirtualRobot],
+    starts: list[tuple[float, float, float]],
+    covs: list[CoverageMap],
+    olds: list[np.ndarray],
+    denom: np.ndarray,
+    t: float,
+    coordinated: bool,
+    out: dict[str, int],
+    world: World,
+) -> None:
+    """Count the cells each robot saw this step that another robot had seen before (or
+    saw in the same step, counted once for the higher index), by cause (OVERLAP_CAUSES)."""
+    for i, (bot, cov) in enumerate(zip(bots, covs, strict=True)):
+        new = cov.seen & ~olds[i] & denom
+        others = np.zeros_like(new)
+        for j, c in enumerate(covs):
+            if j != i:
+                others |= olds[j] | (c.seen if j < i else False)
+        k = int(np.count_nonzero(new & others))
+        if not k:
+            continue
+        cause = cause_of(bot, t, coordinated)
+        g = bot.explorer.goal
+        if g is not None and cause != "start":
+            ((gx, gy),) = Rigid2(*starts[i]).apply(np.array([g]))
+            rr, cc, inside = world.cell_index(np.array([gx]), np.array([gy]))
+            if bool(inside[0]):
+                r0, c0 = int(rr[0]), int(cc[0])
+                if others[max(0, r0 - 2) : r0 + 3, max(0, c0 - 2) : c0 + 3].any():
+                    cause += "+in"
+        out[cause] = out.get(cause, 0) + k
 
 
 def run_one(
@@ -210,6 +270,7 @@ def run_one(
     last_goal: list[tuple[float, float] | None] = [None] * n
     fleet_goals: dict[str, tuple[float, float]] = {}
     gaps: list[float] = []
+    overlap_by: dict[str, int] = {}
     t = 0.0
     while t < limit:
         before = [s.base.distance for s in sims]
@@ -223,9 +284,12 @@ def run_one(
             if g != last_goal[i] and g is not None:
                 run.goal_switches += 1
             last_goal[i] = g
+        olds = [c.seen.copy() for c in covs]
         for cov, s in zip(covs, sims, strict=True):
             x, y, _ = s.pose
             cov.observe(x, y)
+        if n > 1 and run.t90 is None:
+            attribute(bots, starts, covs, olds, denom, t, coord is not None, overlap_by, world)
         union = np.zeros_like(denom)
         for cov in covs:
             union |= cov.seen
@@ -237,6 +301,8 @@ def run_one(
         if run.t90 is None and frac >= 0.9:
             run.t90 = t
             run.overlap90 = overlap_of(covs, denom)
+            union90 = max(int(np.count_nonzero(union & denom)), 1)
+            run.overlap_by = {k: v / union90 for k, v in sorted(overlap_by.items())}
         if run.t99 is None and frac >= 0.99:
             run.t99 = t
         for b in bots:
@@ -373,6 +439,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--server-cost-weight", type=float, help="the coordinator's cost_weight (default its own)"
     )
+    p.add_argument(
+        "--server-foreign-cost",
+        type=float,
+        help="the coordinator's foreign_cost (0: no territories; default its own)",
+    )
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     jobs = []
@@ -409,6 +480,8 @@ def main(argv: list[str] | None = None) -> int:
                 server["sensor_range"] = args.server_range
             if args.server_cost_weight is not None:
                 server["cost_weight"] = args.server_cost_weight
+            if args.server_foreign_cost is not None:
+                server["foreign_cost"] = args.server_foreign_cost
             runs.append(run_one(world, n, seed, mode, args.limit, denom, starts, bar, log, server))
             with open(args.out / "results.json", "w") as f:  # after every run: partial is kept
                 json.dump([{k: v for k, v in asdict(r).items() if k != "curve"} for r in runs], f)
@@ -463,6 +536,15 @@ def main(argv: list[str] | None = None) -> int:
                 rs = [r.t90 for r in runs if r.world == name and r.robots == n and r.mode == mode]
                 if rs:
                     print(f"  {name:<18} {n} {mode:<12} {med(rs, args.limit) / base:.2f}")
+    print("overlap at 90 % by cause (the robot seeing a cell again was ...), per run:")
+    for r in runs:
+        if r.robots > 1:
+            parts = " ".join(f"{k}={v:.2f}" for k, v in r.overlap_by.items() if v >= 0.005)
+            t90 = "-" if r.t90 is None else f"{r.t90:.0f}"
+            print(
+                f"  {r.world:<18} {r.robots} {r.mode:<12} seed {r.seed:>2} T90 {t90:>4}"
+                f" ovl90 {r.overlap90:.2f}: {parts}"
+            )
     print(f"written: {args.out}/results.json, coverage.csv, assignments.csv, coverage_<world>.png")
     return 0
 

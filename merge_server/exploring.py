@@ -19,6 +19,13 @@ the goal and stands still, ignoring an order it has seen), and the server would 
 hold that goal, and the robot with it, for as long as the frontier lives. The robot gets
 another goal at once and never again a frontier within ``keep_radius`` of the one it gave
 up (another robot still may).
+
+Each robot's path costs count the space it has not seen itself (its
+:class:`~merge_server.exploration.territory.Territory`, ray-cast from its positions round
+by round) ``1 + foreign_cost`` per metre: a robot sent through another robot's part sees
+that part again (the overlap) and cannot plan there on its own map (it heads for an own
+frontier instead, often in the other's part too). So a frontier at the edge of one robot's
+part goes to that robot, and a robot crosses another's part only for a frontier worth it.
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ from numpy.typing import NDArray
 
 from merge_server.exploration.assignment import assign, path_costs
 from merge_server.exploration.frontiers import find_frontiers
+from merge_server.exploration.territory import Territory
 from merge_server.merging.se2 import Rigid2
 from protocol.grid import FREE_MAX, OCCUPIED_MIN, OccupancyGrid
 from protocol.messages import ExploreGoal
@@ -60,6 +68,7 @@ class ExploreCoordinator:
         arrive_radius: float = 0.6,
         stall_s: float = 30.0,
         stall_distance: float = 0.5,
+        foreign_cost: float = 1.0,
     ) -> None:
         self.period_s = period_s
         self.sensor_range = sensor_range
@@ -70,6 +79,8 @@ class ExploreCoordinator:
         self.arrive_radius = arrive_radius
         self.stall_s = stall_s
         self.stall_distance = stall_distance
+        self.foreign_cost = foreign_cost
+        self.territory = Territory(sensor_range=sensor_range)
         self.given_up = 0  # kept goals dropped because their robot got no closer
         self.reassigned = 0  # goals given that were not a kept one (churn)
         self.exploring: set[str] = set()
@@ -152,8 +163,21 @@ class ExploreCoordinator:
         costs: dict[str, NDArray[np.float64]] = {}
         for rid, r in placed.items():
             assert r.position is not None
+            own = None
+            if self.foreign_cost > 0.0:
+                self.territory.observe(rid, occupied, grid.resolution, origin, r.position)
+                own = self.territory.mask(rid, free.shape, origin, grid.resolution)
             costs[rid] = np.array(
-                path_costs(free, grid.resolution, origin, r.position, points, blocked=occupied),
+                path_costs(
+                    free,
+                    grid.resolution,
+                    origin,
+                    r.position,
+                    points,
+                    blocked=occupied,
+                    own=own,
+                    foreign_cost=self.foreign_cost,
+                ),
                 dtype=np.float64,
             )
         committed = self._live_goals(points, placed)

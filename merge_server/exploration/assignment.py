@@ -48,22 +48,23 @@ class Assignment:
     cost: float  # m
 
 
+def _blocks(a: NDArray[np.bool_], f: int) -> NDArray[np.bool_]:
+    """Whether each f x f block of ``a`` holds a True cell."""
+    h, w = a.shape
+    ch, cw = -(-h // f), -(-w // f)
+    pad = np.zeros((ch * f, cw * f), dtype=bool)
+    pad[:h, :w] = a
+    return np.asarray(pad.reshape(ch, f, cw, f).any(axis=(1, 3)), dtype=bool)
+
+
 def _coarse_free(
     free: NDArray[np.bool_], blocked: NDArray[np.bool_] | None, f: int
 ) -> NDArray[np.bool_]:
     """A coarse cell is passable when some cell in it is free and none is ``blocked`` (a
     lidar's free rays leave gaps far from the robot; a wall cell is never crossed)."""
-    h, w = free.shape
-    ch, cw = -(-h // f), -(-w // f)
-
-    def blocks(a: NDArray[np.bool_]) -> NDArray[np.bool_]:
-        pad = np.zeros((ch * f, cw * f), dtype=bool)
-        pad[:h, :w] = a
-        return np.asarray(pad.reshape(ch, f, cw, f).any(axis=(1, 3)), dtype=bool)
-
-    out = blocks(free)
+    out = _blocks(free, f)
     if blocked is not None:
-        out &= ~blocks(blocked)
+        out &= ~_blocks(blocked, f)
     return out
 
 
@@ -76,11 +77,20 @@ def path_costs(
     *,
     blocked: NDArray[np.bool_] | None = None,
     cell: float = 0.2,
+    own: NDArray[np.bool_] | None = None,
+    foreign_cost: float = 0.0,
 ) -> list[float]:
     """Path length (m) from ``start`` to each goal through free cells, never through a
-    ``blocked`` (occupied) one (inf: unreachable)."""
+    ``blocked`` (occupied) one (inf: unreachable). With ``own`` (the cells of the robot's
+    territory, see :mod:`~merge_server.exploration.territory`), a metre into a coarse cell
+    with none of them costs ``1 + foreign_cost``."""
     f = max(1, round(cell / resolution))
     grid = _coarse_free(free, blocked, f)
+    extra = np.zeros(grid.shape)
+    if own is not None and foreign_cost > 0.0:
+        if own.shape != free.shape:
+            raise ValueError(f"own is {own.shape}, the map {free.shape}")
+        extra[~_blocks(own, f)] = foreign_cost
     h, w = grid.shape
     size = f * resolution
 
@@ -96,16 +106,19 @@ def path_costs(
     queue = deque([(r0, c0)])
     steps = [(1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0)]
     steps += [(dr, dc, math.sqrt(2.0)) for dr in (1, -1) for dc in (1, -1)]
-    # breadth-first with diagonal steps: a slight overestimate of the octile distance,
-    # enough to rank frontiers (Dijkstra's exactness is not worth its heap here)
+    # breadth-first with diagonal steps, a cell queued again whenever its distance falls
+    # (label-correcting, so also right with the foreign cells' extra cost; Dijkstra's
+    # heap is not worth it here)
     while queue:
         r, c = queue.popleft()
         base = dist[r, c]
         for dr, dc, wgt in steps:
             rr, cc = r + dr, c + dc
-            if 0 <= rr < h and 0 <= cc < w and grid[rr, cc] and dist[rr, cc] > base + wgt:
-                dist[rr, cc] = base + wgt
-                queue.append((rr, cc))
+            if 0 <= rr < h and 0 <= cc < w and grid[rr, cc]:
+                d = base + wgt * (1.0 + extra[rr, cc])
+                if dist[rr, cc] > d:
+                    dist[rr, cc] = d
+                    queue.append((rr, cc))
     out = []
     for g in goals:
         r, c = cell_of(g)

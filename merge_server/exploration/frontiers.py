@@ -27,7 +27,14 @@ from numpy.typing import NDArray
 
 from protocol.grid import FREE_MAX, OCCUPIED_MIN
 
-__all__ = ["BEAM_GAP", "VIEW_CELL", "Frontier", "find_frontiers", "information_gain"]
+__all__ = [
+    "BEAM_GAP",
+    "VIEW_CELL",
+    "Frontier",
+    "find_frontiers",
+    "information_gain",
+    "seen_cells",
+]
 
 BEAM_GAP = 0.25  # m between neighbouring beams at the end of the range
 VIEW_CELL = 0.5  # m, the blocks a frontier's view is counted in
@@ -66,11 +73,11 @@ def information_gain(
 ) -> float:
     """Unknown area (m^2) seen from (x, y): rays stop at occupied cells and the grid's edge."""
     _, occ, unknown = _classes(data, free_max, occupied_min)
-    seen = _seen(occ, resolution, origin, x, y, sensor_range, beams)
+    seen = seen_cells(occ, resolution, origin, x, y, sensor_range, beams)
     return float(np.count_nonzero(seen & unknown)) * resolution * resolution
 
 
-def _seen(
+def seen_cells(
     occ: NDArray[np.bool_],
     resolution: float,
     origin: tuple[float, float],
@@ -139,7 +146,7 @@ def find_frontiers(
         i = int(np.argmin((cols - centroids[k][0]) ** 2 + (rows - centroids[k][1]) ** 2))
         x = origin[0] + (int(cols[i]) + 0.5) * resolution
         y = origin[1] + (int(rows[i]) + 0.5) * resolution
-        seen = _seen(occ, resolution, origin, x, y, sensor_range, None) & unknown
+        seen = seen_cells(occ, resolution, origin, x, y, sensor_range, None) & unknown
         gain = float(np.count_nonzero(seen)) * resolution * resolution
         out.append(Frontier(x, y, cells, gain, _blocks(seen, block)))
     out.sort(key=lambda f: -f.gain)
