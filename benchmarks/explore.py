@@ -93,6 +93,8 @@ class Run:
     goals_given: int = 0  # server orders of mode "goal" with a new seq, summed over robots
     goal_switches: int = 0  # times a robot's current goal changed (any source)
     first_given_up: float | None = None  # s: the server first gave up a stalled kept goal
+    server_done: float | None = None  # s: the server's status first said explore_done
+    stuck: list[str] = field(default_factory=list)  # robots still exploring at the end
     # the overlap at 90 % split by what the robot that saw a cell again was doing then
     # (see OVERLAP_CAUSES); the parts sum to overlap90
     overlap_by: dict[str, float] = field(default_factory=dict)
@@ -321,6 +323,8 @@ def run_one(
             orders = coord.update(t, t, fused.grid(bots, starts), places)
             if coord.given_up and run.first_given_up is None:
                 run.first_given_up = t
+            if coord.done and run.server_done is None:
+                run.server_done = t
             for g in orders:
                 if g.mode == "goal" and seqs.get(g.robot_id) != g.seq:
                     run.goals_given += 1
@@ -352,6 +356,7 @@ def run_one(
             run.finished = True
             break
     run.end_time = t
+    run.stuck = [rid for rid, b in zip(ids, bots, strict=True) if b.explorer.active]
     run.final_coverage = run.curve[-1][1] if run.curve else 0.0
     run.path_length = float(sum(s.base.distance for s in sims))
     run.contacts = int(sum(s.base.contacts for s in sims))
@@ -545,6 +550,13 @@ def main(argv: list[str] | None = None) -> int:
                 f"  {r.world:<18} {r.robots} {r.mode:<12} seed {r.seed:>2} T90 {t90:>4}"
                 f" ovl90 {r.overlap90:.2f}: {parts}"
             )
+    print("end of each run: finished (every robot stopped), server done at, still exploring")
+    for r in runs:
+        done = "-" if r.server_done is None else f"{r.server_done:.0f} s"
+        print(
+            f"  {r.world:<18} {r.robots} {r.mode:<12} seed {r.seed:>2} end {r.end_time:.0f} s"
+            f" finished {r.finished} server done {done} exploring {','.join(r.stuck) or '-'}"
+        )
     print(f"written: {args.out}/results.json, coverage.csv, assignments.csv, coverage_<world>.png")
     return 0
 

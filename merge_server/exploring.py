@@ -68,7 +68,7 @@ class ExploreCoordinator:
         arrive_radius: float = 0.6,
         stall_s: float = 30.0,
         stall_distance: float = 0.5,
-        foreign_cost: float = 1.0,
+        foreign_cost: float = 3.0,
     ) -> None:
         self.period_s = period_s
         self.sensor_range = sensor_range
