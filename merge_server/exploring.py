@@ -20,12 +20,14 @@ hold that goal, and the robot with it, for as long as the frontier lives. The ro
 another goal at once and never again a frontier within ``keep_radius`` of the one it gave
 up (another robot still may).
 
-Each robot's path costs count the space it has not seen itself (its
-:class:`~merge_server.exploration.territory.Territory`, ray-cast from its positions round
-by round) ``1 + foreign_cost`` per metre: a robot sent through another robot's part sees
-that part again (the overlap) and cannot plan there on its own map (it heads for an own
-frontier instead, often in the other's part too). So a frontier at the edge of one robot's
-part goes to that robot, and a robot crosses another's part only for a frontier worth it.
+With ``foreign_cost`` > 0, each robot's path costs count the space it has not seen itself
+(its :class:`~merge_server.exploration.territory.Territory`, ray-cast from its positions
+round by round) ``1 + foreign_cost`` per metre: a robot sent through another robot's part
+sees that part again (the overlap) and cannot plan there on its own map (it heads for an
+own frontier instead, often in the other's part too). So a frontier at the edge of one
+robot's part goes to that robot, and a robot crosses another's part only for a frontier
+worth it. 3 was the better of 1 and 3 on the tuning seeds; on fresh seeds (README,
+Targets) it changed neither T90 nor the overlap on balance (0 turns it off).
 """
 
 from __future__ import annotations
