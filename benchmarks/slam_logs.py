@@ -28,7 +28,8 @@ lower log-odds clamp. It is NOT hector_mapping: it keeps fleetmap's heading fan 
 coarsest level, matches each scan at the middle of its beams' times and carries the pose on
 to the stamp with the measured velocity (stamp extrapolation), uses the correct gradient
 weights (hector's code swaps them), fleetmap's 3-level growing grid with each cell updated
-once per scan and its range limits (the grazing and outline filters are off, as in hector).
+once per scan and its range limits (the grazing, outline and tail filters are off, and
+Gauss-Newton reads free space as free, as in hector).
 Per-scan time is ``update()`` (match + map update), wall clock, medians;
 the machine is shared, so compare the ratio measured in the same run. Writes each case's
 map and trajectory (PNG + data) under --out.
@@ -85,6 +86,8 @@ def hector_baseline(cfg: SlamConfig) -> SlamConfig:
         log_odds_max=50.0,
         grazing_cells=0.0,
         outline_gap=0.0,
+        tail_cells=0.0,
+        match_occupied_only=False,
     )
 
 

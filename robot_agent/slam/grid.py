@@ -127,11 +127,20 @@ class LogOddsGrid:
         grazing: float = 0.0,
         outline_gap: float = 0.0,
         sin_incidence: F64 | None = None,
+        tail: float = 0.0,
     ) -> int:
         """Trace beams from ``sensor`` to the end points (world metres): every crossed cell
         gets ``miss``, every end cell ``hit``, each cell at most once (a hit wins), then the
         touched window is clamped to [lo, hi]. Beams ending outside the grid are dropped
-        (the caller grows the grid first). Returns the number of beams used."""
+        (the caller grows the grid first). Returns the number of beams used.
+
+        With ``tail`` (cells) the cells just behind each end point that this scan neither
+        hit nor crossed get ``miss`` too, but only down to unknown (log-odds 0): a noisy
+        range (1 % of the range on an RPLIDAR) puts some end points behind the surface,
+        and without this nothing ever lowers those cells again (beams only clear in front
+        of their ends), so over many scans the wall grows backwards by the noise and the
+        matcher sees it further away the further it was seen from: the map and the path
+        shrink about the start (0.6 % in the simulator)."""
         r = self.resolution
         w, h = self.width, self.height
         su = (sensor[0] - self.origin[0]) / r - 0.5  # pixel-centre coordinates
@@ -143,19 +152,20 @@ class LogOddsGrid:
             return 0
         if not keep.all():
             eu, ev = eu[keep], ev[keep]
-        c0 = max(math.floor(min(float(eu.min()), su)), 0)
-        r0 = max(math.floor(min(float(ev.min()), sv)), 0)
-        c1 = min(math.ceil(max(float(eu.max()), su)) + 2, w)
-        r1 = min(math.ceil(max(float(ev.max()), sv)) + 2, h)
+        pad = math.ceil(tail) + 1 if tail > 0.0 else 0
+        c0 = max(math.floor(min(float(eu.min()), su)) - pad, 0)
+        r0 = max(math.floor(min(float(ev.min()), sv)) - pad, 0)
+        c1 = min(math.ceil(max(float(eu.max()), su)) + 2 + pad, w)
+        r1 = min(math.ceil(max(float(ev.max()), sv)) + 2 + pad, h)
         mask = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
         n = eu.size
         segs = np.empty((n, 2, 2), dtype=np.int32)
         segs[:, 0, 0] = round((su - c0) * _ONE)
         segs[:, 0, 1] = round((sv - r0) * _ONE)
         fu, fv = eu, ev
+        du, dv = eu - su, ev - sv
+        length = np.hypot(du, dv)
         if free_margin > 0.0 or grazing > 0.0:  # stop the free part short of the end
-            du, dv = eu - su, ev - sv
-            length = np.hypot(du, dv)
             cut: F64 | float = free_margin / r
             if grazing > 0.0:
                 # a beam meeting its surface at a shallow angle runs alongside it for
@@ -182,14 +192,40 @@ class LogOddsGrid:
         if outline_gap > 0.0 and n >= 4:
             self._outline(mask, eu - c0, ev - r0, outline_gap / r)
         window = self.data[r0:r1, c0:c1]
+        behind = None
+        if tail > 0.0:
+            behind = self._tails(mask.shape, eu - c0, ev - r0, du, dv, length, tail)
+            behind &= mask == 0  # cells this scan hits or crosses get only that
+            behind &= window > 0.0
         # each cell changes once, and a hit wins over a miss: a masked add for the many
         # free cells, indexing for the few hit ones
         cv2.add(window, miss, dst=window, mask=(mask == 1).view(np.uint8))
         hr, hc = np.nonzero(mask == 2)
         window[hr, hc] += np.float32(hit)
+        if behind is not None:
+            tr, tc = np.nonzero(behind)
+            window[tr, tc] = np.maximum(window[tr, tc] + np.float32(miss), np.float32(0.0))
         cv2.max(window, lo, dst=window)
         cv2.min(window, hi, dst=window)
         return int(n)
+
+    @staticmethod
+    def _tails(
+        shape: tuple[int, ...], u: F64, v: F64, du: F64, dv: F64, length: F64, cells: float
+    ) -> NDArray[np.bool_]:
+        """The cells from each end point (window pixel-centre coordinates) to ``cells``
+        further along its beam."""
+        k = cells / np.maximum(length, 1e-9)
+        segs = np.empty((u.size, 2, 2), dtype=np.int32)
+        segs[:, 0, 0] = np.rint(u * _ONE)
+        segs[:, 0, 1] = np.rint(v * _ONE)
+        segs[:, 1, 0] = np.rint((u + du * k) * _ONE)
+        segs[:, 1, 1] = np.rint((v + dv * k) * _ONE)
+        out = np.zeros(shape[:2], dtype=np.uint8)
+        cv2.polylines(  # type: ignore[call-overload]
+            out, segs, isClosed=False, color=1, thickness=1, lineType=cv2.LINE_8, shift=_SHIFT
+        )
+        return out.astype(np.bool_)
 
     @staticmethod
     def _outline(mask: NDArray[np.uint8], u: F64, v: F64, max_gap: float) -> None:
@@ -226,10 +262,12 @@ class LogOddsGrid:
         )
 
     # -- map access for matching --------------------------------------------------------
-    def sample(self, uv: F64) -> MapSample:
+    def sample(self, uv: F64, occupied_only: bool = False) -> MapSample:
         """Occupancy probability M at continuous cell coordinates ``uv`` (2 x N; cell (i, j)
         spans [i, i+1)), bilinearly interpolated between cell centres, and its exact
-        gradient dM/du, dM/dv. ``uv`` is overwritten.
+        gradient dM/du, dM/dv. ``uv`` is overwritten. With ``occupied_only`` free cells
+        read as unknown (M >= 0.5): only occupied cells shape M, so a wall's profile is
+        the same on its seen and its unseen side.
 
         With (x0, y0) the lower-left of the four centres around a point and (fx, fy) the
         fractions, I0..I3 = M(x0,y0), M(x0+1,y0), M(x0,y0+1), M(x0+1,y0+1):
@@ -245,6 +283,8 @@ class LogOddsGrid:
         idx = (f0[1] * w + f0[0]).astype(np.intp)
         # the four corners' log-odds -> probabilities in one vectorised pass (rows i0..i3)
         c = np.take(self.data.reshape(-1), idx + self._corner_offsets())
+        if occupied_only:
+            np.maximum(c, 0.0, out=c)
         np.negative(c, out=c)
         np.exp(c, out=c)
         c += 1.0

@@ -224,7 +224,9 @@ class HectorSlam:
             fits = c.coarse_skip < 1.0 and agreement(levels[0], xy, start).fraction >= c.coarse_skip
         fine_only = fits
         top = 0 if fine_only else coarsest
-        m, n = match_levels(levels, xy, start, self._steps, prior, top, 0, blind)
+        m, n = match_levels(
+            levels, xy, start, self._steps, prior, top, 0, blind, c.match_occupied_only
+        )
         return _Match(m, xy, twist, n, blind)
 
     def _deskew_again(self, pts: Points, match: _Match, pred: Prediction, stamp: float) -> _Match:
@@ -253,6 +255,7 @@ class HectorSlam:
                 self._steps[0],
                 pred.prior,
                 blind=match.blind,
+                occupied_only=c.match_occupied_only,
             )
             match = _Match(m, xy, twist, match.iterations + m.iterations, match.blind)
         return match

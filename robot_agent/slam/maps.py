@@ -108,6 +108,7 @@ class MultiResolutionMap:
                 c.grazing_cells,
                 c.outline_gap if level is self.levels[0] else 0.0,
                 sin_a,
+                c.tail_cells,
             )
         return used
 

@@ -72,7 +72,9 @@ class _Linearisation:
 
     __slots__ = ("b", "grad", "h", "res", "uv", "value")
 
-    def __init__(self, grid: LogOddsGrid, pts: F64, pose: Pose) -> None:
+    def __init__(
+        self, grid: LogOddsGrid, pts: F64, pose: Pose, occupied_only: bool = False
+    ) -> None:
         inv_r = 1.0 / grid.resolution
         c, s = math.cos(pose[2]) * inv_r, math.sin(pose[2]) * inv_r
         rot = np.array([[c, -s], [s, c]]) @ pts  # rotated points, cells
@@ -81,7 +83,7 @@ class _Linearisation:
         )
         uv = rot + shift
         self.uv = uv.copy()
-        m = grid.sample(uv)
+        m = grid.sample(uv, occupied_only)
         j = np.empty((3, pts.shape[1]))
         j[0] = m.dx
         j[1] = m.dy
@@ -159,16 +161,18 @@ def match_level(
     *,
     final_linearisation: bool = True,
     blind: tuple[float, float] | None = None,
+    occupied_only: bool = False,
 ) -> LevelMatch:
     """Gauss-Newton on one level: at most ``steps.iterations`` steps, stopping early when
     a step is below (``converge_xy``, ``converge_angle``). With ``blind`` (a world-frame
     unit vector) the scan's information along it is ignored: the prior alone moves the
     pose there (a corridor's axis). Without ``final_linearisation`` (coarse levels)
-    hessian, sigma2 and score belong to the last step's start."""
+    hessian, sigma2 and score belong to the last step's start. With ``occupied_only``
+    the map is read as :meth:`LogOddsGrid.sample` says (free reads as unknown)."""
     pose = start
     converged = False
     it = 0
-    lin = _Linearisation(grid, pts, pose)
+    lin = _Linearisation(grid, pts, pose, occupied_only)
     project = blind_projection(3, blind)
     lam = None if prior is None else lin.sigma2() * prior.information
     last = np.zeros(3)
@@ -206,9 +210,9 @@ def match_level(
         if done or it == steps.iterations:
             converged = done
             if final_linearisation:
-                lin = _Linearisation(grid, pts, pose)
+                lin = _Linearisation(grid, pts, pose, occupied_only)
             break
-        lin = _Linearisation(grid, pts, pose)
+        lin = _Linearisation(grid, pts, pose, occupied_only)
         last = step
     if not final_linearisation:
         return LevelMatch(pose, lin.h, 0.0, it, converged, float("nan"))
@@ -234,6 +238,7 @@ def match_levels(
     coarsest: int | None = None,
     finest: int = 0,
     blind: tuple[float, float] | None = None,
+    occupied_only: bool = False,
 ) -> tuple[LevelMatch, int]:
     """Rigid matching coarse to fine, from level ``coarsest`` (default: the last) down to
     ``finest``; each level starts where the coarser one ended (world-frame poses).
@@ -247,7 +252,14 @@ def match_levels(
         if steps[i].iterations == 0 and i != finest:
             continue
         result = match_level(
-            levels[i], pts, pose, steps[i], prior, final_linearisation=i == finest, blind=blind
+            levels[i],
+            pts,
+            pose,
+            steps[i],
+            prior,
+            final_linearisation=i == finest,
+            blind=blind,
+            occupied_only=occupied_only,
         )
         pose = result.pose
         total += result.iterations
