@@ -3,7 +3,7 @@
 
     .venv/bin/python benchmarks/slam_sim.py --mode graph [--duration 600] [--seeds 0]
         [--worlds small_house,bookstore,twin_rooms,long_corridor,symmetric_hall]
-        [--early 120] [--odometry] [--out bench-out/slam_sim_graph] [--json F]
+        [--early 120] [--odometry] [--scale-fix] [--out bench-out/slam_sim_graph] [--json F]
     .venv/bin/python benchmarks/slam_sim.py [--mode local] [--duration 180] [--seeds 0,1,2]
         [--turn-rates 1.5,2.5] [--worlds small_house,bookstore,willow_garage]
         [--out bench-out/slam_sim] [--json F]
@@ -23,6 +23,9 @@ truth by > 0.3 m or > 2 degrees), and what the start-frame ATE is made of: the s
 the rotation about the start that best map the truth onto the estimate, and the ATE left
 after removing only that scale (the JSON's ``start_scale``, ``start_turn_deg``,
 ``ate_without_scale_m``). A PNG per run draws truth and both estimates on the map.
+
+``--scale-fix`` runs every SLAM with ``tail_cells = 3`` and ``match_occupied_only = true``
+(off by default: they keep the simulated A1's map from shrinking, see the README).
 
 ``--mode local`` (the default):
 
@@ -151,6 +154,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--odometry", action="store_true", help="graph mode: also run fleetmap slam --odometry"
     )
+    ap.add_argument(
+        "--scale-fix",
+        action="store_true",
+        help="graph mode: tail_cells = 3 and match_occupied_only = true",
+    )
     ap.add_argument("--out", type=Path)
     ap.add_argument("--json", type=Path, help="also write the results here")
     args = ap.parse_args(argv)
@@ -165,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
             out=args.out or Path("bench-out/slam_sim_graph"),
             json_path=args.json,
             odometry=args.odometry,
+            overrides={"tail_cells": 3.0, "match_occupied_only": True} if args.scale_fix else {},
         )
     args.duration = args.duration or 180.0
     args.seeds = args.seeds or "0,1,2"

@@ -129,6 +129,7 @@ def run_case(
     early: float,
     out: Path,
     odometry: bool = False,
+    overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     log = out / "logs" / f"{name}_seed{seed}.fmlog"
     log.parent.mkdir(parents=True, exist_ok=True)
@@ -136,7 +137,7 @@ def run_case(
     case |= simulate(world, name, seed, duration, log)
     info = open_log(log)
     next(iter(info.records), None)  # fills the metadata
-    config = slam_config_for(info.meta)
+    config = slam_config_for(info.meta, **(overrides or {}))
     n = sum(1 for _ in _records(log))
     n_early = sum(1 for _ in _records(log, early))
     case["scans"] = n
@@ -203,13 +204,14 @@ def run_graph_benchmark(
     out: Path,
     json_path: Path | None,
     odometry: bool = False,
+    overrides: dict[str, Any] | None = None,
 ) -> int:
     out.mkdir(parents=True, exist_ok=True)
     cases = []
     for name in worlds:
         world = World.from_map(bundled_world(name))
         for seed in seeds:
-            cases.append(run_case(world, name, seed, duration, early, out, odometry))
+            cases.append(run_case(world, name, seed, duration, early, out, odometry, overrides))
             (out / "slam_sim_graph.json").write_text(json.dumps({"cases": cases}, indent=1))
     print(
         f"{'world':<15} {'seed':>4} {'laps':>4} | {'ATE m':>7} {'@' + format(early, 'g') + 's':>7} "

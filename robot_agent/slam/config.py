@@ -77,10 +77,12 @@ class SlamConfig:
     # that a beam running along a wall does not erase it
     outline_gap: float = 1.0  # end points on one straight surface closer than this are
     # joined as hit (0: off), so walls seen at shallow angles are lines, not dots
-    tail_cells: float = 3.0  # and this many cells behind a beam's end, not hit or crossed
+    tail_cells: float = 0.0  # and this many cells behind a beam's end, not hit or crossed
     # by the scan, lose occupancy down to unknown (0: off): range noise puts end points
-    # behind the wall, and nothing else ever lowers those cells, so the wall would grow
-    # backwards with the noise and the map and path shrink (0.6 % in the simulator)
+    # behind the wall, and nothing else ever lowers those cells, so the wall grows
+    # backwards with the noise. With match_occupied_only (3.0 and true) the simulated A1's
+    # map no longer shrinks (README, Targets: 10-min sim); off by default because FR079's
+    # graph SLAM and the ring corridor got worse with them
     # -- scan ------------------------------------------------------------------------------
     min_range: float = 0.15
     max_range: float = 12.0  # beams at or beyond this are dropped (no-return, max-range)
@@ -102,11 +104,11 @@ class SlamConfig:
     # constant-velocity prediction gets wrong
     coarse_skip: float = 0.85  # match on the finest level only when this share of the scan
     # already agrees with it at the prediction (1: always coarse to fine, as hector)
-    match_occupied_only: bool = True  # Gauss-Newton reads free cells as unknown: a
+    match_occupied_only: bool = False  # Gauss-Newton reads free cells as unknown: a
     # wall's profile is then the same on its seen side (free) and its unseen one, and noisy
     # points around it pull as hard from either side (with free < unknown the far walls,
     # whose points scatter most, pull the pose toward them: the map shrinks); the heading
-    # fan, the recovery and the agreement still see free space
+    # fan, the recovery and the agreement still see free space. See tail_cells
     # -- motion ----------------------------------------------------------------------------
     motion_model: MotionModelName = "constant_velocity"  # constant_step: repeat the last
     # scan-to-scan motion (logs whose scans are spaced by distance, not time)

@@ -1,9 +1,10 @@
-"""The map keeps its scale under range noise (issue 16): walls written from noisy scans
-stay where they are, and scans from elsewhere match them at the true distances.
+"""The map keeps its scale under range noise (issue 16) with ``tail_cells`` and
+``match_occupied_only`` (opt-in): walls written from noisy scans stay where they are, and
+scans from elsewhere match them at the true distances.
 
-Before ``tail_cells`` and ``match_occupied_only`` a map written at the TRUE pose from ten
-noisy scans (the simulated RPLIDAR's 1 % of range) made scans from 0.5 m away match
-0.6 % short of the truth: the shrink of map and path the simulator benchmark showed.
+Without them (the defaults) a map written at the TRUE pose from ten noisy scans (the
+simulated RPLIDAR's 1 % of range) makes scans from 0.5 m away match 0.6 % short of the
+truth: the shrink of map and path the simulator benchmark shows.
 """
 
 from __future__ import annotations
@@ -24,9 +25,14 @@ from robot_agent.slam.matcher import Steps, match_levels
 F64 = NDArray[np.float64]
 
 
+def _fixed() -> SlamConfig:
+    """The map update and matching that keep the scale (opt-in, see SlamConfig)."""
+    return SlamConfig(tail_cells=3.0, match_occupied_only=True)
+
+
 def _before() -> SlamConfig:
-    """The map update and matching before the fix."""
-    return SlamConfig(tail_cells=0.0, match_occupied_only=False)
+    """The default: as before the fix."""
+    return SlamConfig()
 
 
 def _noisy(r: F64, rng: np.random.Generator) -> F64:
@@ -88,7 +94,7 @@ def _matched_scale(config: SlamConfig, seed: int) -> float:
 
 
 def test_scans_from_elsewhere_match_a_noisy_map_at_its_true_scale() -> None:
-    scales = [_matched_scale(SlamConfig(), seed) for seed in (1, 2, 3)]
+    scales = [_matched_scale(_fixed(), seed) for seed in (1, 2, 3)]
     assert float(np.median(scales)) == pytest.approx(1.0, abs=0.003), scales
 
 
@@ -121,7 +127,7 @@ def _wall_offset(m: MultiResolutionMap, distance: float) -> float:
 
 def test_a_wall_seen_many_times_does_not_grow_backwards_with_the_noise() -> None:
     # sigma is 6 cm at 6 m: end points scatter over a cell or two either side
-    fixed = _wall_offset(_wall_map(SlamConfig(), 100, 6.0), 6.0)
+    fixed = _wall_offset(_wall_map(_fixed(), 100, 6.0), 6.0)
     before = _wall_offset(_wall_map(_before(), 100, 6.0), 6.0)
     assert abs(fixed) < 0.008, fixed
     assert before > 0.01, before  # the positive control: it grew backwards by the noise
