@@ -449,6 +449,11 @@ def main(argv: list[str] | None = None) -> int:
         type=float,
         help="the coordinator's foreign_cost (0: no territories; default its own)",
     )
+    p.add_argument(
+        "--server-min-gain",
+        type=float,
+        help="the coordinator's min_gain (m^2 a frontier must reveal; default its own)",
+    )
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     jobs = []
@@ -487,6 +492,8 @@ def main(argv: list[str] | None = None) -> int:
                 server["cost_weight"] = args.server_cost_weight
             if args.server_foreign_cost is not None:
                 server["foreign_cost"] = args.server_foreign_cost
+            if args.server_min_gain is not None:
+                server["min_gain"] = args.server_min_gain
             runs.append(run_one(world, n, seed, mode, args.limit, denom, starts, bar, log, server))
             with open(args.out / "results.json", "w") as f:  # after every run: partial is kept
                 json.dump([{k: v for k, v in asdict(r).items() if k != "curve"} for r in runs], f)

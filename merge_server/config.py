@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from merge_server.exploration.frontiers import MIN_GAIN
 from merge_server.merging.config import MergeConfig
 from protocol import tomlconfig
 from protocol.keys import DEFAULT_PREFIX, validate_prefix, validate_robot_id
@@ -128,11 +129,16 @@ class ExploreSection:
     sensor_range: float = 8.0  # m, for a frontier's information gain (tuned, bookstore seeds 1-2)
     cost_weight: float = 1.0  # m^2 of gain a metre of path is worth
     discount_radius: float = 3.0  # m: only for frontiers without a view (see assignment)
+    foreign_cost: float = 3.0  # a path step outside the robot's territory costs 1 + this; 0: off
+    min_gain: float = MIN_GAIN  # m^2 of unknown a frontier must reveal to be worth a trip
 
     def validate(self) -> None:
         for name in self.__dataclass_fields__:
             v = getattr(self, name)
-            if not isinstance(v, bool) and not v > 0:
+            if name in ("foreign_cost", "min_gain"):
+                if not v >= 0:
+                    raise ValueError(f"{name} must be >= 0")
+            elif not isinstance(v, bool) and not v > 0:
                 raise ValueError(f"{name} must be > 0")
 
 

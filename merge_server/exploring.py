@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_server.exploration.assignment import assign, path_costs
-from merge_server.exploration.frontiers import find_frontiers
+from merge_server.exploration.frontiers import MIN_GAIN, find_frontiers
 from merge_server.exploration.territory import Territory
 from merge_server.merging.se2 import Rigid2
 from protocol.grid import FREE_MAX, OCCUPIED_MIN, OccupancyGrid
@@ -71,6 +71,7 @@ class ExploreCoordinator:
         stall_s: float = 30.0,
         stall_distance: float = 0.5,
         foreign_cost: float = 3.0,
+        min_gain: float = MIN_GAIN,
     ) -> None:
         self.period_s = period_s
         self.sensor_range = sensor_range
@@ -82,6 +83,7 @@ class ExploreCoordinator:
         self.stall_s = stall_s
         self.stall_distance = stall_distance
         self.foreign_cost = foreign_cost
+        self.min_gain = min_gain  # m^2: a frontier that reveals less is not worth a trip
         self.territory = Territory(sensor_range=sensor_range)
         self.given_up = 0  # kept goals dropped because their robot got no closer
         self.reassigned = 0  # goals given that were not a kept one (churn)
@@ -158,6 +160,7 @@ class ExploreCoordinator:
         fs = find_frontiers(
             grid.data, grid.resolution, origin, sensor_range=self.sensor_range, free_max=FREE_MAX
         )
+        fs = [f for f in fs if f.gain >= self.min_gain]
         self.frontiers = len(fs)
         free = (grid.data >= 0) & (grid.data <= FREE_MAX)
         occupied = grid.data >= OCCUPIED_MIN

@@ -156,6 +156,8 @@ class MergeServer:
             sensor_range=e.sensor_range,
             cost_weight=e.cost_weight,
             discount_radius=e.discount_radius,
+            foreign_cost=e.foreign_cost,
+            min_gain=e.min_gain,
         )
         self.stop_event = stop or threading.Event()
         self._threads: list[threading.Thread] = []

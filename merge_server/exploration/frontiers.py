@@ -29,6 +29,7 @@ from protocol.grid import FREE_MAX, OCCUPIED_MIN
 
 __all__ = [
     "BEAM_GAP",
+    "MIN_GAIN",
     "VIEW_CELL",
     "Frontier",
     "find_frontiers",
@@ -38,6 +39,11 @@ __all__ = [
 
 BEAM_GAP = 0.25  # m between neighbouring beams at the end of the range
 VIEW_CELL = 0.5  # m, the blocks a frontier's view is counted in
+# m^2 of unknown a frontier must reveal to be worth a trip: holes the lidar left in mapped
+# space (a 0.3 m gap behind a chair leg) are frontiers too, and chasing them kept a finished
+# bookstore "exploring" for minutes (chosen on bookstore tuning seed 1: 0.5 ended it at 139 s
+# instead of 363 s, T90 / T99 unchanged; 1.5 dropped useful frontiers, T99 142 -> 197 s)
+MIN_GAIN = 0.5
 
 
 @dataclass(frozen=True)

@@ -270,3 +270,31 @@ def test_the_coordinator_draws_free_where_the_project_does() -> None:
     xs = sorted(o.x for o in out if o.mode == "goal")
     assert len(xs) == 2
     assert xs[0] == pytest.approx(5.05, abs=0.11) and xs[1] == pytest.approx(9.95, abs=0.11)
+
+
+def test_a_frontier_that_reveals_next_to_nothing_does_not_keep_exploration_going() -> None:
+    """A hole of unknown cells in mapped space (a gap the lidar never filled) is a frontier,
+    but a trip there would reveal less than ``min_gain``: exploration is done; without the
+    floor (``min_gain=0``, the positive control) the robot is sent to the hole."""
+    from merge_server.exploring import ExploreCoordinator, RobotPlace
+    from merge_server.merging.se2 import Rigid2
+    from protocol.grid import OccupancyGrid
+
+    g = corridor()
+    g[40:60, 49] = g[40:60, 150] = 100  # close both ends
+    g[48:51, 120:123] = -1  # a 0.3 x 0.3 m hole of unknown in the mapped corridor
+    grid = OccupancyGrid(g, RES, 0.0, 0.0)
+    places = {"r1": RobotPlace(Rigid2(), (6.0, 5.0))}
+    fs = find_frontiers(g, RES, (0.0, 0.0))
+    assert len(fs) == 1 and fs[0].gain == pytest.approx(0.09, abs=0.02)
+
+    chased = ExploreCoordinator(done_rounds=2, min_gain=0.0)
+    chased.order("start", ["r1"])
+    (goal,) = chased.update(0.0, 1.0, grid, places)
+    assert goal.mode == "goal" and goal.x == pytest.approx(12.1, abs=0.3) and not chased.done
+
+    floor = ExploreCoordinator(done_rounds=2, min_gain=0.5)
+    floor.order("start", ["r1"])
+    assert floor.update(0.0, 1.0, grid, places) == [] and floor.frontiers == 0
+    (stop,) = floor.update(2.0, 1.0, grid, places)
+    assert stop.mode == "stop" and floor.done
