@@ -19,6 +19,15 @@ the goal and stands still, ignoring an order it has seen), and the server would 
 hold that goal, and the robot with it, for as long as the frontier lives. The robot gets
 another goal at once and never again a frontier within ``keep_radius`` of the one it gave
 up (another robot still may).
+
+With ``foreign_cost`` > 0, each robot's path costs count the space it has not seen itself
+(its :class:`~merge_server.exploration.territory.Territory`, ray-cast from its positions
+round by round) ``1 + foreign_cost`` per metre: a robot sent through another robot's part
+sees that part again (the overlap) and cannot plan there on its own map (it heads for an
+own frontier instead, often in the other's part too). So a frontier at the edge of one
+robot's part goes to that robot, and a robot crosses another's part only for a frontier
+worth it. 3 was the better of 1 and 3 on the tuning seeds; on fresh seeds (README,
+Targets) it changed neither T90 nor the overlap on balance (0 turns it off).
 """
 
 from __future__ import annotations
@@ -31,7 +40,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_server.exploration.assignment import assign, path_costs
-from merge_server.exploration.frontiers import find_frontiers
+from merge_server.exploration.frontiers import MIN_GAIN, find_frontiers
+from merge_server.exploration.territory import Territory
 from merge_server.merging.se2 import Rigid2
 from protocol.grid import FREE_MAX, OCCUPIED_MIN, OccupancyGrid
 from protocol.messages import ExploreGoal
@@ -60,6 +70,8 @@ class ExploreCoordinator:
         arrive_radius: float = 0.6,
         stall_s: float = 30.0,
         stall_distance: float = 0.5,
+        foreign_cost: float = 3.0,
+        min_gain: float = MIN_GAIN,
     ) -> None:
         self.period_s = period_s
         self.sensor_range = sensor_range
@@ -70,6 +82,9 @@ class ExploreCoordinator:
         self.arrive_radius = arrive_radius
         self.stall_s = stall_s
         self.stall_distance = stall_distance
+        self.foreign_cost = foreign_cost
+        self.min_gain = min_gain  # m^2: a frontier that reveals less is not worth a trip
+        self.territory = Territory(sensor_range=sensor_range)
         self.given_up = 0  # kept goals dropped because their robot got no closer
         self.reassigned = 0  # goals given that were not a kept one (churn)
         self.exploring: set[str] = set()
@@ -145,6 +160,7 @@ class ExploreCoordinator:
         fs = find_frontiers(
             grid.data, grid.resolution, origin, sensor_range=self.sensor_range, free_max=FREE_MAX
         )
+        fs = [f for f in fs if f.gain >= self.min_gain]
         self.frontiers = len(fs)
         free = (grid.data >= 0) & (grid.data <= FREE_MAX)
         occupied = grid.data >= OCCUPIED_MIN
@@ -152,8 +168,21 @@ class ExploreCoordinator:
         costs: dict[str, NDArray[np.float64]] = {}
         for rid, r in placed.items():
             assert r.position is not None
+            own = None
+            if self.foreign_cost > 0.0:
+                self.territory.observe(rid, occupied, grid.resolution, origin, r.position)
+                own = self.territory.mask(rid, free.shape, origin, grid.resolution)
             costs[rid] = np.array(
-                path_costs(free, grid.resolution, origin, r.position, points, blocked=occupied),
+                path_costs(
+                    free,
+                    grid.resolution,
+                    origin,
+                    r.position,
+                    points,
+                    blocked=occupied,
+                    own=own,
+                    foreign_cost=self.foreign_cost,
+                ),
                 dtype=np.float64,
             )
         committed = self._live_goals(points, placed)

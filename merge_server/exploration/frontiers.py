@@ -27,10 +27,23 @@ from numpy.typing import NDArray
 
 from protocol.grid import FREE_MAX, OCCUPIED_MIN
 
-__all__ = ["BEAM_GAP", "VIEW_CELL", "Frontier", "find_frontiers", "information_gain"]
+__all__ = [
+    "BEAM_GAP",
+    "MIN_GAIN",
+    "VIEW_CELL",
+    "Frontier",
+    "find_frontiers",
+    "information_gain",
+    "seen_cells",
+]
 
 BEAM_GAP = 0.25  # m between neighbouring beams at the end of the range
 VIEW_CELL = 0.5  # m, the blocks a frontier's view is counted in
+# m^2 of unknown a frontier must reveal to be worth a trip: holes the lidar left in mapped
+# space (a 0.3 m gap behind a chair leg) are frontiers too, and chasing them kept a finished
+# bookstore "exploring" for minutes (chosen on bookstore tuning seed 1: 0.5 ended it at 139 s
+# instead of 363 s, T90 / T99 unchanged; 1.5 dropped useful frontiers, T99 142 -> 197 s)
+MIN_GAIN = 0.5
 
 
 @dataclass(frozen=True)
@@ -66,11 +79,11 @@ def information_gain(
 ) -> float:
     """Unknown area (m^2) seen from (x, y): rays stop at occupied cells and the grid's edge."""
     _, occ, unknown = _classes(data, free_max, occupied_min)
-    seen = _seen(occ, resolution, origin, x, y, sensor_range, beams)
+    seen = seen_cells(occ, resolution, origin, x, y, sensor_range, beams)
     return float(np.count_nonzero(seen & unknown)) * resolution * resolution
 
 
-def _seen(
+def seen_cells(
     occ: NDArray[np.bool_],
     resolution: float,
     origin: tuple[float, float],
@@ -139,7 +152,7 @@ def find_frontiers(
         i = int(np.argmin((cols - centroids[k][0]) ** 2 + (rows - centroids[k][1]) ** 2))
         x = origin[0] + (int(cols[i]) + 0.5) * resolution
         y = origin[1] + (int(rows[i]) + 0.5) * resolution
-        seen = _seen(occ, resolution, origin, x, y, sensor_range, None) & unknown
+        seen = seen_cells(occ, resolution, origin, x, y, sensor_range, None) & unknown
         gain = float(np.count_nonzero(seen)) * resolution * resolution
         out.append(Frontier(x, y, cells, gain, _blocks(seen, block)))
     out.sort(key=lambda f: -f.gain)
