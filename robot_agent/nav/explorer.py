@@ -49,9 +49,6 @@ class ExploreSpec:
     margin: float = 0.1  # m kept from walls by the planner, beyond the radius
     cell: float = 0.1  # m, planning grid
     min_frontier_cells: int = 6
-    # m^2: a frontier must border unknown space at least this large (not a hole in mapped
-    # space); the server's [explore] min_gain is the same floor on the global map
-    min_unknown_area: float = 0.5
     distance_offset: float = 1.0  # m added to path lengths when ranking frontiers
     candidates: int = 6  # frontiers routed per choice
     frontier_gone_radius: float = 0.5  # m: a goal with no frontier cell this close is done
@@ -157,7 +154,7 @@ class Explorer:
     def plan(self, own: OwnMap, pose: Pose, now: float) -> None:
         """Update the plan with a fresh map (see the module docstring)."""
         sp = self.spec
-        self.frontiers = find_frontiers(own, sp.min_frontier_cells, sp.min_unknown_area)
+        self.frontiers = find_frontiers(own, sp.min_frontier_cells)
         if not self.active:
             return
         planner = GridPlanner(own, sp.robot_radius, margin=sp.margin, cell=sp.cell)

@@ -11,7 +11,7 @@ import pytest
 
 from robot_agent.drive.kinematics import Twist
 from robot_agent.nav.coverage import CoverageMap
-from robot_agent.nav.explorer import Explorer, ExploreSpec
+from robot_agent.nav.explorer import Explorer
 from robot_agent.nav.safety import SafetySpec, gap_ahead, limit_twist
 from robot_agent.sim.base import BaseSpec
 from robot_agent.sim.obstacles import ChangingWorld, Obstacle
@@ -201,8 +201,7 @@ def test_unreachable_big_frontiers_do_not_hide_a_reachable_small_one() -> None:
         g[r0 + 1 : r0 + 7, 52:60] = 0
         g[r0 + 1 : r0 + 7, 60:76] = -1
     g[38:44, 0:2] = -1  # a small opening in the west wall, reachable but farther
-    # the pockets' unknown is enclosed and small (0.24 m^2): frontiers only without the floor
-    ex = Explorer(ExploreSpec(min_unknown_area=0.0))
+    ex = Explorer()
     ex.start(0.0)
     ex.plan(OwnMap(g, 0.05, (-2.0, -2.0)), (0.1, 0.0, 0.0), 0.0)
     assert len(ex.frontiers) >= 8
@@ -327,27 +326,3 @@ def test_a_person_walking_across_the_path_slows_and_stops_the_robot_without_cont
     assert slowest < 0.1, f"it never slowed below {slowest:.2f} m/s with the person about"
     assert bot.explorer.replans > replans  # the path was planned again around/after it
     assert moved_after > 0.5, "it did not drive on once the person was gone"
-
-
-def test_a_hole_in_mapped_space_is_no_frontier_but_an_opening_is() -> None:
-    """A 0.3 x 0.3 m pocket of unknown inside a room mapped all around borders free cells
-    (a frontier by Yamauchi's rule) but reveals next to nothing: with ``min_unknown`` it is
-    dropped (the positive control without the floor keeps it); a doorway out of the room
-    into the unknown stays a frontier either way."""
-    from robot_agent.nav.frontier import find_frontiers
-    from robot_agent.nav.ownmap import OwnMap
-
-    res = 0.05
-    g = np.full((120, 120), -1, dtype=np.int8)
-    g[20:100, 20:100] = 0  # a 4 x 4 m room ...
-    g[19, 19:101] = g[100, 19:101] = 100
-    g[19:101, 19] = g[19:101, 100] = 100  # ... closed all around
-    g[58:64, 58:64] = -1  # the hole
-    own = OwnMap(g, res, (0.0, 0.0))
-    (hole,) = find_frontiers(own, 6)
-    assert math.hypot(hole.x - 3.05, hole.y - 3.05) < 0.3
-    assert find_frontiers(own, 6, min_unknown=0.5) == []
-    g[50:70, 100] = 0  # a 1 m doorway in the east wall, unknown beyond
-    own = OwnMap(g, res, (0.0, 0.0))
-    kept = find_frontiers(own, 6, min_unknown=0.5)
-    assert len(kept) == 1 and kept[0].x > 4.9
