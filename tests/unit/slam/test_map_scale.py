@@ -19,8 +19,9 @@ from robot_agent.sim.raycast import RayCaster
 from robot_agent.sim.world import World
 from robot_agent.sim.worlds import bundled_world
 from robot_agent.slam.config import SlamConfig
+from robot_agent.slam.hector import HectorSlam
 from robot_agent.slam.maps import MultiResolutionMap
-from robot_agent.slam.matcher import Steps, match_levels
+from robot_agent.slam.matcher import match_levels
 
 F64 = NDArray[np.float64]
 
@@ -49,19 +50,6 @@ def _scan(
     return a[ok], _noisy(r[ok], rng)
 
 
-def _steps(c: SlamConfig) -> list[Steps]:
-    return [
-        Steps(
-            c.max_iterations_fine if i == 0 else c.max_iterations_coarse,
-            (c.converge_cells if i == 0 else c.converge_cells_coarse) * c.resolution * 2**i,
-            (c.converge_angle if i == 0 else c.converge_angle_coarse) * 2**i,
-            c.max_step_cells * c.resolution * 2**i,
-            c.max_step_angle,
-        )
-        for i in range(c.levels)
-    ]
-
-
 def _matched_scale(config: SlamConfig, seed: int) -> float:
     """Ten noisy scans written at one true pose; noisy scans from true poses 0.5 m
     around it matched (from the true pose) on the finest level: the least-squares
@@ -74,7 +62,7 @@ def _matched_scale(config: SlamConfig, seed: int) -> float:
     for _ in range(10):
         a, r = _scan(caster, (x0, y0, th0), rng)
         m.integrate((x0, y0), x0 + r * np.cos(th0 + a), y0 + r * np.sin(th0 + a))
-    steps = _steps(config)
+    steps = HectorSlam(config)._steps  # the local SLAM's own schedule per level
     num = den = 0.0
     for k in range(24):
         ang = 2.0 * math.pi * k / 24
