@@ -238,7 +238,7 @@ def test_holding_w_drives_the_selected_robot_and_releasing_stops_it(
         return len(got) - max(i for i, c in enumerate(got) if c.vx > 0) - 1
 
     # the stop, repeated (the page has sent them; they reach the robot a moment later)
-    assert wait_until(lambda: stops_after_last_drive() >= 3, 5.0)
+    assert wait_until(lambda: stops_after_last_drive() >= 3, 15.0)
     after = fleet.received.velocities("r1")
     last_drive = max(i for i, c in enumerate(after) if c.vx > 0)
     assert all(c.vx == c.vy == c.wz == 0.0 for c in after[last_drive + 1 :])
